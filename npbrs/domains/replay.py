@@ -1,0 +1,164 @@
+"""Replaying skills in the world of the demonstrations, scored by the true skills (thesis 3.4.2, Table 3.1).
+
+The thesis measures inferred skills by "using the inferred skills in the original trajectories according
+to the corresponding inferred segmentation", with reward "assigned according to the original reward
+function and switching behaviour". Precisely, for each demonstration n of length L_n:
+
+1. The agent starts where the demonstrator started: p_0 = the position of ``state_index[n, 0]``.
+2. The exogenous path e_0..e_T (the cars, the hoops) is the demonstration's own, read from its stored
+   exogenous variables, so the replay meets the same world whatever it does.
+3. At step t = 0..L_n-1 the agent is in its *replayed* state s_t = (p_t, e_t), not the demonstrated one;
+   it acts with the policy of the inferred skill z_t: a_t = policy[z_t, s_t] (greedy) or
+   a_t ~ policy[z_t, s_t, :] (stochastic; drawn with the caller's Generator), and moves to
+   s_{t+1} = (move[p_t, a_t], e_{t+1}).
+4. Step t earns the reward of the *true* skill of step t for the state reached: r_{true_skill[n, t]}(s_{t+1}).
+
+The replay's reward is the sum over t < L_n. Replaying the experts with the true segmentation
+(:func:`replay_experts`) reproduces the demonstrations exactly, so its reward is the expert's reward.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from npbrs.domains import FactoredDomain, domain_from_dataset
+from npbrs.domains.experts import DEFAULT_DISCOUNT, expert_policies
+from npbrs.errors import InputError
+
+__all__ = ["Replay", "replay_experts", "replay_segmentation"]
+
+
+class Replay(NamedTuple):
+    """A replay of skills in the demonstrations' exogenous paths.
+
+    Attributes
+    ----------
+    reward : float array (N,)
+        Total true reward of each trajectory, sum_{t < L_n} r_{true_skill[n, t]}(s_{t+1}).
+    step_reward : float array (N, T)
+        The reward of every step; 0 at steps t >= L_n.
+    state_index : int array (N, T)
+        The replayed states s_t (steps t >= L_n are continued with skill 0 and carry no reward).
+    action : int array (N, T)
+        The replayed actions a_t.
+    """
+
+    reward: np.ndarray
+    step_reward: np.ndarray
+    state_index: np.ndarray
+    action: np.ndarray
+
+
+def _demonstration_arrays(demos, domain: FactoredDomain) -> tuple[np.ndarray, ...]:
+    """(initial positions (N,), exogenous paths (N, T + 1), true skills (N, T), step mask (N, T))."""
+    for name in ("state_index", "length", "true_skill"):
+        if name not in demos:
+            raise InputError(f"the demonstrations have no {name!r} variable, which replay needs")
+    states = np.asarray(demos["state_index"].values)
+    if states.ndim != 2 or tuple(demos["state_index"].dims) != ("trajectory", "time"):
+        raise InputError("variable 'state_index' must have dims ('trajectory', 'time')")
+    num_traj, num_steps = states.shape
+    if num_traj < 1 or num_steps < 1:
+        raise InputError("the demonstrations have no steps to replay")
+    lengths = np.asarray(demos["length"].values)
+    if lengths.shape != (num_traj,) or not np.issubdtype(lengths.dtype, np.integer) \
+            or lengths.min() < 1 or lengths.max() > num_steps:
+        raise InputError(f"variable 'length' must hold {num_traj} integers in [1, {num_steps}]")
+    mask = np.arange(num_steps)[None, :] < lengths[:, None]
+    true_skill = np.asarray(demos["true_skill"].values)
+    if true_skill.shape != states.shape or not np.issubdtype(true_skill.dtype, np.integer):
+        raise InputError(f"variable 'true_skill' must be integers of shape {states.shape}")
+    if ((true_skill < 0) | (true_skill >= domain.num_skills))[mask].any():
+        raise InputError(f"variable 'true_skill' must hold skill indices in [0, {domain.num_skills})")
+    position, _ = domain.split_state_index(states[:, 0])
+    exogenous = domain.exogenous_from_dataset(demos)
+    if exogenous.shape != (num_traj, num_steps + 1):
+        raise InputError(f"the stored exogenous path has {exogenous.shape[1]} steps; replaying "
+                         f"{num_steps} steps needs {num_steps + 1}")
+    return position, exogenous, np.where(mask, true_skill, 0), mask
+
+
+def _check_policies(policies, domain: FactoredDomain) -> np.ndarray:
+    """Policies as (K, S) actions or (K, S, A) probabilities, validated against the domain."""
+    policies = np.asarray(policies)
+    num_s, num_a = domain.num_states, domain.num_actions
+    if policies.ndim == 2 and policies.shape[1] == num_s:
+        if not np.issubdtype(policies.dtype, np.integer) or policies.min() < 0 or policies.max() >= num_a:
+            raise InputError(f"greedy policies (K, S) must hold integer actions in [0, {num_a})")
+        return policies.astype(np.int64)
+    if policies.ndim == 3 and policies.shape[1:] == (num_s, num_a):
+        policies = policies.astype(np.float64)
+        if not np.isfinite(policies).all() or policies.min() < 0 \
+                or not np.allclose(policies.sum(axis=2), 1.0, atol=1e-6):
+            raise InputError("stochastic policies (K, S, A) must be finite, non-negative, "
+                             "and sum to 1 over actions")
+        return policies
+    raise InputError(f"policies must have shape (K, S) = (K, {num_s}) of actions or (K, S, A) = (K, {num_s}, "
+                     f"{num_a}) of action probabilities, got {policies.shape}")
+
+
+def replay_segmentation(demos, policies, segmentation, *, rng: np.random.Generator | None = None,
+                        domain: FactoredDomain | None = None) -> Replay:
+    """Replay inferred skills following an inferred segmentation, scored by the true skills.
+
+    The replay is the one the module docstring describes.
+
+    Parameters
+    ----------
+    demos : xarray.Dataset
+        Demonstrations as :func:`npbrs.domains.experts.simulate_switching` writes them: ``state_index``,
+        ``true_skill`` (trajectory, time), ``length`` (trajectory) and the domain's exogenous variables.
+    policies : int array (K, S) or float array (K, S, A)
+        The inferred skills' greedy actions or action probabilities per state.
+    segmentation : int array (N, T)
+        The inferred skill z_t of every step, in [0, K) at steps t < L_n (ignored after).
+    rng : numpy Generator, optional
+        Draws the actions of stochastic policies; required for them.
+    domain : FactoredDomain, optional
+        The demonstrations' domain (default: rebuilt from their ``domain`` and ``domain_params`` attributes).
+
+    Returns
+    -------
+    Replay
+    """
+    domain = domain_from_dataset(demos) if domain is None else domain
+    position, exogenous, true_skill, mask = _demonstration_arrays(demos, domain)
+    policies = _check_policies(policies, domain)
+    z = np.asarray(segmentation)
+    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
+        raise InputError(f"the segmentation must be integers of shape (N, T) = {mask.shape}, "
+                         f"got {z.dtype} {z.shape}")
+    if ((z < 0) | (z >= policies.shape[0]))[mask].any():
+        raise InputError("the segmentation must hold skill indices in "
+                         f"[0, K = {policies.shape[0]}) at every step")
+    path = domain.rollout(exogenous, position, policies, np.where(mask, z, 0), rng)
+    step_reward = np.where(mask, domain.true_rewards[true_skill, path.next_state_index], 0.0)
+    return Replay(step_reward.sum(axis=1), step_reward, path.state_index, path.action)
+
+
+def replay_experts(demos, *, policies: np.ndarray | None = None,
+                   domain: FactoredDomain | None = None) -> Replay:
+    """Replay the experts of the true skills following the true segmentation: the expert's reward.
+
+    Parameters
+    ----------
+    demos : xarray.Dataset
+        As for :func:`replay_segmentation`.
+    policies : int array (K, S), optional
+        The experts (default: :func:`npbrs.domains.experts.expert_policies` with the demonstrations'
+        ``discount`` attribute, or :data:`~npbrs.domains.experts.DEFAULT_DISCOUNT`).
+    domain : FactoredDomain, optional
+        As for :func:`replay_segmentation`.
+
+    Returns
+    -------
+    Replay
+    """
+    if "true_skill" not in demos:
+        raise InputError("the demonstrations have no 'true_skill' variable, so there is no expert to replay")
+    domain = domain_from_dataset(demos) if domain is None else domain
+    if policies is None:
+        policies = expert_policies(domain, float(demos.attrs.get("discount", DEFAULT_DISCOUNT)))
+    return replay_segmentation(demos, policies, demos["true_skill"].values, domain=domain)

@@ -1,0 +1,144 @@
+r"""HMM message passing for the BP-AR-HMM: forward filter, marginal likelihood and FFBS.
+
+Per sequence, in scaled probability space (about twice as fast as log space on CPU):
+
+.. math::
+    \hat\alpha_t(k) \propto p(y_t \mid z_t = k)\, \sum_j \hat\alpha_{t-1}(j)\, \pi_{jk},\qquad
+    \log p(y_{1:T}) = \sum_t \log c_t,
+
+where :math:`c_t` is the normaliser of step t. States that a sequence does not own must carry log-likelihood
+``-inf`` (see :func:`mask_log_likelihoods`); a filter run on an impossible configuration returns a marginal of
+``-inf`` rather than NaN, so moves reject it. Unscored steps (``step_mask`` False, padding at the end of a
+sequence) neither emit nor transition. Functions here are unbatched; callers vmap over sequences.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+__all__ = [
+    "forward_filter",
+    "backward_sample",
+    "ffbs",
+    "path_log_joint",
+    "mask_log_likelihoods",
+    "feature_transitions",
+]
+
+_NEG_INF = -jnp.inf
+
+
+def mask_log_likelihoods(log_lik, features):
+    """Set the log-likelihood of states outside a sequence's features to -inf.
+
+    Parameters
+    ----------
+    log_lik : (..., T, K)
+    features : (..., K) bool
+    """
+    return jnp.where(features[..., None, :], log_lik, _NEG_INF)
+
+
+def feature_transitions(eta, features):
+    r"""Initial distribution and transition matrix of one sequence restricted to its features.
+
+    :math:`\pi_{jk} = \eta_{jk} f_k / \sum_l \eta_{jl} f_l`; rows of states the sequence does not own are
+    uniform over its features (never visited); the initial state is uniform over the features.
+
+    Parameters
+    ----------
+    eta : (K, K) positive transition weights
+    features : (K,) bool
+
+    Returns
+    -------
+    init : (K,), trans : (K, K)
+    """
+    f = features.astype(eta.dtype)
+    num = f.sum()
+    init = f / jnp.maximum(num, 1.0)
+    weights = eta * f[None, :]
+    row = weights.sum(-1, keepdims=True)
+    trans = jnp.where(row > 0, weights / jnp.where(row > 0, row, 1.0), init[None, :])
+    return init, trans
+
+
+def forward_filter(init, trans, log_lik, step_mask):
+    r"""Scaled forward filter.
+
+    Parameters
+    ----------
+    init : (K,) p(z_0)
+    trans : (K, K) p(z_t = k | z_{t-1} = j)
+    log_lik : (T, K) log p(y_t | z_t = k); -inf for forbidden states
+    step_mask : (T,) bool, scored steps (True first, padding after)
+
+    Returns
+    -------
+    log_marginal : () log p(y_{1:T})
+    filtered : (T, K) p(z_t | y_{1:t}) (at unscored steps: the last scored step's filter)
+    """
+
+    def step(carry, inputs):
+        alpha_prev, log_z, first = carry
+        ll, m = inputs
+        pred = jnp.where(first, init, alpha_prev @ trans)
+        top = jnp.max(ll)
+        top = jnp.where(jnp.isfinite(top), top, 0.0)
+        a = pred * jnp.exp(ll - top)
+        c = a.sum()
+        alpha = a / jnp.where(c > 0, c, 1.0)
+        log_c = jnp.where(c > 0, jnp.log(jnp.where(c > 0, c, 1.0)) + top, _NEG_INF)
+        alpha = jnp.where(m, alpha, alpha_prev)
+        log_z = jnp.where(m, log_z + log_c, log_z)
+        first = jnp.where(m, False, first)
+        return (alpha, log_z, first), alpha
+
+    K = init.shape[0]
+    carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype), jnp.array(True))
+    (_, log_z, _), filtered = lax.scan(step, carry0, (log_lik, step_mask))
+    return log_z, filtered
+
+
+def backward_sample(key, trans, filtered, step_mask):
+    r"""Draw z_{1:T} from p(z_{1:T} | y_{1:T}) given forward filter output.
+
+    :math:`z_T \sim \hat\alpha_T`, :math:`z_t \mid z_{t+1} \propto \hat\alpha_t(z_t)\,\pi_{z_t z_{t+1}}`.
+    Draws use ``jax.random.categorical`` on log-probabilities, so a zero-probability state is never picked.
+    Unscored (padding) steps hold a valid state drawn from the last scored filter; callers mask them.
+    """
+    T = filtered.shape[0]
+    keys = jax.random.split(key, T)
+    next_mask = jnp.concatenate([step_mask[1:], jnp.array([False])])
+
+    def step(z_next, inputs):
+        k, alpha, m, m_next = inputs
+        cond = jnp.where(m_next, alpha * trans[:, z_next], alpha)
+        logits = jnp.where(cond > 0, jnp.log(jnp.where(cond > 0, cond, 1.0)), _NEG_INF)
+        z = jax.random.categorical(k, logits)
+        z = jnp.where(m, z, z_next)
+        return z, z
+
+    z_last = jax.random.categorical(keys[-1], jnp.log(jnp.maximum(filtered[-1], 0.0)))
+    _, zs = lax.scan(step, z_last, (keys, filtered, step_mask, next_mask), reverse=True)
+    return zs.astype(jnp.int32)
+
+
+def ffbs(key, init, trans, log_lik, step_mask):
+    """Forward filter, backward sample. Returns (z (T,) int32, log_marginal)."""
+    log_z, filtered = forward_filter(init, trans, log_lik, step_mask)
+    return backward_sample(key, trans, filtered, step_mask), log_z
+
+
+def path_log_joint(init, trans, log_lik, z, step_mask):
+    r"""log p(y_{1:T}, z_{1:T}) of one path: :math:`\log p(z_0) + \sum_t \log\pi_{z_{t-1}z_t}
+    + \sum_t \log p(y_t\mid z_t)` over scored steps. With :func:`forward_filter`'s marginal this gives the
+    FFBS probability of the path, log p(z | y) = path_log_joint - log_marginal."""
+    lp0 = jnp.log(init[z[0]])
+    lt = jnp.log(trans[z[:-1], z[1:]])
+    trans_mask = step_mask[1:]
+    emit = jnp.take_along_axis(log_lik, z[:, None], axis=1)[:, 0]
+    total = lp0 + jnp.sum(jnp.where(trans_mask, lt, 0.0)) + jnp.sum(jnp.where(step_mask, emit, 0.0))
+    return total

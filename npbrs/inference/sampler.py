@@ -1,0 +1,144 @@
+"""The BP-AR-HMM sampler: initialisation, one jitted sweep, and the log joint from the NumPyro model.
+
+BlackJAX-style: :class:`BPHMMSampler` closes over the static configuration (emission, truncation, moves) and
+exposes pure functions ``init(key, data) -> state`` and ``sweep(key, state, data, hastings) -> (state, info)``;
+callers jit, vmap over chains and scan over sweeps.
+
+The sweep, in order (each step exact given the others, see :mod:`npbrs.inference.moves`):
+1. flips of every f_ik given omega, z summed out;
+2. reversible-jump birth/death of unique features (z, omega integrated out);
+3. blocked FFBS of z;
+4. split-merge proposals (theta, eta, omega integrated out; conjugate emissions);
+5. theta | z (emission update), eta | z, F;
+6. omega | F and alpha | omega; (gamma, kappa) | eta with unowned eta refreshed.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from numpyro.infer.util import log_density
+
+from npbrs.inference import moves
+from npbrs.inference.state import BPHMMState, SamplerConfig, SweepInfo
+from npbrs.model.bp_hmm import bp_hmm_model
+from npbrs.model.emissions.base import Emission
+
+__all__ = ["BPHMMSampler"]
+
+
+class BPHMMSampler:
+    """Static configuration of a BP-AR-HMM chain.
+
+    Parameters
+    ----------
+    emission : Emission
+    config : SamplerConfig
+    """
+
+    def __init__(self, emission: Emission, config: SamplerConfig = SamplerConfig()):
+        self.emission = emission
+        self.config = config
+        self._template = emission.sample_prior(jax.random.key(0), 1)
+
+    # --- state ------------------------------------------------------------------------------------
+    def init(self, key, data) -> BPHMMState:
+        """A starting state: sequence i owns slot i mod K (a unique feature when K >= N), z_i = that slot,
+        theta from its conditional given z, eta from its conditional, omega and hyperparameters at their
+        configured starting values."""
+        cfg = self.config
+        N, T = data.mask.shape
+        K = cfg.num_modes
+        dtype = jnp.result_type(float)
+        k_theta, k_prior, k_eta, k_omega = jax.random.split(key, 4)
+        slot = jnp.arange(N) % K
+        F = jax.nn.one_hot(slot, K, dtype=bool)
+        z = jnp.broadcast_to(slot[:, None], (N, T)).astype(jnp.int32)
+        theta0 = self.emission.sample_prior(k_prior, K)
+        theta = self.emission.update(k_theta, theta0, data, z)
+        alpha = jnp.asarray(cfg.init_alpha, dtype)
+        gamma = jnp.asarray(cfg.init_gamma, dtype)
+        kappa = jnp.asarray(cfg.init_kappa, dtype)
+        eta = moves.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
+        log_omega, _ = moves.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
+        return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
+
+    # --- the sweep --------------------------------------------------------------------------------
+    def sweep(self, key, state: BPHMMState, data, hastings=1.0) -> tuple[BPHMMState, SweepInfo]:
+        """One full sweep. ``hastings`` scales the log proposal ratios of births, deaths, splits and merges."""
+        cfg, em = self.config, self.emission
+        mask = data.mask
+        dtype = jnp.result_type(float)
+        hastings = jnp.asarray(hastings, dtype)
+        k_flip, k_bd, k_z, k_sm, k_theta, k_eta, k_omega, k_hyp = jax.random.split(key, 8)
+        zero = jnp.zeros((), jnp.int32)
+        log_lik = em.log_likelihood(state.theta, data)
+
+        F, theta = state.F, state.theta
+        flip_acc = flip_try = zero
+        if cfg.flips:
+            F, flip_acc, flip_try = moves.flip_features(k_flip, state, log_lik, mask)
+            state = state._replace(F=F)
+        bd = dict(birth_accepted=zero, birth_tried=zero, death_accepted=zero, death_tried=zero, saturated=zero)
+        if cfg.birth_death:
+            F, theta, log_lik, bd = moves.birth_death(k_bd, state, data, log_lik, em, cfg, hastings)
+            state = state._replace(F=F, theta=theta)
+        z, _ = moves.sample_z(k_z, state.F, state.eta, log_lik, mask)
+        state = state._replace(z=z)
+        sm = [zero, zero, zero, zero]
+        if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0:
+
+            def one(st, kk):
+                F_, z_, sa, st_, ma, mt = moves.split_merge(kk, st, data, em, hastings)
+                return st._replace(F=F_, z=z_), (sa, st_, ma, mt)
+
+            state, counts = jax.lax.scan(one, state, jax.random.split(k_sm, cfg.num_split_merge))
+            sm = [c.sum().astype(jnp.int32) for c in counts]
+        theta = em.update(k_theta, state.theta, data, state.z)
+        eta = moves.sample_eta(k_eta, state.F, state.z, mask, state.gamma, state.kappa)
+        log_omega, alpha = moves.sample_omega_alpha(k_omega, state.F, state.alpha, cfg)
+        gamma, kappa, hyp_acc = state.gamma, state.kappa, zero
+        if cfg.sample_hypers:
+            gamma, kappa, eta, hyp_acc = moves.sample_gamma_kappa(k_hyp, state.F, eta, gamma, kappa, cfg)
+        state = state._replace(theta=theta, eta=eta, log_omega=log_omega, alpha=alpha, gamma=gamma, kappa=kappa)
+        info = SweepInfo(
+            flip_accepted=flip_acc, flip_tried=flip_try,
+            birth_accepted=bd["birth_accepted"], birth_tried=bd["birth_tried"],
+            death_accepted=bd["death_accepted"], death_tried=bd["death_tried"],
+            split_accepted=sm[0], split_tried=sm[1], merge_accepted=sm[2], merge_tried=sm[3],
+            hyper_accepted=hyp_acc, hyper_tried=jnp.asarray(cfg.hyper_steps if cfg.sample_hypers else 0, jnp.int32),
+            saturated=bd["saturated"],
+        )
+        return state, info
+
+    # --- densities --------------------------------------------------------------------------------
+    def model_params(self, state: BPHMMState) -> dict:
+        """The state as values of the NumPyro model's sites."""
+        flat = jax.vmap(lambda t: jax.flatten_util.ravel_pytree(t)[0])(state.theta)
+        return dict(
+            alpha=state.alpha, gamma=state.gamma, kappa=state.kappa, omega=jnp.exp(state.log_omega),
+            F=state.F.astype(jnp.result_type(float)), eta=state.eta, theta=flat, z=state.z,
+        )
+
+    def log_joint(self, state: BPHMMState, data) -> jnp.ndarray:
+        """log p(X, z, F, eta, theta, omega, alpha, gamma, kappa) from the NumPyro model."""
+        lp, _ = log_density(
+            bp_hmm_model, (self.emission, data, self.config.num_modes, self.config.hyper, self._template), {},
+            self.model_params(state),
+        )
+        return lp
+
+    def sequence_log_likelihoods(self, state: BPHMMState, data) -> jnp.ndarray:
+        """log p(x_i | F_i, eta_i, theta) with z summed out, per sequence (N,) (pointwise terms for LOO)."""
+        log_lik = self.emission.log_likelihood(state.theta, data)
+        return moves.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
+
+    def active_features(self, state: BPHMMState) -> jnp.ndarray:
+        """Number of slots owned by at least one sequence."""
+        return jnp.sum(state.F.any(0))
+
+    def used_modes(self, state: BPHMMState, data) -> jnp.ndarray:
+        """Number of modes that hold at least one scored step."""
+        K = self.config.num_modes
+        used = jax.nn.one_hot(state.z, K, dtype=bool) & data.mask[..., None]
+        return jnp.sum(used.any((0, 1)))
