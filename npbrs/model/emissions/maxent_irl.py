@@ -163,7 +163,7 @@ class MaxEntIRL(Emission):
         fit_sweeps: int = 5,
         learning_rate: float = 0.1,
         mala_steps: int = 3,
-        mala_step_size: float = 1.0,
+        mala_step_size: float = 0.5,
         propose_steps: int = 30,
         proposal_scale: float = 0.5,
         tau_step: float = 0.2,
@@ -193,7 +193,8 @@ class MaxEntIRL(Emission):
         self.mode = mode
         self.exact_update = mode == "sample"
         self.tau_prior = None if tau_prior is None else (float(tau_prior[0]), float(tau_prior[1]))
-        self.fit_steps, self.fit_sweeps, self.learning_rate = int(fit_steps), int(fit_sweeps), learning_rate
+        self.fit_steps, self.fit_sweeps = int(fit_steps), int(fit_sweeps)
+        self.learning_rate = float(learning_rate)
         self.mala_steps, self.mala_step_size = int(mala_steps), float(mala_step_size)
         self.propose_steps, self.proposal_scale = int(propose_steps), float(proposal_scale)
         self.tau_step = float(tau_step)

@@ -1,0 +1,107 @@
+"""The typer application behind ``npbrs`` (see :mod:`npbrs.cli` for the entry point)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from npbrs.errors import ConfigError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Discover the skills hidden in unstructured demonstrations (NPBRS on JAX).")
+
+__all__ = ["app"]
+
+
+@app.command("import")
+def import_cmd(
+    seq_files: list[Path] = typer.Argument(..., help="one text file per sequence, a row of numbers per step"),
+    labels: Optional[Path] = typer.Option(None, "--labels", help="one line of integer labels per sequence"),
+    out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
+):
+    """Convert users' own time series into a demonstrations file."""
+    from npbrs.io import import_sequences
+
+    ds = import_sequences([str(p) for p in seq_files], labels_file=str(labels) if labels else None, out=str(out))
+    typer.echo(f"wrote {out}: {ds.sizes['trajectory']} sequences, {int(ds['length'].sum())} steps, "
+               f"{ds.sizes['state_dim']} dimensions")
+
+
+@app.command()
+def simulate(
+    domain: str = typer.Argument(..., help="highway or quadcopter"),
+    trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
+    length: int = typer.Option(500, "--length", help="steps per demonstration"),
+    switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
+):
+    """Simulate experts switching between the true skills of a domain."""
+    from npbrs.domains import get_domain
+    from npbrs.domains.experts import simulate_switching
+    from npbrs.io import save_demonstrations
+
+    dom = get_domain(domain)
+    ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
+    save_demonstrations(ds, out)
+    typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
+
+
+@app.command()
+def run(
+    demos: Optional[Path] = typer.Argument(None, help="demonstrations netCDF file"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML file of options (flags override it)"),
+    emission: Optional[str] = typer.Option(None, "--emission", help="ar | irl | subgoal | single  [default: ar]"),
+    mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
+    dynamics: Optional[str] = typer.Option(None, "--dynamics", help="true | learned  [default: true]"),
+    chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: 2]"),
+    sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain  [default: 200]"),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds, compile included"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="random seed  [default: 0]"),
+    num_modes: Optional[int] = typer.Option(None, "--num-modes", help="truncation K  [default: 20]"),
+    out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
+    resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+):
+    """Run C chains of the BP-AR-HMM sampler and write the run directory."""
+    from npbrs.inference.run import RunConfig, load_config
+    from npbrs.inference.run import resume as resume_run
+    from npbrs.inference.run import run as run_chains
+
+    if resume is not None:
+        summary = resume_run(resume, progress=not quiet, sweeps=sweeps)
+        _print_summary(resume, summary)
+        return
+    cfg = load_config(config) if config else RunConfig()
+    overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
+                     seed=seed, num_modes=num_modes)
+    for k, v in overrides.items():
+        if v is not None:
+            setattr(cfg, k, v)
+    if demos is not None:
+        cfg.demos = str(demos)
+    if mdp is not None:
+        cfg.mdp = str(mdp)
+    if not cfg.demos:
+        raise ConfigError("no demonstrations file given (argument DEMOS or 'demos' in the config)")
+    if out is None:
+        raise ConfigError("no run directory given (--out RUN)")
+    summary = run_chains(cfg, out, overwrite=overwrite, progress=not quiet)
+    _print_summary(out, summary)
+
+
+def _print_summary(out, summary):
+    keys = ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming", "reward_ratio")
+    parts = [f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"
+             for k in keys if k in summary]
+    typer.echo(f"{out}: " + ", ".join(parts))
+    if "warning" in summary:
+        typer.echo(f"warning: {summary['warning']}", err=True)
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, indent=2)

@@ -1,0 +1,52 @@
+"""The ``npbrs`` command. Every command is a thin wrapper over the Python API; user errors print one
+clear message (no traceback) and exit with status 2."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+
+def _prepare_environment() -> None:
+    # one XLA host device per core so that chains run in parallel (must precede the first jax import)
+    cores = os.cpu_count() or 1
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def main(argv=None) -> int:
+    """Entry point of the console script."""
+    _prepare_environment()
+    from npbrs._jaxsetup import configure_jax
+
+    configure_jax()
+    import numpyro  # noqa: F401  (before arviz)
+
+    from npbrs._app import app
+    from npbrs.errors import NpbrsError
+
+    try:
+        app(args=argv, standalone_mode=False)
+    except NpbrsError as exc:
+        print(f"npbrs: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("npbrs: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # click's usage errors arrive here in non-standalone mode
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            return 2
+        if isinstance(exc, click.exceptions.Abort):
+            return 1
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,518 @@
+"""The multi-chain driver: config, chains in parallel, checkpoints, time limit, run directory.
+
+A run is a directory::
+
+    config.json        the resolved configuration (every option, defaults filled in)
+    draws.nc           ArviZ DataTree: posterior (label-invariant quantities per sweep), sample_stats
+                       (acceptance counts of every move), log_likelihood (per sequence, for LOO), observed_data
+    z_draws.nc         thinned draws of z (chain, zdraw, trajectory, time) and of the emission parameters
+    segmentation.nc    the chosen segmentation and its skills' parameters
+    checkpoint.npz     everything needed to continue (no pickles); removed only by ``--overwrite``
+    summary.json       headline figures (sweeps, wall_s, log_joint, best_log_joint, n_skills, hamming, ...)
+
+Sweep t of chain c uses the key fold_in(chain_key_c, t), so a resumed run produces exactly the draws of an
+uninterrupted one. The chosen segmentation is the thinned draw (pooled over chains, second half of the run)
+with least squared distance between its co-assignment matrix and the posterior mean co-assignment (Dahl's
+least-squares clustering), i.e. the draw closest to all the others in expected pairwise disagreement.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from npbrs.errors import ConfigError, InputError
+from npbrs.inference.sampler import BPHMMSampler
+from npbrs.inference.state import SamplerConfig, SweepInfo
+from npbrs.model.bp_hmm import HyperPrior
+
+__all__ = ["RunConfig", "run", "resume", "load_config"]
+
+EMISSIONS = ("ar", "irl", "subgoal", "single")
+
+
+@dataclass
+class RunConfig:
+    """Every option of ``npbrs run``, with its default.
+
+    demos : path of the demonstrations netCDF file
+    emission : ar (AR Gaussian), irl (maximum-entropy IRL), subgoal, single (one reward for all data)
+    mdp : tabular MDP netCDF for irl/subgoal/single (default: the simulated domain's own model)
+    dynamics : true (the domain's model) or learned (a model learned from the demonstrations)
+    chains : number of chains, run in parallel over the CPU cores
+    sweeps : sweeps per chain
+    time_limit : seconds from the command's start (compile included) after which the run ends cleanly
+    seed : random seed
+    num_modes : K, the truncation of the beta process
+    ar_order : r of the AR emission
+    split_merge, num_split_merge : split-merge proposals (conjugate emissions) and how many per sweep
+    birth_death, flips : the other feature moves
+    anneal : [start, end] sweeps of linear annealing of the Hastings factors from 0 to 1, or [] for none
+    z_thin : keep z (and the emission parameters) every z_thin sweeps
+    chunk : sweeps per jitted call (progress and time-limit granularity)
+    checkpoint_every : seconds between checkpoints
+    emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
+    """
+
+    demos: str = ""
+    emission: str = "ar"
+    mdp: str | None = None
+    dynamics: str = "true"
+    chains: int = 2
+    sweeps: int = 200
+    time_limit: float | None = None
+    seed: int = 0
+    num_modes: int = 20
+    ar_order: int = 1
+    split_merge: bool = True
+    num_split_merge: int = 2
+    birth_death: bool = True
+    flips: bool = True
+    anneal: list = field(default_factory=list)
+    z_thin: int = 5
+    chunk: int = 25
+    checkpoint_every: float = 120.0
+    emission_options: dict = field(default_factory=dict)
+
+    def validate(self) -> "RunConfig":
+        if self.emission not in EMISSIONS:
+            raise ConfigError(f"unknown emission {self.emission!r}; choose one of {', '.join(EMISSIONS)}")
+        if self.dynamics not in ("true", "learned"):
+            raise ConfigError(f"--dynamics must be 'true' or 'learned', got {self.dynamics!r}")
+        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_split_merge < 0:
+            raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
+        if self.time_limit is not None and self.time_limit <= 0:
+            raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
+        if self.anneal and (len(self.anneal) != 2 or not 0 <= self.anneal[0] < self.anneal[1]):
+            raise ConfigError(f"anneal must be [start, end] with 0 <= start < end, got {self.anneal}")
+        return self
+
+
+def load_config(path) -> RunConfig:
+    """A RunConfig from a TOML file (keys as the RunConfig fields); unknown keys are errors."""
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    return RunConfig(**raw)
+
+
+# --- building the problem -----------------------------------------------------------------------------
+def build_emission(cfg: RunConfig, ds: xr.Dataset):
+    """The emission named by the config, configured for the demonstrations."""
+    if cfg.emission == "ar":
+        from npbrs.model.emissions.ar_gaussian import ARGaussian
+
+        return ARGaussian.from_dataset(ds, order=cfg.ar_order, **cfg.emission_options)
+    if "state_index" not in ds:
+        raise InputError(f"{cfg.demos}: the {cfg.emission} emission needs discrete demonstrations "
+                         "('state_index' and 'action'); use --emission ar for continuous 'state' data")
+    mdp = _resolve_mdp(cfg, ds)
+    if cfg.emission == "irl":
+        from npbrs.model.emissions.maxent_irl import MaxEntIRL
+
+        return MaxEntIRL(mdp, **cfg.emission_options)
+    if cfg.emission == "single":
+        from npbrs.model.emissions.single import SingleReward
+
+        return SingleReward(mdp, **cfg.emission_options)
+    from npbrs.model.emissions.subgoal import Subgoal
+
+    return Subgoal(mdp, **cfg.emission_options)
+
+
+def _resolve_mdp(cfg: RunConfig, ds):
+    if cfg.mdp:
+        from npbrs.domains.tabular import load_mdp
+
+        return load_mdp(cfg.mdp)
+    if "domain" not in ds.attrs:
+        raise InputError(f"{cfg.demos}: no --mdp given and the file names no simulated domain")
+    from npbrs.domains import domain_from_dataset
+
+    domain = domain_from_dataset(ds)
+    if cfg.dynamics == "learned":
+        from npbrs.model.dynamics import learned_mdp
+
+        return learned_mdp(domain, ds)
+    return domain.mdp
+
+
+def sampler_config(cfg: RunConfig) -> SamplerConfig:
+    return SamplerConfig(
+        num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
+        split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge,
+    )
+
+
+# --- the jitted chunk ---------------------------------------------------------------------------------
+def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
+    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic)."""
+
+    def hastings(t):
+        if not anneal:
+            return 1.0
+        a, b = anneal
+        return jnp.clip((t - a) / (b - a), 0.0, 1.0)
+
+    def record(st, info):
+        return dict(
+            log_joint=sampler.log_joint(st, data),
+            seq_log_lik=sampler.sequence_log_likelihoods(st, data),
+            n_features=sampler.active_features(st),
+            n_skills=sampler.used_modes(st, data),
+            alpha=st.alpha, gamma=st.gamma, kappa=st.kappa,
+            **{f"info_{k}": v for k, v in info._asdict().items()},
+            z=st.z,
+            theta=st.theta,
+        )
+
+    def one_chain(state, key, start, n):
+        st0, info0 = sampler.sweep(jax.random.fold_in(key, 0), state, data)  # shapes only
+        rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), record(st0, info0))
+
+        def body(t, carry):
+            st, rec = carry
+            st, info = sampler.sweep(jax.random.fold_in(key, start + t), st, data, hastings(start + t))
+            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info))
+            return st, rec
+
+        return jax.lax.fori_loop(0, n, body, (state, rec0))
+
+    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None))
+    # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
+    d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
+    if d == 1:
+        return jax.jit(batched)
+    parallel = jax.pmap(batched, in_axes=(0, 0, None, None), devices=jax.local_devices()[:d])
+    split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
+    merge = lambda x: x.reshape((chains,) + x.shape[2:])
+
+    def call(states, keys, start, n):
+        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n)
+        return jax.tree.map(merge, st), jax.tree.map(merge, rec)
+
+    return call
+
+
+# --- checkpoints --------------------------------------------------------------------------------------
+def _atomic_write(path: Path, writer):
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            writer(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"{path}: could not write ({exc.strerror or exc})") from None
+
+
+def _save_checkpoint(path: Path, states, sweeps_done, records, z_draws, theta_draws, wall):
+    leaves = jax.tree.leaves(states)
+    arrays = {f"state_{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    for k, v in records.items():
+        arrays[f"rec_{k}"] = v
+    arrays["z_draws"] = z_draws
+    for i, x in enumerate(theta_draws):
+        arrays[f"theta_{i}"] = x
+    arrays["sweeps_done"] = np.asarray(sweeps_done)
+    arrays["wall"] = np.asarray(wall)
+    _atomic_write(path, lambda fh: np.savez(fh, **arrays))
+
+
+def _load_checkpoint(path: Path, template_states):
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable checkpoint ({exc})") from None
+    treedef = jax.tree.structure(template_states)
+    n_leaves = treedef.num_leaves
+    states = jax.tree.unflatten(treedef, [jnp.asarray(arrays[f"state_{i}"]) for i in range(n_leaves)])
+    records = {k[4:]: v for k, v in arrays.items() if k.startswith("rec_")}
+    thetas = [arrays[f"theta_{i}"] for i in range(sum(k.startswith("theta_") for k in arrays))]
+    return states, int(arrays["sweeps_done"]), records, arrays["z_draws"], thetas, float(arrays["wall"])
+
+
+# --- the driver ---------------------------------------------------------------------------------------
+def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _resume: bool = False) -> dict:
+    """Run the chains of ``cfg`` into directory ``out`` and return the summary."""
+    t_start = time.time()
+    cfg.validate()
+    out = Path(out)
+    ckpt_path = out / "checkpoint.npz"
+    if not _resume:
+        if out.exists() and any(out.iterdir()) and not overwrite:
+            raise ConfigError(f"{out}: run directory exists and is not empty; use --overwrite or --resume")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{out}: cannot create the run directory ({exc.strerror})") from None
+        for stale in ("checkpoint.npz", "summary.json", "draws.nc", "z_draws.nc", "segmentation.nc"):
+            (out / stale).unlink(missing_ok=True)
+        _atomic_write(out / "config.json", lambda fh: fh.write(json.dumps(dataclasses.asdict(cfg), indent=2).encode()))
+
+    from npbrs.io import load_demonstrations
+
+    ds = load_demonstrations(cfg.demos)
+    emission = build_emission(cfg, ds)
+    data = emission.prepare(ds)
+    sampler = BPHMMSampler(emission, sampler_config(cfg))
+    C = cfg.chains
+    chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
+    init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
+    states = jax.vmap(sampler.init, in_axes=(0, None))(init_keys, data)
+    chunk = min(cfg.chunk, cfg.sweeps)
+    chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
+    truth = _truth(ds, emission, data)
+    mask = np.asarray(data.mask)
+
+    records: dict[str, np.ndarray] = {}
+    z_draws = np.zeros((C, 0) + mask.shape, np.int32)
+    theta_draws = [np.zeros((C, 0) + x.shape[1:], x.dtype) for x in jax.tree.leaves(states.theta)]
+    done, wall_before = 0, 0.0
+    if _resume and ckpt_path.exists():
+        states, done, records, z_draws, theta_draws, wall_before = _load_checkpoint(ckpt_path, states)
+    last_ckpt = time.time()
+    bar = _Progress(cfg.sweeps, C, enabled=progress)
+    bar.update(done, records)
+    sweep_time = None  # measured on calls after the first, which includes compilation
+    first_call = True
+    stopped_by_time = False
+    while done < cfg.sweeps:
+        n = min(chunk, cfg.sweeps - done)
+        if cfg.time_limit is not None:
+            left = cfg.time_limit - (time.time() - t_start)
+            n = 1 if sweep_time is None else min(n, int(left / max(sweep_time, 1e-9)))
+            if (n <= 0 or left <= 0) and records:  # at least one sweep is always run
+                stopped_by_time = True
+                break
+            n = max(n, 1)
+        t0 = time.time()
+        states, rec = chunk_fn(states, chain_keys, done, n)
+        rec = jax.tree.map(lambda x: np.asarray(x)[:, :n], rec)
+        if not first_call:
+            sweep_time = (time.time() - t0) / n
+        first_call = False
+        z_chunk = rec.pop("z")
+        theta_chunk = jax.tree.leaves(rec.pop("theta"))
+        if truth is not None:
+            rec["hamming"] = _hamming_draws(z_chunk, truth, mask)
+        records = {k: np.concatenate([records[k], v], 1) if k in records else v for k, v in rec.items()}
+        keep = [t for t in range(n) if (done + t + 1) % cfg.z_thin == 0 or done + t + 1 == cfg.sweeps]
+        if keep:
+            z_draws = np.concatenate([z_draws, z_chunk[:, keep]], 1)
+            theta_draws = [np.concatenate([a, b[:, keep]], 1) for a, b in zip(theta_draws, theta_chunk)]
+        done += n
+        bar.update(done, records)
+        if time.time() - last_ckpt > cfg.checkpoint_every and done < cfg.sweeps:
+            _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall_before + time.time() - t_start)
+            last_ckpt = time.time()
+    bar.close()
+    wall = wall_before + time.time() - t_start
+    _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall)
+    if z_draws.shape[1] == 0 or (stopped_by_time and done % cfg.z_thin != 0):  # keep a cut run's last draw
+        z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
+        theta_draws = [np.concatenate([a, np.asarray(b)[:, None]], 1)
+                       for a, b in zip(theta_draws, jax.tree.leaves(states.theta))]
+    summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
+                             truth, done, wall, stopped_by_time)
+    return summary
+
+
+def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
+    """Continue the run in ``out`` from its checkpoint with its saved configuration."""
+    out = Path(out)
+    try:
+        raw = json.loads((out / "config.json").read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{out}: not a run directory (no config.json)") from None
+    cfg = RunConfig(**raw)
+    if sweeps is not None:
+        cfg.sweeps = sweeps
+    return run(cfg, out, progress=progress, _resume=True)
+
+
+# --- outputs ------------------------------------------------------------------------------------------
+def _truth(ds, emission, data):
+    if "true_skill" not in ds:
+        return None
+    off = emission.time_offset
+    T = data.mask.shape[1]
+    return np.asarray(ds["true_skill"].values)[:, off : off + T].astype(np.int64)
+
+
+def _hamming_draws(z_chunk, truth, mask):
+    from npbrs.analysis.metrics import hamming_distance
+
+    C, n = z_chunk.shape[:2]
+    out = np.zeros((C, n))
+    for c in range(C):
+        for t in range(n):
+            out[c, t] = hamming_distance(z_chunk[c, t], truth, mask)
+    return out
+
+
+def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws, truth,
+                   done, wall, stopped_by_time):
+    import numpyro  # noqa: F401  (numpyro before arviz)
+    import arviz as az
+
+    from npbrs.analysis.metrics import count_skills, count_switches, hamming_distance, least_squares_segmentation
+
+    mask = np.asarray(data.mask)
+    N = mask.shape[0]
+    posterior = {k: records[k] for k in ("log_joint", "n_features", "n_skills", "alpha", "gamma", "kappa")}
+    posterior["log_likelihood"] = records["seq_log_lik"].sum(-1)
+    if "hamming" in records:
+        posterior["hamming"] = records["hamming"]
+    stats = {k[5:]: records[k] for k in records if k.startswith("info_")}
+    dt = az.from_dict(
+        {
+            "posterior": posterior,
+            "sample_stats": stats,
+            "log_likelihood": {"sequence": records["seq_log_lik"]},
+            "observed_data": {"length": np.asarray(ds["length"].values)},
+        },
+        dims={"sequence": ["trajectory"], "length": ["trajectory"]},
+    )
+    dt.attrs["emission"] = cfg.emission
+    tmp = out / "draws.nc.tmp"
+    dt.to_netcdf(str(tmp))
+    os.replace(tmp, out / "draws.nc")
+
+    names = _theta_names(emission, states.theta)
+    zds = xr.Dataset(
+        {"z": (("chain", "zdraw", "trajectory", "time"), z_draws), "mask": (("trajectory", "time"), mask)},
+        attrs={"z_thin": cfg.z_thin, "time_offset": emission.time_offset},
+    )
+    for name, arr in zip(names, theta_draws):
+        zds[f"theta_{name}"] = (("chain", "thetadraw") + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 2)), arr)
+    tmp = out / "z_draws.nc.tmp"
+    zds.to_netcdf(str(tmp), engine="h5netcdf")
+    os.replace(tmp, out / "z_draws.nc")
+
+    # the chosen segmentation: least-squares (Dahl) draw among the second half of the thinned draws
+    M = z_draws.shape[1]
+    second = z_draws[:, M // 2 :]
+    pool = second.reshape((-1,) + mask.shape)
+    rng = np.random.default_rng(cfg.seed)
+    best = least_squares_segmentation(list(pool), mask, max_steps=1500, rng=rng) if len(pool) > 1 else 0
+    chain_best, draw_best = divmod(int(best), second.shape[1])
+    z_best = pool[best]
+    final_lj = records["log_joint"][:, -1]
+    summary = {
+        "sweeps": int(done),
+        "wall_s": float(round(wall, 3)),
+        "chains": int(cfg.chains),
+        "emission": cfg.emission,
+        "stopped_by_time_limit": bool(stopped_by_time),
+        "log_joint": float(np.mean(final_lj)),
+        "log_joint_per_chain": [float(x) for x in final_lj],
+        "best_log_joint": float(np.max(records["log_joint"])),
+        "n_skills": int(count_skills(z_best, mask)),
+        "n_features": int(records["n_features"][chain_best, -1]),
+        "switches_per_trajectory": float(np.mean(count_switches(z_best, mask))),
+        "chosen_draw": {"chain": chain_best, "zdraw": int(M // 2 + draw_best)},
+        "saturated_births": int(records["info_saturated"].sum()),
+        "acceptance": {
+            mv: float(stats[f"{mv}_accepted"].sum() / max(stats[f"{mv}_tried"].sum(), 1))
+            for mv in ("flip", "birth", "death", "split", "merge", "hyper")
+        },
+    }
+    if truth is not None:
+        summary["hamming"] = float(hamming_distance(z_best, truth, mask))
+        summary["true_skills"] = int(count_skills(truth, mask))
+        summary["true_switches_per_trajectory"] = float(np.mean(count_switches(truth, mask)))
+    seg = xr.Dataset(
+        {"z": (("trajectory", "time"), z_best), "mask": (("trajectory", "time"), mask)},
+        attrs={"chain": chain_best, "zdraw": int(M // 2 + draw_best), "time_offset": emission.time_offset,
+               "rule": "least-squares co-assignment (Dahl 2006) over the second half of the thinned draws"},
+    )
+    theta_best = [arr[chain_best, min(M // 2 + draw_best, arr.shape[1] - 1)] for arr in theta_draws]
+    for name, arr in zip(names, theta_best):
+        seg[f"theta_{name}"] = (("mode",) + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 1)), arr)
+    tmp = out / "segmentation.nc.tmp"
+    seg.to_netcdf(str(tmp), engine="h5netcdf")
+    os.replace(tmp, out / "segmentation.nc")
+    if summary["saturated_births"]:
+        summary["warning"] = (f"the truncation saturated: {summary['saturated_births']} births found all "
+                              f"{cfg.num_modes} feature slots in use; rerun with a larger --num-modes")
+    _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask)
+    _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
+    return summary
+
+
+def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
+    """Domain-specific figures (reward of replayed skills) for simulated discrete domains."""
+    hook = getattr(emission, "evaluate_segmentation", None)
+    if hook is not None and "domain" in ds.attrs:
+        summary.update(hook(ds, z_best, dict(zip(names, theta_best)), mask))
+
+
+def _theta_names(emission, theta):
+    if hasattr(theta, "_fields"):
+        return list(theta._fields)
+    return [f"p{i}" for i in range(len(jax.tree.leaves(theta)))]
+
+
+class _Progress:
+    """A rich progress bar with sweeps/s, the mean log joint and the active skills."""
+
+    def __init__(self, total, chains, enabled=True):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.p = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} sweeps"),
+            TextColumn("{task.fields[rate]}"), TextColumn("log joint {task.fields[lj]}"),
+            TextColumn("skills {task.fields[sk]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+            transient=False,
+        )
+        self.p.start()
+        self.task = self.p.add_task(f"{chains} chain(s)", total=total, rate="", lj="-", sk="-")
+        self.t0 = time.time()
+        self.first = None
+
+    def update(self, done, records):
+        if not self.enabled:
+            return
+        fields = {}
+        if records:
+            fields["lj"] = f"{np.mean(records['log_joint'][:, -1]):.1f}"
+            fields["sk"] = ",".join(str(int(x)) for x in records["n_skills"][:, -1])
+            if self.first is None:
+                self.first = (done, time.time())
+            else:
+                d0, t0 = self.first
+                fields["rate"] = f"{(done - d0) / max(time.time() - t0, 1e-9):.1f} sweeps/s"
+        self.p.update(self.task, completed=done, **fields)
+
+    def close(self):
+        if self.enabled:
+            self.p.stop()
