@@ -14,8 +14,8 @@ from npbrs.model.planning import (
     expected_feature_counts,
     occupancy,
     policy_transition_matrix,
-    predecessors,
     soft_value_iteration,
+    transitions,
     value_iteration,
 )
 
@@ -64,6 +64,18 @@ def test_soft_values_are_entropy_regularised_evaluation_of_their_policy():
     np.testing.assert_allclose(v[0], v_ref, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(policy_transition_matrix(jnp.log(pi)[None], next_state, prob)[0], p_pi,
                                atol=1e-14)
+
+
+def test_state_left_convention_is_state_reached_at_scaled_temperature():
+    next_state, prob, rng = random_mdp(10)
+    reward, discount, tau = rng.normal(size=6), 0.9, 1.7
+    q, _ = soft_value_iteration(jnp.asarray(reward)[None], next_state, prob, discount, tau, 800)
+    tau_reached, v = discount * tau, np.zeros(6)
+    for _ in range(800):  # Q(s, a) = E[r(s') + discount V(s')], V = softmax value at tau_reached
+        q_reached = (prob * (reward[next_state] + discount * v[next_state])).sum(-1)
+        v = np.log(np.exp(tau_reached * q_reached).sum(1)) / tau_reached
+    np.testing.assert_allclose(boltzmann_log_policy(q, tau)[0], boltzmann_log_policy(q_reached, tau_reached),
+                               atol=1e-12)
 
 
 def test_hard_value_iteration_matches_policy_enumeration():
@@ -136,17 +148,32 @@ def test_warm_start_and_vectorisation():
     assert np.abs(v_warm - v_ref).max() < 0.1 * np.abs(v_cold - v_ref).max()
 
 
-def test_predecessors_are_the_transpose():
-    next_state, prob, _ = random_mdp(5, num_states=7)
-    next_state[:, :, 0] = 3  # a hub with in-degree 21 > width
-    preds = predecessors(next_state, prob, width=4)
-    dense = np.zeros((7, 7 * 3))
-    for row, target in enumerate(np.asarray(preds.target)):
-        for src, w in zip(np.asarray(preds.source[row]), np.asarray(preds.weight[row])):
-            if src < 21:
+def sparse_to_dense(rows, num_sources):
+    dense = np.zeros((rows.num_targets, num_sources))
+    for target, sources, weights in zip(*(np.asarray(x) for x in (rows.target, rows.source, rows.weight))):
+        for src, w in zip(sources, weights):
+            if src < num_sources:
                 dense[target, src] += w
-    np.testing.assert_allclose(dense, dense_transitions(next_state, prob).reshape(21, 7).T, atol=1e-15)
-    assert np.all(np.diff(np.asarray(preds.target)) >= 0)
+    return dense
+
+
+def test_transitions_layout_is_the_successor_map_and_its_transpose():
+    next_state, prob, rng = random_mdp(5, num_states=7, num_branches=9)
+    next_state[:, :, 0] = 3  # a hub with in-degree 21 > width
+    prob[0, 1] = np.eye(9)[4]  # padding: a pair with one nonzero branch
+    layout = transitions(next_state, prob, width=4)
+    p = dense_transitions(next_state, prob).reshape(21, 7)
+    np.testing.assert_allclose(sparse_to_dense(layout.forward, 7), p, atol=1e-15)
+    np.testing.assert_allclose(sparse_to_dense(layout.backward, 21), p.T, atol=1e-15)
+    assert not layout.backward.direct and np.all(np.diff(np.asarray(layout.backward.target)) >= 0)
+    rewards = jnp.asarray(rng.normal(size=(2, 7)))
+    for solver in (lambda **kw: soft_value_iteration(rewards, next_state, prob, 0.9, 1.3, 50, **kw),
+                   lambda **kw: value_iteration(rewards, next_state, prob, 0.9, 50, **kw)):
+        np.testing.assert_allclose(solver(layout=layout)[0], solver()[0], rtol=1e-12)
+    # a layout is a pytree: it can be passed into jit
+    jitted = jax.jit(lambda r, lay: soft_value_iteration(r, None, None, 0.9, 1.3, 50, layout=lay)[1])
+    np.testing.assert_allclose(jitted(rewards, layout), soft_value_iteration(rewards, next_state, prob, 0.9,
+                                                                             1.3, 50)[1], rtol=1e-12)
 
 
 def step_log_likelihood(w, features, next_state, prob, discount, tau, states, actions, weights, num_iters):
@@ -192,7 +219,7 @@ def test_discounted_trajectory_gradient_is_feature_count_difference():
 def test_demonstration_gradient_matches_autodiff_and_occupancy():
     next_state, prob, rng = random_mdp(8, num_states=7)
     next_state[:, 0, :] = 2  # a hub, so the transpose layout has several rows per state
-    preds = predecessors(next_state, prob, width=3)
+    layout = transitions(next_state, prob, width=3)
     discount, tau = 0.9, jnp.array([[0.7], [1.4]])
     rewards = jnp.asarray(rng.normal(size=(2, 7)))
     counts = jnp.asarray(rng.integers(0, 4, (2, 7, 3)).astype(float))
@@ -201,7 +228,7 @@ def test_demonstration_gradient_matches_autodiff_and_occupancy():
         q, _ = soft_value_iteration(r, next_state, prob, discount, tau, 500)
         return jnp.sum(counts * boltzmann_log_policy(q, tau[:, :, None]))
 
-    out = demonstration_log_likelihood(rewards, counts, next_state, prob, preds, discount, tau, 500)
+    out = demonstration_log_likelihood(rewards, counts, layout, discount, tau, 500)
     np.testing.assert_allclose(out.log_lik.sum(), log_lik(rewards), rtol=1e-12)
     np.testing.assert_allclose(out.grad, jax.grad(log_lik)(rewards), rtol=1e-9, atol=1e-10)
     # d is the expected discounted visitation from the start weights n - gamma m (empirical minus expected)
@@ -211,8 +238,7 @@ def test_demonstration_gradient_matches_autodiff_and_occupancy():
     np.testing.assert_allclose(out.visits, d, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(out.grad.sum(1), 0.0, atol=1e-9)  # rewards are identified up to a shift
     # warm starts from the answer stay there
-    warm = demonstration_log_likelihood(rewards, counts, next_state, prob, preds, discount, tau, 3,
-                                        out.values, out.visits)
+    warm = demonstration_log_likelihood(rewards, counts, layout, discount, tau, 3, out.values, out.visits)
     np.testing.assert_allclose(warm.grad, out.grad, rtol=1e-9, atol=1e-10)
 
 

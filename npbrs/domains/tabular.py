@@ -187,7 +187,12 @@ def _integer_steps(values: np.ndarray, valid: np.ndarray, name: str, upper: int,
         idx = _first(bad)
         raise InputError(f"{source}: variable {name!r} at (trajectory, time)={idx} is {values[idx]}, "
                          f"inside the trajectory's length")
-    bad = valid & ((filled != np.round(filled)) | (filled < 0) | (filled >= upper))
+    bad = valid & (filled != np.round(filled))
+    if bad.any():
+        idx = _first(bad)
+        raise InputError(f"{source}: variable {name!r} at (trajectory, time)={idx} is {values[idx]}, not an "
+                         f"integer")
+    bad = valid & ((filled < 0) | (filled >= upper))
     if bad.any():
         idx = _first(bad)
         raise InputError(f"{source}: variable {name!r} at (trajectory, time)={idx} is {values[idx]}, "

@@ -6,6 +6,10 @@ the sweep leaves the posterior invariant, so label-invariant statistics must agr
 chain's autocorrelation accounted for by batch means). Sequences with no feature have zero density under
 the model (their first state has no support), so forward draws are conditioned on every sequence owning
 at least one feature by rejection.
+
+Forward draws trace the model under ``handlers.seed`` inside one jitted function, the rejection a
+``lax.while_loop``, vmapped over keys. The chain is one jitted ``lax.scan`` per chunk of steps; the Hastings
+scale is an argument of the compiled chain, so a deliberately biased run (``hastings`` != 1) reuses it.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from numpyro import handlers
 
 from npbrs.inference.sampler import BPHMMSampler
@@ -22,6 +27,9 @@ from npbrs.inference.state import BPHMMState
 from npbrs.model.bp_hmm import bp_hmm_model
 
 __all__ = ["GewekeResult", "forward_draw", "geweke_test", "joint_statistics"]
+
+_MAX_TRIES = 1000
+_FORWARD_CHUNK = 256  # draws per compiled call: the vmapped rejection loop runs until its slowest draw is done
 
 
 class GewekeResult(NamedTuple):
@@ -33,26 +41,64 @@ class GewekeResult(NamedTuple):
     z: np.ndarray
 
 
-def forward_draw(sampler: BPHMMSampler, key, data):
-    """One draw of the state and the data from the model (conditioned on every sequence owning a feature)."""
+def _forward_one(sampler: BPHMMSampler, key, data):
+    """(state, data, ok): a model draw conditioned on every sequence owning a feature, by rejection (ok is
+    False when all of _MAX_TRIES draws failed)."""
     cfg = sampler.config
-    model = handlers.seed(bp_hmm_model, key)
     args = (sampler.emission, data, cfg.num_modes, cfg.hyper, sampler._template)
-    for attempt in range(1000):
-        tr = handlers.trace(handlers.seed(bp_hmm_model, jax.random.fold_in(key, attempt))).get_trace(*args)
-        if bool(np.all(np.asarray(tr["F"]["value"]).sum(1) > 0)):
-            break
-    else:
-        raise RuntimeError("no forward draw with a feature for every sequence in 1000 tries")
-    del model
-    v = {name: site["value"] for name, site in tr.items() if site["type"] == "sample"}
-    base_unflatten = jax.vmap(jax.flatten_util.ravel_pytree(jax.tree.map(lambda x: x[0], sampler._template))[1])
-    theta = base_unflatten(v["theta"])
+    k_model, k_data = jax.random.split(key)
+
+    def values(k):
+        tr = handlers.trace(handlers.seed(bp_hmm_model, k)).get_trace(*args)
+        return {name: site["value"] for name, site in tr.items() if site["type"] == "sample"}
+
+    def valid(v):
+        return jnp.all(v["F"].sum(1) > 0)
+
+    def cond(carry):
+        tries, v = carry
+        return (tries < _MAX_TRIES) & ~valid(v)
+
+    def body(carry):
+        tries, _ = carry
+        return tries + 1, values(jax.random.fold_in(k_model, tries))
+
+    # start from a placeholder without features, so that the model is traced (and compiled) once
+    empty = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(values, k_model))
+    _, v = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), empty))
+    unravel = jax.vmap(ravel_pytree(jax.tree.map(lambda x: x[0], sampler._template))[1])
+    theta = unravel(v["theta"])
     state = BPHMMState(
-        F=jnp.asarray(v["F"]).astype(bool), z=jnp.asarray(v["z"], jnp.int32), eta=v["eta"], theta=theta,
+        F=v["F"].astype(bool), z=v["z"].astype(jnp.int32), eta=v["eta"], theta=theta,
         log_omega=jnp.log(v["omega"]), alpha=v["alpha"], gamma=v["gamma"], kappa=v["kappa"],
     )
-    new_data = sampler.emission.simulate(jax.random.fold_in(key, 10_000), theta, state.z, data)
+    new_data = sampler.emission.simulate(k_data, theta, state.z, data)
+    return state, new_data, valid(v)
+
+
+def _forward_many(sampler: BPHMMSampler, keys, data):
+    """Forward draws for every key with their joint statistics: (states, datas, stats (M, S), ok (M,))."""
+
+    def one(k):
+        st, d, ok = _forward_one(sampler, k, data)
+        return st, d, joint_statistics(sampler, st, d), ok
+
+    return jax.vmap(one)(keys)
+
+
+_forward_jit = jax.jit(_forward_one, static_argnums=0)
+_forward_many_jit = jax.jit(_forward_many, static_argnums=0)
+
+
+def _check(ok):
+    if not bool(np.all(np.asarray(ok))):
+        raise RuntimeError(f"no forward draw with a feature for every sequence in {_MAX_TRIES} tries")
+
+
+def forward_draw(sampler: BPHMMSampler, key, data):
+    """One draw of the state and the data from the model (conditioned on every sequence owning a feature)."""
+    state, new_data, ok = _forward_jit(sampler, key, data)
+    _check(ok)
     return state, new_data
 
 
@@ -69,40 +115,59 @@ def joint_statistics(sampler: BPHMMSampler, state: BPHMMState, data):
 STAT_NAMES = ("active_features", "total_F", "switches", "alpha", "gamma", "kappa", "log_joint")
 
 
+def _run_chain(sampler: BPHMMSampler, carry, keys, hastings):
+    """Successive-conditional steps, one per key: a sweep, then X | latents. Returns (carry, stats (L, S))."""
+
+    def step(c, kk):
+        st, d = c
+        k_s, k_x = jax.random.split(kk)
+        st, _ = sampler.sweep(k_s, st, d, hastings)
+        d = sampler.emission.simulate(k_x, st.theta, st.z, d)
+        return (st, d), joint_statistics(sampler, st, d)
+
+    return jax.lax.scan(step, carry, keys)
+
+
+_run_chain_jit = jax.jit(_run_chain, static_argnums=0)
+
+
 def _batch_means_se(x, batches=50):
     n = (len(x) // batches) * batches
     b = x[:n].reshape(batches, -1).mean(1)
     return b.std(ddof=1) / np.sqrt(batches)
 
 
-def geweke_test(sampler: BPHMMSampler, data, key, num_forward=2000, num_chain=20000, thin=1) -> GewekeResult:
-    """Run both simulators and return the z-scores of the differences of the statistics' means."""
-    k_fwd, k_chain, k_start = jax.random.split(key, 3)
-    stats_fn = jax.jit(lambda st, d: joint_statistics(sampler, st, d))
+def geweke_test(
+    sampler: BPHMMSampler, data, key, num_forward=2000, num_chain=20000, thin=1, hastings=1.0, chunk=2000
+) -> GewekeResult:
+    """Run both simulators and return the z-scores of the differences of the statistics' means.
+
+    Parameters
+    ----------
+    num_forward, num_chain : forward draws and successive-conditional steps
+    thin : keep every ``thin``-th chain step
+    hastings : Hastings scale of the sweep (1 is the exact sampler; other values must fail the test)
+    chunk : chain steps per compiled call (every call has this shape: one compilation)
+    """
+    k_fwd, k_chain = jax.random.split(key)
+    hastings = jnp.asarray(hastings, jnp.result_type(float))
     fwd = []
-    for i in range(num_forward):
-        st, d = forward_draw(sampler, jax.random.fold_in(k_fwd, i), data)
-        fwd.append(np.asarray(stats_fn(st, d)))
-    fwd = np.stack(fwd)
+    # one extra forward draw, the last, starts the chain (stationary from its first step)
+    for start in range(0, num_forward + 1, _FORWARD_CHUNK):
+        keys = jax.random.split(jax.random.fold_in(k_fwd, start), _FORWARD_CHUNK)
+        states, datas, stats, ok = _forward_many_jit(sampler, keys, data)
+        _check(ok)
+        fwd.append(np.asarray(stats))
+    last = num_forward - start
+    carry = jax.tree.map(lambda x: x[last], (states, datas))
+    fwd = np.concatenate(fwd)[:num_forward]
 
-    state, d0 = forward_draw(sampler, k_start, data)
-
-    def step(carry, kk):
-        st, d = carry
-        k_s, k_x = jax.random.split(kk)
-        st, _ = sampler.sweep(k_s, st, d)
-        d = sampler.emission.simulate(k_x, st.theta, st.z, d)
-        return (st, d), joint_statistics(sampler, st, d)
-
-    run = jax.jit(lambda c, ks: jax.lax.scan(step, c, ks))
+    keys = jax.random.split(k_chain, -(-num_chain // chunk) * chunk)
     chain = []
-    carry = (state, d0)
-    keys = jax.random.split(k_chain, num_chain)
-    chunk = 2000
     for start in range(0, num_chain, chunk):
-        carry, s = run(carry, keys[start : start + chunk])
+        carry, s = _run_chain_jit(sampler, carry, keys[start : start + chunk], hastings)
         chain.append(np.asarray(s))
-    chain = np.concatenate(chain)[::thin]
+    chain = np.concatenate(chain)[:num_chain:thin]
     se_f = fwd.std(0, ddof=1) / np.sqrt(len(fwd))
     se_c = np.array([_batch_means_se(chain[:, j]) for j in range(chain.shape[1])])
     z = (fwd.mean(0) - chain.mean(0)) / np.sqrt(se_f**2 + se_c**2)

@@ -185,16 +185,31 @@ def sample_z(key, F, eta, log_lik, mask):
     return jax.vmap(one)(keys, eta, F, log_lik, mask)
 
 
-def collapsed_log_joint(F, z, data, emission: Emission, alpha, gamma, kappa):
+def collapsed_log_joint(F, z, data, emission: Emission, alpha, gamma, kappa, stats=None):
     r"""log p(X, z, F | alpha, gamma, kappa) with theta, eta and omega integrated out:
-    :math:`\sum_k \log m(X_k) + \log p(z \mid F) + \log p(F)` (conjugate emissions)."""
+    :math:`\sum_k \log m(X_k) + \log p(z \mid F) + \log p(F)` (conjugate emissions). ``stats`` are the
+    modes' sufficient statistics under z when already at hand."""
     K = F.shape[1]
-    stats = emission.suff_stats(data, jax.nn.one_hot(z, K, dtype=jnp.result_type(float)))
+    if stats is None:
+        stats = emission.suff_stats(data, jax.nn.one_hot(z, K, dtype=jnp.result_type(float)))
     return (
         jnp.sum(emission.log_marginal(stats))
         + log_z_prior_collapsed(z, F, data.mask, gamma, kappa)
         + log_feature_prior_collapsed(F, alpha)
     )
+
+
+def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
+    r"""log q(k | k_a) of choosing the second anchor feature k among the features f_j of sequence j:
+    weight 1 for k = k_a (a split) and, for k != k_a, the clipped marginal-likelihood ratio of merging,
+    :math:`\log m(X_{k_a} \cup X_k) - \log m(X_{k_a}) - \log m(X_k)` (Hughes et al. 2012). Returns (K,)."""
+    lm = emission.log_marginal(stats)
+    merged = jax.tree.map(lambda x: x + x[k_a], stats)
+    ratio = emission.log_marginal(merged) - lm - lm[k_a]
+    K = lm.shape[0]
+    logw = jnp.where(jnp.arange(K) == k_a, 0.0, jnp.clip(ratio, -clip, clip))
+    logw = jnp.where(f_j, logw, _NEG_INF)
+    return logw - logsumexp(logw)
 
 
 _OPTIONS = jnp.array([[True, False], [False, True], [True, True]])
@@ -271,19 +286,20 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
     return log_q, F_out, z_out
 
 
-def split_merge(key, state: BPHMMState, data, emission: Emission, hastings):
+def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip=20.0):
     r"""One split-merge proposal (Hughes, Fox and Sudderth 2012) on (F, z) with theta, eta, omega integrated out.
 
-    Two distinct anchor sequences i, j are drawn uniformly, k_i uniformly among i's features and k_j among
-    j's. If k_i = k_j the feature is split: a free slot kb (uniform among E) receives j's part, the other owners
+    Two distinct anchor sequences i, j are drawn uniformly and k_i uniformly among i's features; k_j is drawn
+    among j's features by :func:`_partner_log_probs` (a similar feature is likely, k_j = k_i has weight 1).
+    If k_i = k_j the feature is split: a free slot kb (uniform among E) receives j's part, the other owners
     are allocated sequentially (:func:`_allocate`); otherwise k_j is merged into k_i (refused when an anchor
     owns both, since the reverse split could not produce it). Accepted with
 
     .. math:: \log\rho = \log p(X, z', F') - \log p(X, z, F) + \log q(\text{reverse}) - \log q(\text{forward}),
 
-    where a split's forward probability is (1/E) times the allocation's, and a merge's reverse probability is
-    (1/(E+1)) times the probability that the allocation regenerates the current state. Returns
-    (F, z, accepted split, tried split, accepted merge, tried merge).
+    where q includes the choice of k_j (in the state each direction starts from), a split's 1/E and allocation
+    probability, and for a merge the probability 1/(E+1) times that of the allocation regenerating the
+    current state. Returns (F, z, accepted split, tried split, accepted merge, tried merge).
     """
     F, z = state.F, state.z
     N, K = F.shape
@@ -293,7 +309,10 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings):
     j = jax.random.randint(k_j, (), 0, N - 1)
     j = jnp.where(j >= i, j + 1, j)
     ki = jax.random.categorical(k_fi, jnp.where(F[i], 0.0, _NEG_INF))
-    kj = jax.random.categorical(k_fj, jnp.where(F[j], 0.0, _NEG_INF))
+    onehot = lambda zz: jax.nn.one_hot(zz, K, dtype=dtype)
+    stats = emission.suff_stats(data, onehot(z))
+    sel_fwd = _partner_log_probs(stats, emission, F[j], ki, clip)
+    kj = jax.random.categorical(k_fj, sel_fwd)
     is_split = ki == kj
     empty = F.sum(0) == 0
     E = empty.sum()
@@ -308,10 +327,14 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings):
     )
     F_new = jnp.where(is_split, F_split, F_merged)
     z_new = jnp.where(is_split, z_split, z_merged)
-    target = lambda F_, z_: collapsed_log_joint(F_, z_, data, emission, state.alpha, state.gamma, state.kappa)
-    d_target = target(F_new, z_new) - target(F, z)
+    stats_new = emission.suff_stats(data, onehot(z_new))
+    # the reverse move's choice of partner, in the proposed state: kb after a split, k_i after a merge
+    sel_rev = _partner_log_probs(stats_new, emission, F_new[j], ki, clip)[jnp.where(is_split, kb, ki)]
+    target = lambda F_, z_, st_: collapsed_log_joint(F_, z_, data, emission, state.alpha, state.gamma,
+                                                    state.kappa, st_)
+    d_target = target(F_new, z_new, stats_new) - target(F, z, stats)
     Ef = E.astype(dtype)
-    log_hastings = jnp.where(
+    log_hastings = sel_rev - sel_fwd[kj] + jnp.where(
         is_split, jnp.log(jnp.maximum(Ef, 1.0)) - log_q_alloc, log_q_alloc - jnp.log(Ef + 1.0)
     )
     valid = jnp.where(is_split, E > 0, ~F[i, kj] & ~F[j, ki])

@@ -63,6 +63,7 @@ class RunConfig:
     chunk : sweeps per jitted call (progress and time-limit granularity)
     checkpoint_every : seconds between checkpoints
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
+    init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     """
 
     demos: str = ""
@@ -84,6 +85,7 @@ class RunConfig:
     chunk: int = 25
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
+    init: str = "agglomerative"
 
     def validate(self) -> "RunConfig":
         if self.emission not in EMISSIONS:
@@ -93,6 +95,8 @@ class RunConfig:
         for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.init not in ("agglomerative", "unique"):
+            raise ConfigError(f"init must be 'agglomerative' or 'unique', got {self.init!r}")
         if self.num_split_merge < 0:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.time_limit is not None and self.time_limit <= 0:
@@ -162,7 +166,7 @@ def _resolve_mdp(cfg: RunConfig, ds):
 def sampler_config(cfg: RunConfig) -> SamplerConfig:
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
-        split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge,
+        split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init,
     )
 
 
@@ -284,7 +288,8 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
-    states = jax.vmap(sampler.init, in_axes=(0, None))(init_keys, data)
+    F0, z0 = sampler.initial_segmentation(data)
+    states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(init_keys)
     chunk = min(cfg.chunk, cfg.sweeps)
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
     truth = _truth(ds, emission, data)

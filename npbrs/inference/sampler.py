@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from numpyro.infer.util import log_density
 
 from npbrs.inference import moves
+from npbrs.inference.init import agglomerative_segmentation, unique_segmentation
 from npbrs.inference.state import BPHMMState, SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
@@ -42,18 +44,18 @@ class BPHMMSampler:
         self._template = emission.sample_prior(jax.random.key(0), 1)
 
     # --- state ------------------------------------------------------------------------------------
-    def init(self, key, data) -> BPHMMState:
-        """A starting state: sequence i owns slot i mod K (a unique feature when K >= N), z_i = that slot,
-        theta from its conditional given z, eta from its conditional, omega and hyperparameters at their
-        configured starting values."""
+    def init(self, key, data, F=None, z=None) -> BPHMMState:
+        """A starting state from features F (N, K) and modes z (N, T) (default: the configured ``init``, see
+        :mod:`npbrs.inference.init`): theta and eta from their conditionals given z, omega from its
+        conditional given F, hyperparameters at their configured starting values."""
         cfg = self.config
-        N, T = data.mask.shape
         K = cfg.num_modes
         dtype = jnp.result_type(float)
+        if F is None or z is None:
+            F, z = self.initial_segmentation(data)
+        F = jnp.asarray(F, bool)
+        z = jnp.asarray(z, jnp.int32)
         k_theta, k_prior, k_eta, k_omega = jax.random.split(key, 4)
-        slot = jnp.arange(N) % K
-        F = jax.nn.one_hot(slot, K, dtype=bool)
-        z = jnp.broadcast_to(slot[:, None], (N, T)).astype(jnp.int32)
         theta0 = self.emission.sample_prior(k_prior, K)
         theta = self.emission.update(k_theta, theta0, data, z)
         alpha = jnp.asarray(cfg.init_alpha, dtype)
@@ -62,6 +64,14 @@ class BPHMMSampler:
         eta = moves.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
         log_omega, _ = moves.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
         return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
+
+    def initial_segmentation(self, data):
+        """(F, z) of the configured starting point (numpy; not jittable for ``agglomerative``)."""
+        cfg = self.config
+        mask = np.asarray(data.mask)
+        if cfg.init == "agglomerative" and self.emission.conjugate:
+            return agglomerative_segmentation(self.emission, data, cfg.num_modes, window=cfg.init_window)
+        return unique_segmentation(mask, cfg.num_modes)
 
     # --- the sweep --------------------------------------------------------------------------------
     def sweep(self, key, state: BPHMMState, data, hastings=1.0) -> tuple[BPHMMState, SweepInfo]:

@@ -70,6 +70,9 @@ class SamplerConfig:
     sample_hypers : sample alpha, gamma, kappa (else fixed at their initial values)
     hyper_steps, hyper_step_size : random-walk MH steps on (log gamma, log kappa) per sweep and their scale
     init_alpha, init_gamma, init_kappa : starting values (the reference's 5, 1, 25)
+    init : starting segmentation, "agglomerative" (conjugate emissions; windows merged by marginal
+        likelihood) or "unique" (one feature per sequence); see :mod:`npbrs.inference.init`
+    init_window : window length of the agglomerative start
     """
 
     num_modes: int = 20
@@ -85,3 +88,5 @@ class SamplerConfig:
     init_alpha: float = 5.0
     init_gamma: float = 1.0
     init_kappa: float = 25.0
+    init: str = "agglomerative"
+    init_window: int = 10

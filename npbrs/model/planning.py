@@ -7,17 +7,24 @@ being left, so a backup is
 
     Q(s, a) = r(s) + discount * sum_b prob[s, a, b] V(next_state[s, a, b]).
 
-Since r(s) does not depend on a, it cancels in the Boltzmann policy at s: the action probabilities at s are
-set by the rewards of the states reachable from s, never by r(s) itself.
+Since r(s) does not depend on a, its immediate term cancels in the Boltzmann policy at s: the action
+probabilities at s depend on r only through the values of the successors of s. The other common convention,
+the reward of the state reached (Q(s, a) = E[r(s') + discount V(s')], as the domains score r(s_{t+1})),
+gives exactly the same policies at inverse temperature discount * tau: with U = Q - r(s) the recursions
+coincide. Hard value iteration's argmax policies are the same under both.
 
 Every solver is vectorised over K reward functions (leading axis K) and runs a fixed number of sweeps with
-``lax.scan``, so it is differentiable by ordinary (unrolled) reverse-mode autodiff through the sweeps; no
-implicit differentiation is used. Inside the sweep values are held as (S, K) so that the successor gather
-reads K contiguous numbers per successor.
+``lax.scan``, so :func:`soft_value_iteration` is differentiable by ordinary (unrolled) reverse-mode autodiff
+through the sweeps. :func:`demonstration_log_likelihood` instead gives the gradient of a demonstrations'
+log-likelihood in closed form at the soft fixed point (empirical minus expected state counts, one adjoint
+linear system solved by warm-startable fixed-length sweeps): the same gradient as unrolled autodiff once the
+sweeps have converged, several times cheaper, and what the reward emissions use. Inside the sweeps values
+are held as (S, K) so that a successor gather reads K contiguous numbers.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -26,9 +33,10 @@ import numpy as np
 from jax import lax
 
 __all__ = [
-    "Predecessors",
+    "SparseRows",
+    "Transitions",
     "DemoLikelihood",
-    "predecessors",
+    "transitions",
     "soft_value_iteration",
     "value_iteration",
     "boltzmann_log_policy",
@@ -39,23 +47,55 @@ __all__ = [
 ]
 
 
-class Predecessors(NamedTuple):
-    """The transpose of the successor arrays, laid out for gathers (built once by :func:`predecessors`).
+@dataclasses.dataclass(frozen=True)
+class SparseRows:
+    """A sparse linear map x (num_sources, K) -> y (num_targets, K) laid out for gathers:
 
-    Row j lists up to ``width`` predecessor pairs (s, a) of state ``target[j]`` as flat indices
-    ``s * A + a`` (``S * A`` marks an empty slot) with the probabilities ``prob[s, a, b]`` of reaching it; a
-    state with more predecessors than ``width`` has several consecutive rows. Rows are sorted by target.
+        y[target[r]] += sum_j weight[r, j] x[source[r, j]]   for every row r.
+
+    A target with more than W nonzero entries has several consecutive rows (rows are sorted by target, so
+    no target's degree can blow the layout up); ``source = num_sources`` marks an empty slot. When every
+    target has exactly one row (``direct``), row r is target r and no segment sum is needed.
 
     Attributes
     ----------
-    source : int32 (R, width)
-    weight : float (R, width)
+    source : int32 (R, W)
+    weight : float (R, W)
     target : int32 (R,)
+    num_targets : int (static)
+    direct : bool (static)
     """
 
     source: jnp.ndarray
     weight: jnp.ndarray
     target: jnp.ndarray
+    num_targets: int
+    direct: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class Transitions:
+    """The successor arrays as two :class:`SparseRows` maps (built once by :func:`transitions`).
+
+    Attributes
+    ----------
+    forward : SparseRows
+        V (S, K) -> E[V(s') | s, a] as (S * A, K), row s * A + a.
+    backward : SparseRows
+        The transpose: y (S * A, K) -> x(s') = sum_{s, a} P(s' | s, a) y(s, a), as (S, K).
+    num_states, num_actions : int (static)
+    """
+
+    forward: SparseRows
+    backward: SparseRows
+    num_states: int
+    num_actions: int
+
+
+jax.tree_util.register_dataclass(SparseRows, data_fields=["source", "weight", "target"],
+                                 meta_fields=["num_targets", "direct"])
+jax.tree_util.register_dataclass(Transitions, data_fields=["forward", "backward"],
+                                 meta_fields=["num_states", "num_actions"])
 
 
 class DemoLikelihood(NamedTuple):
@@ -89,11 +129,17 @@ def _expected_next(v_sk, next_state, prob):
     return sum(prob[:, :, b, None] * v_sk[next_state[:, :, b]] for b in range(next_state.shape[2]))
 
 
-def _iterate(rewards, next_state, prob, discount, num_iters, v_init, value_of_q):
+def _backup(next_state, prob, layout, dtype):
+    """The map V (S, K) -> E[V(s') | s, a] (S, A, K), from the layout when given, else the raw arrays."""
+    if layout is not None:
+        return lambda v_sk: _apply(layout.forward, v_sk).reshape(layout.num_states, layout.num_actions, -1)
+    prob = jnp.asarray(prob, dtype)
+    return lambda v_sk: _expected_next(v_sk, next_state, prob)
+
+
+def _iterate(rewards, expected_next, discount, num_iters, v_init, value_of_q):
     """Shared fixed-length value iteration; ``value_of_q`` maps Q (S, A, K) to V (S, K)."""
-    rewards = jnp.asarray(rewards)
     num_rewards, num_states = rewards.shape
-    prob = jnp.asarray(prob, dtype=rewards.dtype)
     r_sk = rewards.T[:, None, :]
     if v_init is None:
         v0 = jnp.zeros((num_states, num_rewards), rewards.dtype)
@@ -101,57 +147,67 @@ def _iterate(rewards, next_state, prob, discount, num_iters, v_init, value_of_q)
         v0 = jnp.asarray(v_init, dtype=rewards.dtype).T
 
     def sweep(v_sk, _):
-        return value_of_q(r_sk + discount * _expected_next(v_sk, next_state, prob)), None
+        return value_of_q(r_sk + discount * expected_next(v_sk)), None
 
     v_sk, _ = lax.scan(sweep, v0, None, length=num_iters)
-    q_sak = r_sk + discount * _expected_next(v_sk, next_state, prob)
+    q_sak = r_sk + discount * expected_next(v_sk)
     return jnp.transpose(q_sak, (2, 0, 1)), value_of_q(q_sak).T
 
 
-def predecessors(next_state, prob, width: int = 8) -> Predecessors:
-    """Build the :class:`Predecessors` layout of concrete successor arrays (NumPy, outside jit).
+def _sparse_rows(target, source, weight, num_targets, num_sources, width) -> SparseRows:
+    """Lay out the nonzero entries (target, source, weight) of a sparse map as :class:`SparseRows`."""
+    keep = weight != 0
+    order = np.argsort(target[keep], kind="stable")
+    target, source, weight = target[keep][order], source[keep][order], weight[keep][order]
+    degree = np.bincount(target, minlength=num_targets)
+    width = int(max(1, min(width, degree.max(initial=1))))
+    rank = np.arange(target.size) - np.repeat(np.cumsum(degree) - degree, degree)
+    rows_per_target = -(-degree // width)
+    row = (np.cumsum(rows_per_target) - rows_per_target)[target] + rank // width
+    slots_source = np.full((int(rows_per_target.sum()), width), num_sources, np.int32)
+    slots_weight = np.zeros(slots_source.shape, weight.dtype)
+    slots_source[row, rank % width] = source
+    slots_weight[row, rank % width] = weight
+    row_target = np.repeat(np.arange(num_targets, dtype=np.int32), rows_per_target)
+    return SparseRows(jnp.asarray(slots_source), jnp.asarray(slots_weight), jnp.asarray(row_target),
+                      int(num_targets), bool(np.all(rows_per_target == 1)))
 
-    Applying the transpose of the successor map by gathers over this layout is about 6x faster on CPU
-    than the scatter-add that ``jax.vjp`` of the forward gather would use, and no state's in-degree can
-    blow it up (a hub state just gets more rows: R <= S + S A B / width).
+
+def _apply(rows: SparseRows, x):
+    """The sparse map applied to x (num_sources, K): (num_targets, K)."""
+    padded = jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)])
+    # Unrolled over the static row width so that XLA fuses each gather into the multiply-add instead of
+    # materialising an (R, W, K) array (about 4x faster on CPU at S = 10^4, K = 20).
+    y = sum(rows.weight[:, j, None] * padded[rows.source[:, j]] for j in range(rows.source.shape[1]))
+    if rows.direct:
+        return y
+    return jax.ops.segment_sum(y, rows.target, rows.num_targets, indices_are_sorted=True)
+
+
+def transitions(next_state, prob, width: int = 8) -> Transitions:
+    """Build the :class:`Transitions` layout of concrete successor arrays (NumPy, outside jit).
+
+    Zero-probability branches are dropped, so padded successor arrays (a few likely successors, many
+    unused branches, as in the factored domains) cost only their nonzero entries, and the transpose by
+    gathers is about 6x faster on CPU than the scatter-add that ``jax.vjp`` of a gather would use.
 
     Parameters
     ----------
     next_state : int (S, A, B)
     prob : float (S, A, B)
     width : int
-        Slots per row.
+        Slots per row (a pair or state with more entries gets several rows).
     """
-    next_state = np.asarray(next_state)
+    next_state, prob = np.asarray(next_state), np.asarray(prob)
     num_states, num_actions, num_branches = next_state.shape
-    flat = next_state.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    counts = np.bincount(flat, minlength=num_states)
-    rank = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    rows_per_state = -(-counts // width)
-    first_row = np.cumsum(rows_per_state) - rows_per_state
-    row = first_row[flat[order]] + rank // width
-    source = np.full((int(rows_per_state.sum()), width), num_states * num_actions, np.int32)
-    weight = np.zeros(source.shape, np.asarray(prob).dtype)
-    source[row, rank % width] = order // num_branches
-    weight[row, rank % width] = np.asarray(prob).reshape(-1)[order]
-    target = np.repeat(np.arange(num_states, dtype=np.int32), rows_per_state)
-    return Predecessors(jnp.asarray(source), jnp.asarray(weight), jnp.asarray(target))
+    pair = np.repeat(np.arange(num_states * num_actions), num_branches)
+    succ, weight = next_state.reshape(-1).astype(np.int64), prob.reshape(-1)
+    forward = _sparse_rows(pair, succ, weight, num_states * num_actions, num_states, width)
+    backward = _sparse_rows(succ, pair, weight, num_states, num_states * num_actions, width)
+    return Transitions(forward, backward, num_states, num_actions)
 
 
-def _expected_next_transpose(y_sak, preds, num_states):
-    """The transpose of :func:`_expected_next`: x(s') = sum_{s, a, b: next = s'} prob[s, a, b] y(s, a).
-
-    (S, A, K) -> (S, K).
-    """
-    num_rewards = y_sak.shape[-1]
-    padded = jnp.concatenate([y_sak.reshape(-1, num_rewards), jnp.zeros((1, num_rewards), y_sak.dtype)])
-    # Unrolled over the static row width for the same gather fusion as _expected_next.
-    rows = sum(preds.weight[:, j, None] * padded[preds.source[:, j]] for j in range(preds.source.shape[1]))
-    return jax.ops.segment_sum(rows, preds.target, num_states, indices_are_sorted=True)
-
-
-def soft_value_iteration(rewards, next_state, prob, discount, tau, num_iters, v_init=None):
+def soft_value_iteration(rewards, next_state, prob, discount, tau, num_iters, v_init=None, *, layout=None):
     """Soft (maximum causal entropy) value iteration for K state rewards at once.
 
     Runs ``num_iters`` sweeps of
@@ -179,21 +235,26 @@ def soft_value_iteration(rewards, next_state, prob, discount, tau, num_iters, v_
         Number of sweeps (static).
     v_init : float (K, S), optional
         Starting values.
+    layout : Transitions, optional
+        :func:`transitions` of the same arrays (then ``next_state`` and ``prob`` are not read): the same
+        backups, faster when many branches are unused.
 
     Returns
     -------
     Q : float (K, S, A)
     V : float (K, S)
     """
-    tau_k = jnp.reshape(jnp.asarray(tau, dtype=jnp.asarray(rewards).dtype), (-1,))
+    rewards = jnp.asarray(rewards)
+    tau_k = jnp.reshape(jnp.asarray(tau, dtype=rewards.dtype), (-1,))
 
     def soft_max(q_sak):
         return jax.nn.logsumexp(q_sak * tau_k, axis=1) / tau_k
 
-    return _iterate(rewards, next_state, prob, discount, num_iters, v_init, soft_max)
+    expected_next = _backup(next_state, prob, layout, rewards.dtype)
+    return _iterate(rewards, expected_next, discount, num_iters, v_init, soft_max)
 
 
-def value_iteration(rewards, next_state, prob, discount, num_iters, v_init=None):
+def value_iteration(rewards, next_state, prob, discount, num_iters, v_init=None, *, layout=None):
     """Hard (optimal) value iteration for K state rewards at once: the experts' planner.
 
     Runs ``num_iters`` sweeps of Q(s, a) = r(s) + discount * E[V(s') | s, a], V(s) = max_a Q(s, a) from
@@ -207,13 +268,17 @@ def value_iteration(rewards, next_state, prob, discount, num_iters, v_init=None)
     discount : float in [0, 1)
     num_iters : int
     v_init : float (K, S), optional
+    layout : Transitions, optional
+        As in :func:`soft_value_iteration`.
 
     Returns
     -------
     Q : float (K, S, A)
     V : float (K, S)
     """
-    return _iterate(rewards, next_state, prob, discount, num_iters, v_init, lambda q: jnp.max(q, axis=1))
+    rewards = jnp.asarray(rewards)
+    expected_next = _backup(next_state, prob, layout, rewards.dtype)
+    return _iterate(rewards, expected_next, discount, num_iters, v_init, lambda q: jnp.max(q, axis=1))
 
 
 def boltzmann_log_policy(q, tau):
@@ -302,7 +367,7 @@ def expected_feature_counts(log_pi, next_state, prob, discount, p0, features):
 
 
 def demonstration_log_likelihood(
-    rewards, counts, next_state, prob, preds, discount, tau, num_iters, v_init=None, d_init=None
+    rewards, counts, layout, discount, tau, num_iters, v_init=None, d_init=None
 ) -> DemoLikelihood:
     """Log-likelihood of weighted state-action counts under each reward's Boltzmann policy, and its gradient.
 
@@ -323,10 +388,8 @@ def demonstration_log_likelihood(
     ----------
     rewards : float (K, S)
     counts : float (K, S, A)
-    next_state : int (S, A, B)
-    prob : float (S, A, B)
-    preds : Predecessors
-        From :func:`predecessors` of the same arrays.
+    layout : Transitions
+        :func:`transitions` of the MDP's successor arrays.
     discount : float in [0, 1)
     tau : float or float (K, 1)
     num_iters : int
@@ -338,16 +401,17 @@ def demonstration_log_likelihood(
     """
     num_rewards, num_states = rewards.shape
     tau_k = jnp.reshape(jnp.asarray(tau, rewards.dtype), (-1, 1, 1))
-    q, v = soft_value_iteration(rewards, next_state, prob, discount, tau_k[:, 0], num_iters, v_init)
+    q, v = soft_value_iteration(rewards, None, None, discount, tau_k[:, 0], num_iters, v_init, layout=layout)
     log_pi = boltzmann_log_policy(q, tau_k)
     pi_sak = jnp.transpose(jnp.exp(log_pi), (1, 2, 0))
     n_k = counts.sum(-1)
-    m_k = _expected_next_transpose(jnp.transpose(counts, (1, 2, 0)), preds, num_states).T
+    m_k = _apply(layout.backward, jnp.transpose(counts, (1, 2, 0)).reshape(-1, num_rewards)).T
     source = (n_k - discount * m_k).T
     d0 = source if d_init is None else jnp.asarray(d_init, rewards.dtype).T
 
     def sweep(d_sk, _):
-        return source + discount * _expected_next_transpose(pi_sak * d_sk[:, None, :], preds, num_states), None
+        spread = (pi_sak * d_sk[:, None, :]).reshape(-1, num_rewards)
+        return source + discount * _apply(layout.backward, spread), None
 
     d_sk, _ = lax.scan(sweep, d0, None, length=num_iters)
     grad = tau_k[:, :, 0] * (n_k - d_sk.T)

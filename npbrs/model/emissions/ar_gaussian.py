@@ -138,8 +138,9 @@ class ARGaussian(Emission):
         L = jnp.linalg.cholesky(theta.Sigma)  # (K, D, D)
         pred = jnp.einsum("kdp,ntp->ntkd", theta.A, data.X)
         resid = data.Y[:, :, None, :] - pred  # (N, T, K, D)
-        sol = jax.scipy.linalg.solve_triangular(L[None, None], resid[..., None], lower=True)[..., 0]
-        quad = jnp.sum(sol**2, -1)
+        L_inv = jax.scipy.linalg.solve_triangular(L, jnp.broadcast_to(jnp.eye(self.dim, dtype=L.dtype), L.shape),
+                                                  lower=True)
+        quad = jnp.sum(jnp.einsum("kde,ntke->ntkd", L_inv, resid) ** 2, -1)
         logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), -1)
         ll = -0.5 * (self.dim * _LOG_2PI + logdet[None, None, :] + quad)
         return jnp.where(data.mask[..., None], ll, 0.0)

@@ -23,11 +23,11 @@ gather and the sampler may call it freely.
 
 Updates, given assignments z: let C_k(s, a) count the steps of mode k taking a in s.
 - ``mode="map"`` (the thesis): w_k is moved towards argmax log p0(w) + sum C_k log pi_w by ``fit_steps``
-  Adam steps (cosine-decayed learning rate), warm-started from the current w_k; each step uses the exact
-  log-likelihood gradient tau Phi^T (n - d) (empirical minus expected feature counts,
-  :func:`~npbrs.model.planning.demonstration_log_likelihood`) with V and d warm-started from the previous
-  step and advanced ``fit_sweeps`` sweeps (the first step starts V at the last sweep's values). A point
-  fit: ``exact_update`` is False.
+  Adam steps (cosine-decayed learning rate), warm-started from the current w_k; each step uses the
+  closed-form log-likelihood gradient tau Phi^T (n - d) (empirical minus expected feature counts,
+  :func:`~npbrs.model.planning.demonstration_log_likelihood`) with the values V and visits d carried from
+  the previous step and advanced ``fit_sweeps`` sweeps, so they track the fixed point as w moves (the first
+  step starts V at the last sweep's values). A point fit: ``exact_update`` is False.
 - ``mode="sample"`` (Bayesian IRL): ``mala_steps`` Metropolis-adjusted Langevin steps on the same log
   posterior with Q from the fixed-length solve, step size mala_step_size^2 / (1 / prior_scale^2 +
   tau_k^2 n_k mean(phi^2)) per mode (a scalar preconditioner set by the number of assigned steps, fixed
@@ -58,8 +58,8 @@ from npbrs.model.emissions.base import Emission, tree_take
 from npbrs.model.planning import (
     boltzmann_log_policy,
     demonstration_log_likelihood,
-    predecessors,
     soft_value_iteration,
+    transitions,
 )
 
 __all__ = ["MaxEntIRL", "IRLParams", "IRLData", "default_num_iters"]
@@ -198,13 +198,10 @@ class MaxEntIRL(Emission):
         self.mala_steps, self.mala_step_size = int(mala_steps), float(mala_step_size)
         self.propose_steps, self.proposal_scale = int(propose_steps), float(proposal_scale)
         self.tau_step = float(tau_step)
-        self._next_state = jnp.asarray(mdp.next_state)
-        self._prob = jnp.asarray(mdp.prob)
-        self._preds = predecessors(mdp.next_state, mdp.prob)
+        self._layout = transitions(mdp.next_state, mdp.prob)
         self._features = None if self.one_hot else jnp.asarray(mdp.features)
-        phi = np.ones(1) if self.one_hot else mdp.features
         # mean phi^2 per weight, for the Langevin preconditioner (one-hot: each weight sees ~1/S of the steps)
-        self._phi_sq = float(np.mean(phi**2)) / (mdp.num_states if self.one_hot else 1.0)
+        self._phi_sq = 1.0 / mdp.num_states if self.one_hot else float(np.mean(mdp.features**2))
 
     @property
     def num_weights(self) -> int:
@@ -230,8 +227,8 @@ class MaxEntIRL(Emission):
 
     def params(self, w, tau) -> IRLParams:
         """Parameters of modes with weights w (K, F) and temperatures tau (K,), with their policies."""
-        q, v = soft_value_iteration(self.rewards(w), self._next_state, self._prob, self.discount,
-                                    tau[:, None], self.num_iters)
+        q, v = soft_value_iteration(self.rewards(w), None, None, self.discount, tau[:, None], self.num_iters,
+                                    layout=self._layout)
         return IRLParams(w, tau, v, boltzmann_log_policy(q, tau[:, None, None]))
 
     def _counts(self, data, onehot_weights):
@@ -246,17 +243,16 @@ class MaxEntIRL(Emission):
         return self._counts(data, jax.nn.one_hot(jnp.clip(z, 0, num_modes - 1), num_modes))
 
     def _demo(self, w, tau, counts, num_iters, v_init=None, d_init=None):
-        return demonstration_log_likelihood(self.rewards(w), counts, self._next_state, self._prob,
-                                            self._preds, self.discount, tau[:, None], num_iters,
-                                            v_init, d_init)
+        return demonstration_log_likelihood(self.rewards(w), counts, self._layout, self.discount,
+                                            tau[:, None], num_iters, v_init, d_init)
 
     def _log_prior_w(self, w):
         return _log_normal(w, 0.0, self.prior_scale)
 
     def _log_post(self, w, tau, counts):
-        """log p0(w) + sum C log pi_w and its gradient, from the fixed-length solve: ((K,), (K, F), demo)."""
+        """log p0(w) + sum C log pi_w and its gradient, from the fixed-length solve: ((K,), (K, F))."""
         demo = self._demo(w, tau, counts, self.num_iters)
-        return demo.log_lik + self._log_prior_w(w), self._grad_w(demo.grad) - w / self.prior_scale**2, demo
+        return demo.log_lik + self._log_prior_w(w), self._grad_w(demo.grad) - w / self.prior_scale**2
 
     # --- point fit and Langevin moves -----------------------------------------------------------
     def _fit(self, w0, tau, counts, v0, num_steps):
@@ -287,13 +283,13 @@ class MaxEntIRL(Emission):
             w, lp, grad = carry
             key_noise, key_accept = jax.random.split(key_step)
             w_new = w + 0.5 * h * grad + jnp.sqrt(h) * jax.random.normal(key_noise, w.shape, w.dtype)
-            lp_new, grad_new, _ = self._log_post(w_new, tau, counts)
+            lp_new, grad_new = self._log_post(w_new, tau, counts)
             log_ratio = lp_new - lp + log_q(w, w_new, grad_new) - log_q(w_new, w, grad)
             accept = jnp.log(jax.random.uniform(key_accept, lp.shape, lp.dtype)) < log_ratio
-            pick = lambda new, old: jnp.where(accept.reshape(accept.shape + (1,) * (new.ndim - 1)), new, old)
-            return (pick(w_new, w), pick(lp_new, lp), pick(grad_new, grad)), accept
+            return (jnp.where(accept[:, None], w_new, w), jnp.where(accept, lp_new, lp),
+                    jnp.where(accept[:, None], grad_new, grad)), None
 
-        lp, grad, _ = self._log_post(w, tau, counts)
+        lp, grad = self._log_post(w, tau, counts)
         (w, _, _), _ = lax.scan(step, (w, lp, grad), jax.random.split(key, self.mala_steps))
         return w
 

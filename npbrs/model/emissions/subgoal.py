@@ -28,7 +28,7 @@ from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit, valid
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
 from npbrs.model.emissions.maxent_irl import default_num_iters
-from npbrs.model.planning import boltzmann_log_policy, soft_value_iteration
+from npbrs.model.planning import boltzmann_log_policy, soft_value_iteration, transitions
 
 __all__ = ["Subgoal", "SubgoalParams", "SubgoalData"]
 
@@ -99,6 +99,7 @@ class Subgoal(Emission):
         self.discount, self.tau, self.goal_reward = float(discount), float(tau), float(goal_reward)
         self.num_iters = default_num_iters(discount) if num_iters is None else int(num_iters)
         self.chunk = int(chunk)
+        self._layout = transitions(self.mdp.next_state, self.mdp.prob)
         self.goals = None if goals is None else self._check_goals(goals)
 
     def _check_goals(self, goals) -> np.ndarray:
@@ -144,8 +145,8 @@ class Subgoal(Emission):
         @jax.jit
         def plan_chunk(goals):
             rewards = self.goal_reward * jax.nn.one_hot(goals, num_states)
-            q, _ = soft_value_iteration(rewards, self.mdp.next_state, self.mdp.prob, self.discount, self.tau,
-                                        self.num_iters)
+            q, _ = soft_value_iteration(rewards, None, None, self.discount, self.tau, self.num_iters,
+                                        layout=self._layout)
             return boltzmann_log_policy(q, self.tau)[:, visited]
 
         table = jax.lax.map(plan_chunk, jnp.asarray(padded))

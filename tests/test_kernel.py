@@ -1,0 +1,42 @@
+"""numpyro.infer.MCMC runs the sampler through the MCMCKernel adapter, vectorized and parallel."""
+
+import jax
+import numpy as np
+import numpyro
+import pytest
+import xarray as xr
+from numpyro.infer import MCMC
+
+from npbrs.inference.kernel import BPHMMKernel
+from npbrs.inference.sampler import BPHMMSampler
+from npbrs.inference.state import SamplerConfig
+from npbrs.model.emissions.ar_gaussian import ARGaussian
+
+
+@pytest.fixture(scope="module")
+def problem():
+    rng = np.random.default_rng(0)
+    state = np.cumsum(rng.normal(size=(3, 40, 2)), axis=1)
+    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), state),
+                     "length": ("trajectory", np.array([40, 35, 30]))})
+    em = ARGaussian.from_dataset(ds)
+    return BPHMMSampler(em, SamplerConfig(num_modes=5, num_split_merge=1)), em.prepare(ds)
+
+
+@pytest.mark.parametrize("method", ["vectorized", "parallel"])
+def test_mcmc_runs_the_kernel(problem, method):
+    """Two chains under numpyro.infer.MCMC; the collected log joint is the model's density at the state."""
+    sampler, data = problem
+    kernel = BPHMMKernel(sampler, data)
+    mcmc = MCMC(kernel, num_warmup=0, num_samples=6, num_chains=2, chain_method=method, progress_bar=False)
+    mcmc.run(jax.random.key(1))
+    samples = mcmc.get_samples(group_by_chain=True)
+    assert samples["log_joint"].shape == (2, 6)
+    assert np.all(np.isfinite(samples["log_joint"]))
+    assert samples["flip_tried"].shape == (2, 6)
+    assert np.all(np.asarray(samples["n_features"]) >= 1)
+    # the two chains are different chains
+    assert not np.allclose(samples["log_joint"][0], samples["log_joint"][1])
+    last = jax.tree.map(lambda x: x[0], mcmc.last_state)
+    lp, _ = numpyro.infer.util.log_density(kernel.model, (), {}, sampler.model_params(last.chain))
+    np.testing.assert_allclose(lp, last.stats["log_joint"], rtol=1e-10)

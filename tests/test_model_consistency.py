@@ -1,0 +1,584 @@
+"""The NumPyro model is the source of truth: every collapsed density and every acceptance ratio the sampler
+uses is checked against ``bp_hmm_model`` (through ``numpyro.infer.util.log_density``), with z summed by
+enumerating every path and omega integrated numerically, on a tiny AR(1) problem (N=2, T'=4 and 3, K=3)."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+import xarray as xr
+from jax.flatten_util import ravel_pytree
+from numpyro import handlers
+from numpyro.infer.util import log_density
+from scipy import integrate
+from scipy.special import gammaln, logsumexp
+
+from npbrs.inference import moves
+from npbrs.inference.state import BPHMMState, SamplerConfig
+from npbrs.model.bp_hmm import (
+    HyperPrior,
+    SwitchingChain,
+    bp_hmm_model,
+    log_feature_prior_collapsed,
+    log_z_prior_collapsed,
+)
+from npbrs.model.emissions.ar_gaussian import ARGaussian, ARParams
+
+K = 3
+HYPER = HyperPrior(2.0, 2.0, 2.0, 2.0, 4.0, 1.0)
+ALPHA, GAMMA, KAPPA = 1.5, 1.2, 2.0
+NUM_DRAWS = 20000
+Z_MAX = 4.5
+
+
+# --- the tiny problem and the model's densities -----------------------------------------------------------
+
+
+def _emission():
+    return ARGaussian(dim=1, order=1, S0=np.eye(1), nu=4.0, col_precision=1.0)
+
+
+def _data(lengths=(5, 4), seed=0):
+    """AR(1), D=1: T' = length - 1 scored steps per sequence (the first frame is only a regressor)."""
+    rng = np.random.default_rng(seed)
+    state = rng.normal(size=(len(lengths), max(lengths), 1))
+    ds = xr.Dataset(
+        {"state": (("trajectory", "time", "state_dim"), state), "length": ("trajectory", np.array(lengths))}
+    )
+    return _emission().prepare(ds)
+
+
+def _theta():
+    """Three distinguishable but overlapping modes, so that no acceptance probability is 0 or 1."""
+    return ARParams(A=jnp.array([0.8, 0.0, -0.6]).reshape(K, 1, 1), Sigma=jnp.array([0.6, 1.0, 1.8]).reshape(K, 1, 1))
+
+
+def _state(F, theta=None, seed=1, N=2):
+    rng = np.random.default_rng(seed)
+    eta = rng.gamma(GAMMA + KAPPA * np.eye(K), size=(N, K, K))
+    return BPHMMState(
+        F=jnp.asarray(F, bool), z=jnp.zeros((N, 4), jnp.int32), eta=jnp.asarray(eta),
+        theta=_theta() if theta is None else theta, log_omega=jnp.log(jnp.array([0.5, 0.6, 0.4])),
+        alpha=jnp.asarray(ALPHA), gamma=jnp.asarray(GAMMA), kappa=jnp.asarray(KAPPA),
+    )
+
+
+def _model_args(em, data):
+    return (em, data, K, HYPER, em.sample_prior(jax.random.key(0), 1))
+
+
+def _params(state, z):
+    flat = jax.vmap(lambda t: ravel_pytree(t)[0])(state.theta)
+    return dict(
+        alpha=state.alpha, gamma=state.gamma, kappa=state.kappa, omega=jnp.exp(state.log_omega),
+        F=state.F.astype(float), eta=state.eta, theta=flat, z=z,
+    )
+
+
+def _all_paths(mask):
+    """Every joint path over the scored steps (padding held at state 0): (M, N, T)."""
+    mask = np.asarray(mask)
+    per_seq = []
+    for m in mask:
+        S = int(m.sum())
+        p = np.array(list(itertools.product(range(K), repeat=S)), dtype=np.int32)
+        per_seq.append(np.concatenate([p, np.zeros((len(p), len(m) - S), np.int32)], 1))
+    joint = [np.stack(c) for c in itertools.product(*per_seq)]
+    return jnp.asarray(np.stack(joint))
+
+
+class _Model:
+    """log_density of bp_hmm_model, and its log marginal with z summed over every path."""
+
+    def __init__(self, em, data):
+        args = _model_args(em, data)
+        self.paths = _all_paths(data.mask)
+        self._ld = jax.jit(lambda params: log_density(bp_hmm_model, args, {}, params)[0])
+        self._ld_paths = jax.jit(
+            jax.vmap(lambda params, z: log_density(bp_hmm_model, args, {}, {**params, "z": z})[0], (None, 0))
+        )
+
+        def sites(params, names):
+            _, tr = log_density(bp_hmm_model, args, {}, params)
+            return sum(jnp.sum(tr[n]["fn"].log_prob(tr[n]["value"])) for n in names)
+
+        self._sites = jax.jit(sites, static_argnums=1)
+
+    def log_joint(self, state, z):
+        return float(self._ld(_params(state, z)))
+
+    def site_log_prob(self, state, names, z=None):
+        """Sum of the log densities of the named sample sites."""
+        z = jnp.zeros(state.F.shape[:1] + self.paths.shape[2:], jnp.int32) if z is None else z
+        return float(self._sites(_params(state, z), tuple(names)))
+
+    def log_marginal_z(self, state):
+        """log sum_z p(everything) from the model: z enumerated."""
+        params = _params(state, self.paths[0])
+        return float(logsumexp(np.asarray(self._ld_paths(params, self.paths))))
+
+    def log_marginal_z_omega(self, state, k):
+        """log sum_z int p(everything) d omega_k: z enumerated, omega_k integrated by quadrature.
+
+        With a = alpha / K and omega_k = u^(1/a), the Beta(a, 1) prior is uniform in u, which removes the
+        integrable singularity at 0; the model's density is evaluated as it stands and the Jacobian added.
+        """
+        a = float(state.alpha) / K
+        ref = self.log_marginal_z(state)
+
+        def integrand(u):
+            x = u ** (1.0 / a)
+            log_om = state.log_omega.at[k].set(np.log(x))
+            val = self.log_marginal_z(state._replace(log_omega=log_om))
+            log_jac = -np.log(a) + (1.0 / a - 1.0) * np.log(u)
+            return np.exp(val + log_jac - ref)
+
+        value, err = integrate.quad(integrand, 0.0, 1.0, epsabs=0.0, epsrel=1e-11, limit=200)
+        assert err < 1e-9 * value
+        return ref + np.log(value)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    em = _emission()
+    data = _data()
+    return em, data, _Model(em, data)
+
+
+# --- (a) the switching chain ------------------------------------------------------------------------------
+
+
+def _hand_chain_log_prob(F, eta, mask, z):
+    total = 0.0
+    for i in range(F.shape[0]):
+        own = np.flatnonzero(F[i])
+        if z[i, 0] not in own:
+            return -np.inf
+        total -= np.log(len(own))
+        for t in range(1, int(mask[i].sum())):
+            j, k = z[i, t - 1], z[i, t]
+            if k not in own:
+                return -np.inf
+            total += np.log(eta[i, j, k] / eta[i, j, own].sum())
+    return total
+
+
+def test_switching_chain_log_prob_by_hand():
+    rng = np.random.default_rng(2)
+    F = np.array([[1, 0, 1], [1, 1, 1]], bool)
+    eta = rng.gamma(1.0, size=(2, K, K))
+    mask = np.array([[True] * 5, [True] * 3 + [False] * 2])
+    chain = SwitchingChain(jnp.asarray(F), jnp.asarray(eta), jnp.asarray(mask))
+    cases = [
+        np.array([[0, 0, 2, 2, 0], [1, 2, 0, 1, 1]]),
+        np.array([[2, 0, 2, 0, 2], [0, 0, 0, 2, 1]]),  # padding (last two of row 1) holds anything
+        np.array([[0, 1, 2, 2, 0], [1, 2, 0, 1, 1]]),  # visits state 1, not owned by sequence 0
+        np.array([[1, 0, 2, 2, 0], [1, 2, 0, 1, 1]]),  # starts in an unowned state
+    ]
+    for z in cases:
+        ref = _hand_chain_log_prob(F, eta, mask, z)
+        got = float(chain.log_prob(jnp.asarray(z)))
+        if np.isfinite(ref):
+            np.testing.assert_allclose(got, ref, rtol=1e-12)
+        else:
+            assert got == -np.inf
+
+
+def test_switching_chain_samples_follow_its_log_prob():
+    """Frequencies of SwitchingChain.sample paths (per sequence) as z-scores against exp(log_prob)."""
+    rng = np.random.default_rng(3)
+    F = np.array([[1, 0, 1], [1, 1, 1]], bool)
+    eta = rng.gamma(1.0, size=(2, K, K)) + np.eye(K)
+    T = 4
+    mask = np.ones((2, T), bool)
+    chain = SwitchingChain(jnp.asarray(F), jnp.asarray(eta), jnp.asarray(mask))
+    keys = jax.random.split(jax.random.key(4), NUM_DRAWS)
+    zs = np.asarray(jax.jit(jax.vmap(chain.sample))(keys))
+    paths = np.array(list(itertools.product(range(K), repeat=T)))
+    index = (zs * K ** np.arange(T - 1, -1, -1)).sum(-1)  # (draws, N)
+    for i in range(2):
+        p = np.array([np.exp(_hand_chain_log_prob(F[i : i + 1], eta[i : i + 1], mask[i : i + 1], z[None])) for z in paths])
+        np.testing.assert_allclose(p.sum(), 1.0, rtol=1e-12)
+        counts = np.bincount(index[:, i], minlength=len(paths))
+        assert counts[p == 0].sum() == 0
+        common = NUM_DRAWS * p >= 20
+        cp = np.append(p[common], p[~common].sum())
+        cn = np.append(counts[common], counts[~common].sum())
+        z = (cn - NUM_DRAWS * cp) / np.sqrt(NUM_DRAWS * cp * (1 - cp) + 1e-300)
+        assert np.max(np.abs(z)) < Z_MAX, z
+
+
+# --- (b) the collapsed feature prior ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("alpha", [0.7, 3.0])
+@pytest.mark.parametrize(
+    "F",
+    [
+        [[1, 0, 1, 0], [1, 1, 0, 0], [0, 1, 0, 0]],
+        [[1, 1, 1, 1], [1, 0, 0, 0], [1, 0, 0, 1]],
+        [[0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]],
+    ],
+)
+def test_feature_prior_is_the_model_integrated_over_omega(F, alpha):
+    """log p(F | alpha) = log int prod_k Beta(omega_k; alpha/K, 1) prod_i Bern(f_ik; omega_k) d omega, with
+    the two densities taken from the model's ``omega`` and ``F`` sites and each column integrated by quad.
+
+    The integrand factorises over columns, so with omega_ref fixed and g(omega) the sites' log density,
+    int exp(g) = exp(sum_k I_k - (K - 1) g(omega_ref)), I_k = log int exp(g(omega_ref with omega_k = x)) dx."""
+    F = np.asarray(F, bool)
+    N, K4 = F.shape
+    em = _emission()
+    data = _data(lengths=(3,) * N)
+    args = (em, data, K4, HYPER, em.sample_prior(jax.random.key(0), 1))
+    theta = em.sample_prior(jax.random.key(1), K4)
+
+    @jax.jit
+    def g(omega):
+        params = dict(
+            alpha=jnp.asarray(alpha), gamma=jnp.asarray(1.0), kappa=jnp.asarray(1.0), omega=omega,
+            F=jnp.asarray(F, float), eta=jnp.ones((N, K4, K4)),
+            theta=jax.vmap(lambda t: ravel_pytree(t)[0])(theta), z=jnp.zeros(data.mask.shape, jnp.int32),
+        )
+        _, tr = log_density(bp_hmm_model, args, {}, params)
+        return sum(jnp.sum(tr[n]["fn"].log_prob(tr[n]["value"])) for n in ("omega", "F"))
+
+    a = alpha / K4
+    ref = jnp.full((K4,), 0.5)
+    g_ref = float(g(ref))
+    total = -(K4 - 1) * g_ref
+    for k in range(K4):
+
+        def integrand(u, k=k):
+            log_jac = -np.log(a) + (1.0 / a - 1.0) * np.log(u)
+            return np.exp(float(g(ref.at[k].set(u ** (1.0 / a)))) + log_jac - g_ref)
+
+        value, err = integrate.quad(integrand, 0.0, 1.0, epsabs=0.0, epsrel=1e-12, limit=200)
+        assert err < 1e-10 * value
+        total += g_ref + np.log(value)
+    np.testing.assert_allclose(float(log_feature_prior_collapsed(jnp.asarray(F), alpha)), total, rtol=1e-9)
+
+
+# --- (c) the collapsed switching prior ------------------------------------------------------------------------
+
+
+def _polya_log_prob(z, F, mask, gamma, kappa):
+    """log p(z | F) by the Polya urn: each transition out of j is predicted from the counts so far."""
+    total = 0.0
+    for i in range(F.shape[0]):
+        own = np.flatnonzero(F[i])
+        if z[i, 0] not in own:
+            return -np.inf
+        total -= np.log(len(own))
+        n = np.zeros((K, K))
+        for t in range(1, int(mask[i].sum())):
+            j, k = z[i, t - 1], z[i, t]
+            if k not in own:
+                return -np.inf
+            conc = gamma + kappa * (np.arange(K) == j)
+            total += np.log((conc[k] + n[j, k]) / (conc[own].sum() + n[j, own].sum()))
+            n[j, k] += 1
+    return total
+
+
+def test_z_prior_sums_to_one_over_all_paths():
+    F = jnp.array([[True, True, False]])
+    mask = jnp.ones((1, 5), bool)
+    paths = jnp.asarray(np.array(list(itertools.product(range(K), repeat=5)))[:, None, :])
+    lp = jax.vmap(lambda z: log_z_prior_collapsed(z, F, mask, GAMMA, KAPPA))(paths)
+    np.testing.assert_allclose(float(jnp.sum(jnp.exp(lp))), 1.0, rtol=1e-12)
+    assert np.all(np.asarray(lp)[np.any(np.asarray(paths) == 2, axis=(1, 2))] == -np.inf)
+
+
+def test_z_prior_matches_polya_urn_on_every_path():
+    F = np.array([[1, 0, 1], [1, 1, 1]], bool)
+    mask = np.array([[True] * 4, [True] * 3 + [False]])
+    paths = np.asarray(_all_paths(mask))
+    got = np.asarray(
+        jax.vmap(lambda z: log_z_prior_collapsed(z, jnp.asarray(F), jnp.asarray(mask), GAMMA, KAPPA))(jnp.asarray(paths))
+    )
+    ref = np.array([_polya_log_prob(z, F, mask, GAMMA, KAPPA) for z in paths])
+    finite = np.isfinite(ref)
+    assert finite.sum() == 2**4 * 3**3
+    np.testing.assert_allclose(got[finite], ref[finite], rtol=1e-11)
+    assert np.all(got[~finite] == -np.inf)
+
+
+def test_z_prior_is_the_model_chain_averaged_over_eta():
+    """exp(log_z_prior_collapsed) = E[SwitchingChain(F, eta).prob(z)] with eta drawn from the model's eta site
+    given gamma and kappa (Monte Carlo, z-score per path)."""
+    em, data = _emission(), _data()
+    args = _model_args(em, data)
+    F = jnp.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0]])
+    conditioned = handlers.condition(bp_hmm_model, {"gamma": GAMMA, "kappa": KAPPA, "F": F})
+
+    def draw_eta(key):
+        return handlers.trace(handlers.seed(conditioned, key)).get_trace(*args)["eta"]["value"]
+
+    paths = [
+        np.array([[0, 0, 0, 0], [1, 1, 1, 0]]),
+        np.array([[0, 2, 0, 2], [2, 0, 1, 0]]),
+        np.array([[2, 2, 0, 0], [0, 1, 2, 0]]),
+    ]
+    mask = data.mask
+    num = 100_000
+    etas = jax.jit(jax.vmap(draw_eta))(jax.random.split(jax.random.key(9), num))
+    for z in paths:
+        z = jnp.asarray(z, jnp.int32)
+        probs = np.asarray(jax.vmap(lambda e: jnp.exp(SwitchingChain(F.astype(bool), e, mask).log_prob(z)))(etas))
+        exact = float(jnp.exp(log_z_prior_collapsed(z, F.astype(bool), mask, GAMMA, KAPPA)))
+        zscore = (probs.mean() - exact) / (probs.std(ddof=1) / np.sqrt(num))
+        assert abs(zscore) < Z_MAX, (z, probs.mean(), exact, zscore)
+
+
+# --- (d) flips: z summed out, omega held ------------------------------------------------------------------
+
+
+F_START = np.array([[1, 0, 1], [0, 1, 1]], bool)
+
+
+def test_sequence_marginals_are_the_model_with_z_summed(tiny):
+    """sum_i log p(x_i | F_i, eta_i, theta) + the other sites = log sum_z p(everything) from the model."""
+    em, data, model = tiny
+    for F in (F_START, np.array([[1, 1, 1], [1, 0, 0]], bool)):
+        state = _state(F)
+        ll = moves.sequence_log_marginals(state.F, state.eta, em.log_likelihood(state.theta, data), data.mask)
+        others = model.site_log_prob(state, ["alpha", "gamma", "kappa", "omega", "F", "eta", "theta"])
+        np.testing.assert_allclose(float(ll.sum()) + others, model.log_marginal_z(state), rtol=1e-11)
+
+
+def _all_F(N=2):
+    return [np.array(bits, bool).reshape(N, K) for bits in itertools.product([0, 1], repeat=N * K)]
+
+
+def _flip_index(F):
+    return int((F.reshape(-1).astype(int) * 2 ** np.arange(F.size - 1, -1, -1)).sum())
+
+
+def test_flip_log_ratio_is_the_model_marginal_ratio(tiny):
+    """The flip's target part, Delta log p(x_i | f) + log prior odds omega_k / (1 - omega_k), equals the
+    difference of the model's log marginals with z summed (every (i, k) from two states)."""
+    em, data, model = tiny
+    for F in (F_START, np.array([[1, 1, 0], [1, 0, 1]], bool)):
+        state = _state(F)
+        log_lik = em.log_likelihood(state.theta, data)
+        base = model.log_marginal_z(state)
+        ll = moves.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
+        omega = np.exp(np.asarray(state.log_omega))
+        for i, k in itertools.product(range(2), range(K)):
+            Fp = F.copy()
+            Fp[i, k] = ~Fp[i, k]
+            ref = model.log_marginal_z(state._replace(F=jnp.asarray(Fp)))
+            llp = moves.sequence_log_marginals(jnp.asarray(Fp), state.eta, log_lik, data.mask)
+            odds = np.log(omega[k] / (1 - omega[k]))
+            got = float(llp[i] - ll[i]) + (odds if Fp[i, k] else -odds)
+            if Fp[i].any():
+                np.testing.assert_allclose(got, ref - base, rtol=1e-10, atol=1e-10)
+            else:
+                assert ref == -np.inf  # a sequence without features has no density: flip refused
+
+
+def _exact_flip_scan(dist_F, L, all_F):
+    """The distribution of F after one flip_features call: for k = 0..K-1, every row flips f_ik independently
+    with probability min(1, exp(L(F') - L(F))) (rows are independent given omega)."""
+    for k in range(K):
+        new = np.zeros_like(dist_F)
+        for s in np.flatnonzero(dist_F):
+            F = all_F[s]
+            acc = []
+            for i in range(F.shape[0]):
+                Fp = F.copy()
+                Fp[i, k] = ~Fp[i, k]
+                d = L[_flip_index(Fp)] - L[s]
+                acc.append(min(1.0, np.exp(d)) if np.isfinite(d) else 0.0)
+            for flips in itertools.product([False, True], repeat=F.shape[0]):
+                Fn = F.copy()
+                pr = 1.0
+                for i, fl in enumerate(flips):
+                    pr *= acc[i] if fl else 1.0 - acc[i]
+                    if fl:
+                        Fn[i, k] = ~Fn[i, k]
+                new[_flip_index(Fn)] += dist_F[s] * pr
+        dist_F = new
+    return dist_F
+
+
+FLIP_CALLS = 3
+
+
+def test_flip_move_transition_frequencies_match_the_model(tiny):
+    """Three calls of flip_features from F_START, 20000 times: the frequencies of the final F (64 cells) against
+    the exact distribution of the sequential scans over k of Metropolis flips whose acceptance probabilities
+    min(1, exp(Delta log sum_z p)) come from the model."""
+    em, data, model = tiny
+    state = _state(F_START)
+    all_F = _all_F()
+    L = np.array([model.log_marginal_z(state._replace(F=jnp.asarray(F))) for F in all_F])
+    dist_F = np.zeros(len(all_F))
+    dist_F[_flip_index(F_START)] = 1.0
+    for _ in range(FLIP_CALLS):
+        dist_F = _exact_flip_scan(dist_F, L, all_F)
+    np.testing.assert_allclose(dist_F.sum(), 1.0, rtol=1e-12)
+    assert np.sum(dist_F > 0.01) >= 10 and dist_F.max() < 0.3  # the check has something to see
+
+    log_lik = em.log_likelihood(state.theta, data)
+
+    def calls(key):
+        F = state.F
+        for c in range(FLIP_CALLS):
+            F = moves.flip_features(jax.random.fold_in(key, c), state._replace(F=F), log_lik, data.mask)[0]
+        return F
+
+    keys = jax.random.split(jax.random.key(12), NUM_DRAWS)
+    Fs = np.asarray(jax.jit(jax.vmap(calls))(keys))
+    counts = np.bincount([_flip_index(F) for F in Fs], minlength=len(all_F))
+    assert counts[dist_F == 0].sum() == 0
+    common = NUM_DRAWS * dist_F >= 20
+    cp = np.append(dist_F[common], dist_F[~common].sum())
+    cn = np.append(counts[common], counts[~common].sum())
+    keep = cp > 0
+    z = (cn[keep] - NUM_DRAWS * cp[keep]) / np.sqrt(NUM_DRAWS * cp[keep] * (1 - cp[keep]))
+    assert np.max(np.abs(z)) < Z_MAX, z
+
+
+# --- birth/death: z and omega_k integrated out --------------------------------------------------------------
+
+
+F_BIRTH = np.array([[1, 0, 0], [1, 1, 0]], bool)  # slot 2 empty; sequence 0 has no unique feature
+THETA_STAR = ARParams(A=jnp.array([[0.3]]), Sigma=jnp.array([[0.8]]))
+
+
+def _born(state):
+    theta = jax.tree.map(lambda x, s: x.at[2].set(s), state.theta, THETA_STAR)
+    return state._replace(F=state.F.at[0, 2].set(True), theta=theta)
+
+
+def test_birth_target_is_the_model_with_omega_integrated(tiny):
+    """ll_new - ll_old + log((alpha/K)/N) + log p0(theta*) - log p0(theta_old) equals the difference of the model's
+    log marginals with z summed and omega_2 integrated (the birth of slot 2 for sequence 0)."""
+    em, data, model = tiny
+    state = _state(F_BIRTH)
+    born = _born(state)
+    ref = model.log_marginal_z_omega(born, 2) - model.log_marginal_z_omega(state, 2)
+
+    ll_old = moves.sequence_log_marginals(state.F, state.eta, em.log_likelihood(state.theta, data), data.mask)
+    ll_new = moves.sequence_log_marginals(born.F, born.eta, em.log_likelihood(born.theta, data), data.mask)
+    lp0 = em.log_prior(born.theta)[2] - em.log_prior(state.theta)[2]
+    N = 2
+    got = float(ll_new.sum() - ll_old.sum() + np.log(ALPHA / K / N) + lp0)
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
+class _FixedProposal(ARGaussian):
+    """The AR emission with a point-mass 'data-driven' proposal theta* of stated log density ``log_q``, which
+    makes the acceptance probability of a birth (and of a death) a number the test can compute."""
+
+    def __init__(self, log_q):
+        super().__init__(dim=1, order=1, S0=np.eye(1), nu=4.0, col_precision=1.0)
+        self.log_q = log_q
+
+    def propose(self, key, data, weights):
+        return THETA_STAR, jnp.asarray(self.log_q)
+
+    def log_proposal(self, theta_k, data, weights):
+        return jnp.asarray(self.log_q)
+
+
+def _row0_slot2(em, state, data, key):
+    cfg = SamplerConfig(num_modes=K, hyper=HYPER, window=(2, 4))
+    log_lik = em.log_likelihood(state.theta, data)
+
+    def one(kk):
+        F, _, _, info = moves.birth_death(kk, state, data, log_lik, em, cfg, 1.0)
+        return F[0, 2], info["birth_tried"]
+
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jax.random.split(key, NUM_DRAWS)))
+
+
+def test_birth_and_death_acceptance_frequencies_match_the_model(tiny):
+    """Sequence 0 of F_BIRTH must try a birth (no unique feature), into slot 2 (the one empty slot), with
+    probability-1 move choices forward; the reverse death is chosen with probability 1/2 and picks slot 2 (its
+    one unique feature) with probability 1. So
+
+        log rho_birth = T + log(1/2) + log p0(theta_old) - log q*,
+        log rho_death = -T + log q* - log(1/2) - log p0(theta_old),
+
+    with T the model's log marginal ratio (z summed, omega_2 integrated). log q* is chosen to make the exact
+    acceptance probabilities 0.4 and 0.3; the move's frequencies must match as z-scores."""
+    _, data, model = tiny
+    em = _emission()
+    state = _state(F_BIRTH)
+    born = _born(state)
+    target = model.log_marginal_z_omega(born, 2) - model.log_marginal_z_omega(state, 2)
+    lp0_old = float(em.log_prior(state.theta)[2])
+
+    p_birth = 0.4
+    log_q = target + np.log(0.5) + lp0_old - np.log(p_birth)
+    on, tried = _row0_slot2(_FixedProposal(log_q), state, data, jax.random.key(20))
+    assert tried.min() >= 1
+    z = (on.mean() - p_birth) / np.sqrt(p_birth * (1 - p_birth) / NUM_DRAWS)
+    assert abs(z) < Z_MAX, (on.mean(), p_birth, z)
+
+    p_death = 0.3
+    log_q = np.log(p_death) + target + np.log(0.5) + lp0_old
+    on, _ = _row0_slot2(_FixedProposal(log_q), born, data, jax.random.key(21))
+    p_off = 0.5 * p_death
+    z = ((1 - on.mean()) - p_off) / np.sqrt(p_off * (1 - p_off) / NUM_DRAWS)
+    assert abs(z) < Z_MAX, (1 - on.mean(), p_off, z)
+
+
+# --- the collapsed joint of split-merge: theta, eta, omega integrated -------------------------------------
+
+
+def _log_eta_posterior(eta, F, z, mask, gamma, kappa):
+    """log p(eta | z, F): owned rows j of sequence i have eta_j = C pi with C ~ Ga(sum c, 1) and
+    pi ~ Dir(c + n) over the owned columns (Jacobian C^-(K_i - 1)); every other entry its Ga(c, 1) prior."""
+    total = 0.0
+    for i in range(F.shape[0]):
+        own = np.flatnonzero(F[i])
+        n = np.zeros((K, K))
+        for t in range(1, int(mask[i].sum())):
+            n[z[i, t - 1], z[i, t]] += 1
+        for j in range(K):
+            conc = gamma + kappa * (np.arange(K) == j)
+            cols = own if F[i, j] else np.array([], int)
+            for k in np.setdiff1d(np.arange(K), cols):
+                total += (conc[k] - 1) * np.log(eta[i, j, k]) - eta[i, j, k] - gammaln(conc[k])
+            if cols.size:
+                e, c, a = eta[i, j, cols], conc[cols].sum(), conc[cols] + n[j, cols]
+                C = e.sum()
+                total += (c - 1) * np.log(C) - C - gammaln(c)
+                total += gammaln(a.sum()) - gammaln(a).sum() + np.sum((a - 1) * np.log(e / C))
+                total -= (len(cols) - 1) * np.log(C)
+    return total
+
+
+def test_collapsed_log_joint_is_the_model_by_the_candidates_formula(tiny):
+    """log p(X, z, F | alpha, gamma, kappa) = log p(everything) - log p(alpha, gamma, kappa)
+    - log p(theta | X, z) - log p(eta | z, F) - log p(omega | F), for any (theta, eta, omega): the model's
+    joint on the right-hand side, the conditionals written out independently; two draws give the same value."""
+    em, data, model = tiny
+    F = np.array([[1, 0, 1], [1, 1, 1]], bool)
+    z = jnp.array([[0, 2, 2, 0], [1, 1, 0, 0]], jnp.int32)
+    mask = np.asarray(data.mask)
+    got = float(moves.collapsed_log_joint(jnp.asarray(F), z, data, em, ALPHA, GAMMA, KAPPA))
+    stats = em.suff_stats(data, jax.nn.one_hot(z, K))
+    for seed in (0, 1):
+        key_t, key_e, key_w = jax.random.split(jax.random.key(seed), 3)
+        theta = em.sample_prior(key_t, K)
+        eta = np.asarray(jax.random.gamma(key_e, 1.5, (2, K, K))) + 0.1
+        omega = np.asarray(jax.random.uniform(key_w, (K,), minval=0.1, maxval=0.9))
+        state = _state(F, theta=theta)._replace(eta=jnp.asarray(eta), log_omega=jnp.log(jnp.asarray(omega)))
+        joint = model.log_joint(state, z) - model.site_log_prob(state, ["alpha", "gamma", "kappa"], z)
+        m = F.sum(0)
+        log_omega_post = dist.Beta(ALPHA / K + m, 2 - m + 1.0).log_prob(jnp.asarray(omega)).sum()
+        ref = (
+            joint
+            - float(em.log_posterior(theta, stats).sum())
+            - _log_eta_posterior(eta, F, np.asarray(z), mask, GAMMA, KAPPA)
+            - float(log_omega_post)
+        )
+        np.testing.assert_allclose(got, ref, rtol=1e-10)
