@@ -19,10 +19,15 @@ demo: $(VENV)/.installed
 	$(VENV)/bin/npbrs demo
 
 test: $(VENV)/.installed
+	@# the report test renders the HTML page in Debian's headless Chromium; installed here when missing
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+	  echo "note: chromium not installed; the browser check of the report will be skipped"; }
 	$(PY) -m pytest -q -n 2 tests
 
 bench: $(VENV)/.installed
-	$(PY) benchmarks/run_all.py
+	$(PY) benchmarks/bench_planning.py
+	$(PY) benchmarks/mocap6.py --seeds 1 --time-limit 600
 
 clean:
 	rm -rf $(VENV) npbrs-demo .pytest_cache

@@ -94,6 +94,55 @@ def run(
     _print_summary(out, summary)
 
 
+@app.command()
+def report(
+    run_dir: Path = typer.Argument(..., help="run directory written by `npbrs run`"),
+    out: Optional[Path] = typer.Option(None, "--out", help="HTML file  [default: RUN/report/report.html]"),
+    burn_in: Optional[int] = typer.Option(None, "--burn-in", help="sweeps discarded per chain  [default: half]"),
+):
+    """Diagnose a run's convergence and write its HTML report (figures also as PNGs in RUN/report/)."""
+    from rich.console import Console
+
+    from npbrs.analysis.diagnostics import diagnose, load_run
+    from npbrs.analysis.report import summary_table, write_report
+
+    loaded = load_run(run_dir)
+    path = write_report(loaded, out, burn_in=burn_in)
+    Console().print(summary_table(loaded, diagnose(loaded, burn_in=burn_in)))
+    typer.echo(f"wrote {path} (figures in {loaded.path / 'report'})")
+
+
+@app.command()
+def compare(
+    runs: list[Path] = typer.Argument(..., help="two or more run directories on the same demonstrations"),
+    out: Optional[Path] = typer.Option(None, "--out", help="Markdown file; FILE.csv and FILE.loo.csv beside it"),
+    burn_in: Optional[int] = typer.Option(None, "--burn-in", help="sweeps discarded per chain  [default: half]"),
+):
+    """The thesis's table (reward, switches, skills, Hamming) and a PSIS-LOO comparison of runs."""
+    from npbrs.analysis.compare import compare_runs, to_markdown, write_comparison
+
+    table, loo = compare_runs(runs, burn_in=burn_in)
+    typer.echo(to_markdown(table, loo))
+    if out is not None:
+        typer.echo("wrote " + ", ".join(str(p) for p in write_comparison(table, loo, out)))
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("npbrs-demo"), "--out", help="directory of the demo's files"),
+    sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain  [default: 60]"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+):
+    """A small highway problem end to end: simulate, run two chains of the irl sampler, report."""
+    from npbrs.analysis.report import DEMO, run_demo
+
+    typer.echo(f"simulating {DEMO['trajectories']} {DEMO['domain']} demonstrations of {DEMO['length']} steps and "
+               f"segmenting them with {DEMO['chains']} chains of the {DEMO['emission']} sampler into {out}")
+    overrides = {} if sweeps is None else {"sweeps": sweeps}
+    path = run_demo(out, progress=not quiet, **overrides)
+    typer.echo(f"the demo's report is {path}: open it in a browser")
+
+
 def _print_summary(out, summary):
     keys = ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming", "reward_ratio")
     parts = [f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"

@@ -25,7 +25,7 @@ def problem():
 
 @pytest.mark.parametrize("method", ["vectorized", "parallel"])
 def test_mcmc_runs_the_kernel(problem, method):
-    """Two chains under numpyro.infer.MCMC; the collected log joint is the model's density at the state."""
+    """Two chains under numpyro.infer.MCMC; the adapter's model is the NumPyro model the sampler evaluates."""
     sampler, data = problem
     kernel = BPHMMKernel(sampler, data)
     mcmc = MCMC(kernel, num_warmup=0, num_samples=6, num_chains=2, chain_method=method, progress_bar=False)
@@ -39,4 +39,5 @@ def test_mcmc_runs_the_kernel(problem, method):
     assert not np.allclose(samples["log_joint"][0], samples["log_joint"][1])
     last = jax.tree.map(lambda x: x[0], mcmc.last_state)
     lp, _ = numpyro.infer.util.log_density(kernel.model, (), {}, sampler.model_params(last.chain))
-    np.testing.assert_allclose(lp, last.stats["log_joint"], rtol=1e-10)
+    np.testing.assert_allclose(lp, sampler.model_log_density(last.chain, data), rtol=1e-10)
+    np.testing.assert_allclose(last.stats["log_joint"], sampler.log_joint(last.chain, data), rtol=1e-10)

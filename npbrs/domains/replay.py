@@ -15,6 +15,9 @@ function and switching behaviour". Precisely, for each demonstration n of length
 
 The replay's reward is the sum over t < L_n. Replaying the experts with the true segmentation
 (:func:`replay_experts`) reproduces the demonstrations exactly, so its reward is the expert's reward.
+
+:func:`continuous_view` gives discrete demonstrations the continuous ``state`` the AR Gaussian emission
+reads (the thesis's LDS comparator runs on the same demonstrations as NPBRS).
 """
 
 from __future__ import annotations
@@ -22,12 +25,14 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+import xarray as xr
 
 from npbrs.domains import FactoredDomain, domain_from_dataset
 from npbrs.domains.experts import DEFAULT_DISCOUNT, expert_policies
+from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit
 from npbrs.errors import InputError
 
-__all__ = ["Replay", "replay_experts", "replay_segmentation"]
+__all__ = ["Replay", "continuous_view", "replay_experts", "replay_segmentation"]
 
 
 class Replay(NamedTuple):
@@ -162,3 +167,77 @@ def replay_experts(demos, *, policies: np.ndarray | None = None,
     if policies is None:
         policies = expert_policies(domain, float(demos.attrs.get("discount", DEFAULT_DISCOUNT)))
     return replay_segmentation(demos, policies, demos["true_skill"].values, domain=domain)
+
+
+def _independent_columns(diffs: np.ndarray, rtol: float) -> list[int]:
+    """Columns of ``diffs`` (M, D), in order, each kept when its part outside the span of the columns kept
+    before it has more than ``rtol`` of its norm: a linearly independent set spanning all columns."""
+    kept: list[int] = []
+    for j in range(diffs.shape[1]):
+        column = diffs[:, j]
+        norm = np.linalg.norm(column)
+        if norm == 0.0:
+            continue
+        if kept:
+            basis = diffs[:, kept]
+            column = column - basis @ np.linalg.lstsq(basis, column, rcond=None)[0]
+        if np.linalg.norm(column) > rtol * norm:
+            kept.append(j)
+    return kept
+
+
+def continuous_view(demos, *, mdp: TabularMDP | None = None, rtol: float = 1e-6) -> xr.Dataset:
+    """Discrete demonstrations with a continuous ``state``: the features of each step, standardised.
+
+    Step t becomes the vector ``x_t = [phi(s_t), onehot(a_t)]`` of the MDP's reward features of the state
+    and the one-hot action. A VAR model of x (the ar emission) needs the covariance of its first
+    differences (its prior scale, :meth:`~npbrs.model.emissions.ar_gaussian.ARGaussian.from_dataset`) to
+    be non-singular, which features of a discrete domain rarely give (a one-hot group sums to 1, a feature
+    may never change), so only a linearly independent subset of the columns is kept: in order, a column
+    stays when its first differences x_{t+1} - x_t (pooled over the steps within each trajectory) are not a
+    linear combination of those of the columns kept before it (relative residual above ``rtol``); a
+    constant column goes, and of a one-hot group whose every member varies, the last. The kept columns are
+    then standardised to mean 0 and variance 1 over the steps within the lengths; padding is 0.
+
+    Parameters
+    ----------
+    demos : xarray.Dataset
+        Discrete demonstrations (``state_index``, ``action``, ``length``).
+    mdp : TabularMDP, optional
+        The MDP whose ``features`` are phi and whose action count sizes the one-hot (default: the model of
+        the domain the demonstrations were simulated in, :func:`~npbrs.domains.domain_from_dataset`).
+    rtol : float > 0
+        The relative residual below which a column counts as dependent.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``demos`` with ``state`` (trajectory, time, state_dim) added, the coordinate ``state_dim`` naming
+        the kept columns (feature names when the domain has them, else ``feature_j``; ``action_NAME``),
+        and the attribute ``state_view`` describing the construction.
+    """
+    if "state" in demos:
+        raise InputError("the demonstrations already have a continuous 'state' variable")
+    if mdp is None:
+        domain = domain_from_dataset(demos)
+        mdp, feature_names, action_names = domain.mdp, domain.feature_names, domain.action_names
+    else:
+        feature_names = tuple(f"feature_{j}" for j in range(mdp.num_features))
+        action_names = tuple(str(a) for a in range(mdp.num_actions))
+    states, actions, mask = validate_demonstrations_fit(demos, mdp, source="demonstrations")
+    onehot = np.eye(mdp.num_actions)[actions]
+    raw = np.concatenate([np.asarray(mdp.features, dtype=np.float64)[states], onehot], axis=-1)
+    names = np.array([*feature_names, *(f"action_{a}" for a in action_names)])
+    within = mask[:, 1:] & mask[:, :-1]
+    kept = _independent_columns((raw[:, 1:] - raw[:, :-1])[within], rtol)
+    if not kept:
+        raise InputError("the demonstrations' features never change between steps (or no trajectory has two "
+                         "steps): a continuous view for the ar emission has no columns")
+    values = raw[..., kept]
+    mean, std = values[mask].mean(axis=0), values[mask].std(axis=0)
+    state = np.where(mask[..., None], (values - mean) / std, 0.0)
+    view = demos.assign(state=(("trajectory", "time", "state_dim"), state))
+    view = view.assign_coords(state_dim=names[kept])
+    view.attrs["state_view"] = ("continuous_view: reward features phi(s_t) and one-hot action a_t, linearly "
+                                "independent first differences, standardised")
+    return view

@@ -8,7 +8,7 @@ the model (their first state has no support), so forward draws are conditioned o
 at least one feature by rejection.
 
 Forward draws trace the model under ``handlers.seed`` inside one jitted function, the rejection a
-``lax.while_loop``, vmapped over keys. The chain is one jitted ``lax.scan`` per chunk of steps; the Hastings
+``lax.while_loop``, mapped over keys. The chain is one jitted ``lax.scan`` per chunk of steps; the Hastings
 scale is an argument of the compiled chain, so a deliberately biased run (``hastings`` != 1) reuses it.
 """
 
@@ -29,7 +29,7 @@ from npbrs.model.bp_hmm import bp_hmm_model
 __all__ = ["GewekeResult", "forward_draw", "geweke_test", "joint_statistics"]
 
 _MAX_TRIES = 1000
-_FORWARD_CHUNK = 256  # draws per compiled call: the vmapped rejection loop runs until its slowest draw is done
+_FORWARD_CHUNK = 512  # forward draws per compiled call
 
 
 class GewekeResult(NamedTuple):
@@ -43,7 +43,8 @@ class GewekeResult(NamedTuple):
 
 def _forward_one(sampler: BPHMMSampler, key, data):
     """(state, data, ok): a model draw conditioned on every sequence owning a feature, by rejection (ok is
-    False when all of _MAX_TRIES draws failed)."""
+    False when all of _MAX_TRIES draws failed). eta and omega are stored as the sampler stores them: at least
+    the smallest normal float (small-shape Gamma and Beta draws underflow to 0, outside the support)."""
     cfg = sampler.config
     args = (sampler.emission, data, cfg.num_modes, cfg.hyper, sampler._template)
     k_model, k_data = jax.random.split(key)
@@ -68,9 +69,10 @@ def _forward_one(sampler: BPHMMSampler, key, data):
     _, v = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), empty))
     unravel = jax.vmap(ravel_pytree(jax.tree.map(lambda x: x[0], sampler._template))[1])
     theta = unravel(v["theta"])
+    tiny = jnp.finfo(v["eta"].dtype).tiny
     state = BPHMMState(
-        F=v["F"].astype(bool), z=v["z"].astype(jnp.int32), eta=v["eta"], theta=theta,
-        log_omega=jnp.log(v["omega"]), alpha=v["alpha"], gamma=v["gamma"], kappa=v["kappa"],
+        F=v["F"].astype(bool), z=v["z"].astype(jnp.int32), eta=jnp.maximum(v["eta"], tiny), theta=theta,
+        log_omega=jnp.log(jnp.maximum(v["omega"], tiny)), alpha=v["alpha"], gamma=v["gamma"], kappa=v["kappa"],
     )
     new_data = sampler.emission.simulate(k_data, theta, state.z, data)
     return state, new_data, valid(v)
@@ -83,7 +85,8 @@ def _forward_many(sampler: BPHMMSampler, keys, data):
         st, d, ok = _forward_one(sampler, k, data)
         return st, d, joint_statistics(sampler, st, d), ok
 
-    return jax.vmap(one)(keys)
+    # lax.map, not vmap: a batched rejection loop runs until its slowest draw is done, and compiles slower
+    return jax.lax.map(one, keys)
 
 
 _forward_jit = jax.jit(_forward_one, static_argnums=0)

@@ -345,10 +345,17 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip
     return F_out, z_out, acc & is_split, valid & is_split, acc & ~is_split, valid & ~is_split
 
 
+def _positive(x):
+    """x with values below the smallest normal float raised to it. Gamma and Beta draws with small shapes
+    underflow to 0, a value outside the model's support (zero density, a log joint of -inf)."""
+    return jnp.maximum(x, jnp.finfo(x.dtype).tiny)
+
+
 def sample_eta(key, F, z, mask, gamma, kappa):
     r"""eta | z, F: for owned rows j, :math:`\pi_j \sim \mathrm{Dir}(\gamma + \kappa[j=k] + n_{jk})` over owned
     k and :math:`C_j \sim \mathrm{Ga}(K_i\gamma + \kappa, 1)`, eta_jk = C_j pi_jk; every other entry from its prior
-    Ga(gamma + kappa [j = k], 1). All variates come from one log-gamma call (stable for small shapes)."""
+    Ga(gamma + kappa [j = k], 1). All variates come from one log-gamma call (stable for small shapes); values
+    below the smallest normal float are stored as it (:func:`_positive`)."""
     N, K = F.shape
     dtype = jnp.result_type(float)
     Ff = F.astype(dtype)
@@ -361,12 +368,13 @@ def sample_eta(key, F, z, mask, gamma, kappa):
     log_g, log_c = logs[..., :K], logs[..., K]
     log_g_owned = jnp.where(owned, log_g, _NEG_INF)
     log_pi = log_g_owned - logsumexp(log_g_owned, -1, keepdims=True)
-    return jnp.where(owned, jnp.exp(log_c[..., None] + log_pi), jnp.exp(log_g))
+    return _positive(jnp.where(owned, jnp.exp(log_c[..., None] + log_pi), jnp.exp(log_g)))
 
 
 def sample_omega_alpha(key, F, alpha, config: SamplerConfig):
     r"""omega_k | F ~ Beta(alpha/K + m_k, N - m_k + 1) (in log space), then, if hyperparameters are sampled,
-    alpha | omega ~ Ga(a + K, b - (1/K) sum_k log omega_k) (conjugate in the finite model)."""
+    alpha | omega ~ Ga(a + K, b - (1/K) sum_k log omega_k) (conjugate in the finite model). The returned
+    log omega is at least the log of the smallest normal float, so that omega = exp(log omega) > 0."""
     N, K = F.shape
     dtype = jnp.result_type(float)
     k_w, k_a = jax.random.split(key)
@@ -378,7 +386,7 @@ def sample_omega_alpha(key, F, alpha, config: SamplerConfig):
         h = config.hyper
         rate = h.alpha_rate - jnp.sum(log_omega) / K
         alpha = jax.random.gamma(k_a, h.alpha_shape + K, dtype=dtype) / rate
-    return log_omega, alpha
+    return jnp.maximum(log_omega, jnp.log(jnp.finfo(dtype).tiny)), alpha
 
 
 def _log_gamma_prior(x, shape, rate):
@@ -425,5 +433,6 @@ def sample_gamma_kappa(key, F, eta, gamma, kappa, config: SamplerConfig):
     carry = (lg0, lk0, log_target(lg0, lk0), jnp.zeros((), jnp.int32))
     (lg, lk, _, acc), _ = jax.lax.scan(step, carry, jax.random.split(k_steps, config.hyper_steps))
     gamma, kappa = jnp.exp(lg), jnp.exp(lk)
-    fresh = jnp.exp(jax.random.loggamma(k_prior, jnp.broadcast_to(gamma + kappa * eye, (N, K, K)), dtype=dtype))
+    shapes = jnp.broadcast_to(gamma + kappa * eye, (N, K, K))
+    fresh = _positive(jnp.exp(jax.random.loggamma(k_prior, shapes, dtype=dtype)))
     return gamma, kappa, jnp.where(owned, eta, fresh), acc

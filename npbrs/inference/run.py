@@ -61,7 +61,7 @@ class RunConfig:
     anneal : [start, end] sweeps of linear annealing of the Hastings factors from 0 to 1, or [] for none
     z_thin : keep z (and the emission parameters) every z_thin sweeps
     chunk : sweeps per jitted call (progress and time-limit granularity)
-    checkpoint_every : seconds between checkpoints
+    checkpoint_every : seconds between checkpoints (0: after every chunk)
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     """
@@ -95,6 +95,10 @@ class RunConfig:
         for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_modes < 2:
+            raise ConfigError(f"num_modes must be >= 2 (births and splits need a free slot), got {self.num_modes}")
+        if self.checkpoint_every < 0:
+            raise ConfigError(f"checkpoint_every must be >= 0 seconds, got {self.checkpoint_every}")
         if self.init not in ("agglomerative", "unique"):
             raise ConfigError(f"init must be 'agglomerative' or 'unique', got {self.init!r}")
         if self.num_split_merge < 0:
@@ -124,11 +128,18 @@ def load_config(path) -> RunConfig:
 
 # --- building the problem -----------------------------------------------------------------------------
 def build_emission(cfg: RunConfig, ds: xr.Dataset):
-    """The emission named by the config, configured for the demonstrations."""
+    """The emission named by the config, configured for the demonstrations, and the demonstrations it reads:
+    ``ds`` itself, or for the ar emission on discrete demonstrations (``state_index``, no ``state``) their
+    continuous view (:func:`npbrs.domains.replay.continuous_view`, features of the --mdp or the domain)."""
     if cfg.emission == "ar":
         from npbrs.model.emissions.ar_gaussian import ARGaussian
 
-        return ARGaussian.from_dataset(ds, order=cfg.ar_order, **cfg.emission_options)
+        if "state" not in ds and "state_index" in ds:
+            from npbrs.domains.replay import continuous_view
+            from npbrs.domains.tabular import load_mdp
+
+            ds = continuous_view(ds, mdp=load_mdp(cfg.mdp) if cfg.mdp else None)
+        return ARGaussian.from_dataset(ds, order=cfg.ar_order, **cfg.emission_options), ds
     if "state_index" not in ds:
         raise InputError(f"{cfg.demos}: the {cfg.emission} emission needs discrete demonstrations "
                          "('state_index' and 'action'); use --emission ar for continuous 'state' data")
@@ -136,14 +147,14 @@ def build_emission(cfg: RunConfig, ds: xr.Dataset):
     if cfg.emission == "irl":
         from npbrs.model.emissions.maxent_irl import MaxEntIRL
 
-        return MaxEntIRL(mdp, **cfg.emission_options)
+        return MaxEntIRL(mdp, **cfg.emission_options), ds
     if cfg.emission == "single":
         from npbrs.model.emissions.single import SingleReward
 
-        return SingleReward(mdp, **cfg.emission_options)
+        return SingleReward(mdp, **cfg.emission_options), ds
     from npbrs.model.emissions.subgoal import Subgoal
 
-    return Subgoal(mdp, **cfg.emission_options)
+    return Subgoal(mdp, **cfg.emission_options), ds
 
 
 def _resolve_mdp(cfg: RunConfig, ds):
@@ -189,7 +200,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
             alpha=st.alpha, gamma=st.gamma, kappa=st.kappa,
             **{f"info_{k}": v for k, v in info._asdict().items()},
             z=st.z,
-            theta=st.theta,
+            theta=sampler.emission.describe(st.theta),
         )
 
     def one_chain(state, key, start, n):
@@ -282,7 +293,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     from npbrs.io import load_demonstrations
 
     ds = load_demonstrations(cfg.demos)
-    emission = build_emission(cfg, ds)
+    emission, ds = build_emission(cfg, ds)
     data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
@@ -290,14 +301,16 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
     F0, z0 = sampler.initial_segmentation(data)
     states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(init_keys)
-    chunk = min(cfg.chunk, cfg.sweeps)
+    chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
     truth = _truth(ds, emission, data)
     mask = np.asarray(data.mask)
 
     records: dict[str, np.ndarray] = {}
     z_draws = np.zeros((C, 0) + mask.shape, np.int32)
-    theta_draws = [np.zeros((C, 0) + x.shape[1:], x.dtype) for x in jax.tree.leaves(states.theta)]
+    names = list(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
+    theta_draws = [np.zeros((C, 0) + np.shape(x)[1:], np.asarray(x).dtype)
+                   for x in jax.vmap(emission.describe)(states.theta).values()]
     done, wall_before = 0, 0.0
     if _resume and ckpt_path.exists():
         states, done, records, z_draws, theta_draws, wall_before = _load_checkpoint(ckpt_path, states)
@@ -322,27 +335,30 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         if not first_call:
             sweep_time = (time.time() - t0) / n
         first_call = False
+        t1 = time.time()
+        # wall-clock seconds since the command started at the end of each sweep (interpolated in the chunk)
+        rec["elapsed_s"] = np.broadcast_to(wall_before + (t0 - t_start) + (t1 - t0) * (np.arange(n) + 1) / n, (C, n))
         z_chunk = rec.pop("z")
-        theta_chunk = jax.tree.leaves(rec.pop("theta"))
+        theta_chunk = [np.asarray(x) for x in rec.pop("theta").values()]
         if truth is not None:
             rec["hamming"] = _hamming_draws(z_chunk, truth, mask)
         records = {k: np.concatenate([records[k], v], 1) if k in records else v for k, v in rec.items()}
-        keep = [t for t in range(n) if (done + t + 1) % cfg.z_thin == 0 or done + t + 1 == cfg.sweeps]
+        keep = [t for t in range(n) if (done + t + 1) % cfg.z_thin == 0]
         if keep:
             z_draws = np.concatenate([z_draws, z_chunk[:, keep]], 1)
             theta_draws = [np.concatenate([a, b[:, keep]], 1) for a, b in zip(theta_draws, theta_chunk)]
         done += n
         bar.update(done, records)
-        if time.time() - last_ckpt > cfg.checkpoint_every and done < cfg.sweeps:
+        if time.time() - last_ckpt >= cfg.checkpoint_every and done < cfg.sweeps:
             _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall_before + time.time() - t_start)
             last_ckpt = time.time()
     bar.close()
     wall = wall_before + time.time() - t_start
     _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall)
-    if z_draws.shape[1] == 0 or (stopped_by_time and done % cfg.z_thin != 0):  # keep a cut run's last draw
+    if z_draws.shape[1] == 0 or done % cfg.z_thin != 0:  # the final draw too (not in the checkpoint)
         z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
         theta_draws = [np.concatenate([a, np.asarray(b)[:, None]], 1)
-                       for a, b in zip(theta_draws, jax.tree.leaves(states.theta))]
+                       for a, b in zip(theta_draws, jax.vmap(emission.describe)(states.theta).values())]
     summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
                              truth, done, wall, stopped_by_time)
     return summary
@@ -395,6 +411,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     if "hamming" in records:
         posterior["hamming"] = records["hamming"]
     stats = {k[5:]: records[k] for k in records if k.startswith("info_")}
+    stats["elapsed_s"] = records["elapsed_s"]
     dt = az.from_dict(
         {
             "posterior": posterior,
@@ -409,7 +426,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     dt.to_netcdf(str(tmp))
     os.replace(tmp, out / "draws.nc")
 
-    names = _theta_names(emission, states.theta)
+    names = list(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
     zds = xr.Dataset(
         {"z": (("chain", "zdraw", "trajectory", "time"), z_draws), "mask": (("trajectory", "time"), mask)},
         attrs={"z_thin": cfg.z_thin, "time_offset": emission.time_offset},
@@ -472,16 +489,13 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
 
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
-    """Domain-specific figures (reward of replayed skills) for simulated discrete domains."""
-    hook = getattr(emission, "evaluate_segmentation", None)
-    if hook is not None and "domain" in ds.attrs:
-        summary.update(hook(ds, z_best, dict(zip(names, theta_best)), mask))
+    """Figures of simulated domains (reward of the replayed inferred skills, see npbrs.analysis.evaluate)."""
+    if "domain" not in ds.attrs or "state_index" not in ds:
+        return
+    from npbrs.analysis.evaluate import evaluate_segmentation
 
-
-def _theta_names(emission, theta):
-    if hasattr(theta, "_fields"):
-        return list(theta._fields)
-    return [f"p{i}" for i in range(len(jax.tree.leaves(theta)))]
+    theta = emission.restore({name: jnp.asarray(x) for name, x in zip(names, theta_best)})
+    summary.update(evaluate_segmentation(ds, emission, z_best, theta, mask))
 
 
 class _Progress:

@@ -130,13 +130,28 @@ class BPHMMSampler:
             F=state.F.astype(jnp.result_type(float)), eta=state.eta, theta=flat, z=state.z,
         )
 
-    def log_joint(self, state: BPHMMState, data) -> jnp.ndarray:
-        """log p(X, z, F, eta, theta, omega, alpha, gamma, kappa) from the NumPyro model."""
+    def model_log_density(self, state: BPHMMState, data) -> jnp.ndarray:
+        """log p(X, z, F, eta, theta, omega, alpha, gamma, kappa): the NumPyro model's joint density."""
         lp, _ = log_density(
             bp_hmm_model, (self.emission, data, self.config.num_modes, self.config.hyper, self._template), {},
             self.model_params(state),
         )
         return lp
+
+    def log_joint(self, state: BPHMMState, data) -> jnp.ndarray:
+        """The model's log density with the auxiliary variables integrated out: transition weights of
+        features a sequence does not own and parameters of modes no sequence owns are exact prior draws
+        given the rest, so their prior terms are removed (they integrate to one). This is the label-invariant
+        log joint reported in diagnostics; the full density is :meth:`model_log_density`."""
+        K = self.config.num_modes
+        Ff = state.F.astype(state.eta.dtype)
+        owned = (Ff[:, :, None] * Ff[:, None, :]) > 0
+        conc = state.gamma + state.kappa * jnp.eye(K, dtype=state.eta.dtype)
+        lg = jax.scipy.stats.gamma.logpdf(state.eta, jnp.broadcast_to(conc, state.eta.shape))
+        aux_eta = jnp.sum(jnp.where(owned, 0.0, lg))
+        used = state.F.any(0)
+        aux_theta = jnp.sum(jnp.where(used, 0.0, self.emission.log_prior(state.theta)))
+        return self.model_log_density(state, data) - aux_eta - aux_theta
 
     def sequence_log_likelihoods(self, state: BPHMMState, data) -> jnp.ndarray:
         """log p(x_i | F_i, eta_i, theta) with z summed out, per sequence (N,) (pointwise terms for LOO)."""

@@ -197,13 +197,15 @@ class ARGaussian(Emission):
 
     def propose(self, key, data: ARData, weights):
         """theta* from the 50/50 mixture of p0 and the MNIW posterior given the window's steps."""
-        k_mix, k_prior, k_post = jax.random.split(key, 3)
+        k_mix, k_draw = jax.random.split(key)
         stats = self._window_stats(data, weights)
-        Mn, Kn, nun, Sn = self._posterior(stats)
-        prior = self.sample_prior(k_prior, 1)
-        post = _sample_mniw(k_post, Mn, Kn, nun, Sn)
+        post = self._posterior(stats)
+        prior = self._prior_natural(stats.Sxx.dtype)
         use_post = jax.random.bernoulli(k_mix, 0.5)
-        theta = jax.tree.map(lambda a, b: jnp.where(use_post, b[0], a[0]), prior, post)
+        # one draw from the chosen component (one sampler call site keeps compilation short)
+        params = [jnp.where(use_post, b[0], a) for a, b in zip(prior, post)]
+        one = _sample_mniw(k_draw, *(x[None] for x in params))
+        theta = jax.tree.map(lambda x: x[0], one)
         return theta, self.log_proposal(theta, data, weights)
 
     def log_proposal(self, theta_k: ARParams, data: ARData, weights):
@@ -237,6 +239,9 @@ class ARGaussian(Emission):
 
     def describe(self, theta: ARParams) -> dict:
         return {"A": theta.A, "Sigma": theta.Sigma}
+
+    def restore(self, description: dict) -> ARParams:
+        return ARParams(jnp.asarray(description["A"]), jnp.asarray(description["Sigma"]))
 
 
 def _state_and_lengths(dataset, order):

@@ -104,10 +104,15 @@ class Emission(abc.ABC):
         """Posterior-mean parameters of every mode given sufficient statistics."""
         raise NotImplementedError(f"emission {self.name!r} is not conjugate")
 
-    # --- reporting ------------------------------------------------------------------------------
+    # --- reporting and storage -----------------------------------------------------------------------
     def describe(self, theta: PyTree) -> dict:
-        """Plain arrays describing every mode's parameters for reports (name -> array with leading K)."""
+        """The parameters that define every mode, as a dict of arrays with leading axis K (what run
+        directories store and reports show; derived caches such as policies are left out)."""
         return {name: leaf for name, leaf in zip(_leaf_names(theta), jax.tree.leaves(theta))}
+
+    def restore(self, description: dict) -> PyTree:
+        """The parameter pytree from :meth:`describe`'s output."""
+        raise NotImplementedError(f"emission {self.name!r} cannot restore parameters")
 
 
 def _leaf_names(theta: PyTree) -> list[str]:

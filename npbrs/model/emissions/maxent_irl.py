@@ -388,3 +388,7 @@ class MaxEntIRL(Emission):
     def describe(self, theta: IRLParams) -> dict:
         """The reward weights and temperatures of every mode."""
         return {"w": theta.w, "tau": theta.tau}
+
+    def restore(self, description: dict) -> IRLParams:
+        """Parameters (with their policies) from stored weights and temperatures."""
+        return self.params(jnp.asarray(description["w"]), jnp.asarray(description["tau"]))

@@ -209,5 +209,8 @@ class Subgoal(Emission):
 
     # --- reporting ------------------------------------------------------------------------------
     def describe(self, theta: SubgoalParams) -> dict:
-        """The goal state of every mode."""
-        return {"goal_state": jnp.asarray(self.goals)[theta.goal]}
+        """The goal (index among the candidates, and state) of every mode."""
+        return {"goal": theta.goal, "goal_state": jnp.asarray(self.goals)[theta.goal]}
+
+    def restore(self, description: dict) -> SubgoalParams:
+        return SubgoalParams(jnp.asarray(description["goal"]))

@@ -1,0 +1,390 @@
+"""Loading a run directory and judging whether its chains converged.
+
+Labels switch freely between chains (and within one), so convergence is judged only on label-invariant
+quantities recorded every sweep in ``draws.nc``: the log joint density, the log likelihood with z summed
+out, the number of active features and of used skills, the hyperparameters alpha, gamma, kappa, and the
+Hamming distance to the true segmentation when it is known.
+
+For each quantity, after discarding a burn-in (by default the first half of every chain, the convention of
+Gelman et al. and of Stan's warm-up), :func:`diagnose` computes with ArviZ
+
+- the rank-normalised split R-hat (Vehtari et al. 2021), which compares the chains with each other and
+  with their own halves: near 1 when all of them sample the same distribution;
+- the bulk and tail effective sample sizes (ESS), how many independent draws the autocorrelated chains are
+  worth for the centre and for the 5% / 95% quantiles of the distribution;
+- the Monte Carlo standard error (MCSE) of the posterior mean;
+
+and says in words what they mean. A quantity *agrees* when R-hat <= ``rhat_max`` (default 1.01, the
+threshold of Vehtari et al.) and is *well sampled* when both ESS are >= ``ess_min`` (default 100). A
+quantity that never moves is judged directly: constant at the same value in every chain agrees (R-hat is
+undefined there), constant at different values per chain is the clearest possible disagreement.
+
+The acceptance rate of every move (flips, births, deaths, splits, merges, hyperparameter updates) comes
+from ``sample_stats``: accepted / tried over the kept sweeps, pooled and per chain.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from npbrs.errors import ConfigError, InputError
+
+__all__ = [
+    "LABEL_INVARIANT",
+    "MOVES",
+    "Run",
+    "load_run",
+    "QuantityDiagnostics",
+    "MoveAcceptance",
+    "Diagnostics",
+    "diagnose",
+    "default_burn_in",
+]
+
+#: the label-invariant quantities of ``draws.nc``'s posterior group, in the order they are reported
+LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
+#: the moves whose ``<move>_accepted`` / ``<move>_tried`` counts ``sample_stats`` holds
+MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
+#: fewer kept draws per chain than this leave R-hat and ESS undefined
+MIN_DRAWS = 4
+
+
+@dataclass(frozen=True)
+class Run:
+    """A run directory, loaded (see :mod:`npbrs.inference.run` for its files).
+
+    Attributes
+    ----------
+    path : Path
+        The run directory.
+    draws : xarray.DataTree
+        ``draws.nc``: posterior (chain, draw) label-invariant quantities, sample_stats (move counts),
+        log_likelihood (``sequence`` (chain, draw, trajectory)), observed_data (``length``).
+    config : dict
+        ``config.json``, the resolved options of the run.
+    summary : dict
+        ``summary.json``; empty when the run did not get as far as writing it (see ``notes``).
+    z_draws : xarray.Dataset
+        ``z (chain, zdraw, trajectory, time)`` and ``mask (trajectory, time)``, attrs ``z_thin`` and
+        ``time_offset``; the thinned parameter draws are left on disk.
+    segmentation : xarray.Dataset
+        ``segmentation.nc``: the chosen ``z`` (trajectory, time), ``mask`` and ``theta_<name>`` (mode, ...).
+    notes : tuple of str
+        What was missing or odd when loading.
+    """
+
+    path: Path
+    draws: xr.DataTree
+    config: dict
+    summary: dict
+    z_draws: xr.Dataset
+    segmentation: xr.Dataset
+    notes: tuple = ()
+
+    @property
+    def name(self) -> str:
+        """The run directory's name."""
+        return self.path.name
+
+    @property
+    def emission(self) -> str:
+        """The emission the run used (ar, irl, subgoal, single)."""
+        return str(self.config.get("emission") or self.draws.attrs.get("emission", "?"))
+
+    @property
+    def num_chains(self) -> int:
+        return int(self.draws.posterior.sizes["chain"])
+
+    @property
+    def num_draws(self) -> int:
+        """Sweeps recorded per chain."""
+        return int(self.draws.posterior.sizes["draw"])
+
+    @property
+    def time_offset(self) -> int:
+        """The emission's first scored step of the dataset (the AR emission skips its regressors)."""
+        return int(self.segmentation.attrs.get("time_offset", 0))
+
+    def demonstrations(self) -> xr.Dataset | None:
+        """The demonstrations the run segmented (``config['demos']``, loaded), or None if that file is gone."""
+        demos = self.config.get("demos")
+        if not demos or not Path(demos).is_file():
+            return None
+        with xr.open_dataset(demos) as ds:
+            return ds.load()
+
+    def truth(self, demos: xr.Dataset | None = None) -> np.ndarray | None:
+        """The true skills (trajectory, time) on the emission's steps, or None when they are not known."""
+        ds = self.demonstrations() if demos is None else demos
+        if ds is None or "true_skill" not in ds:
+            return None
+        z = self.segmentation["z"]
+        off = self.time_offset
+        truth = np.asarray(ds["true_skill"].values)[:, off : off + z.sizes["time"]]
+        if truth.shape != z.shape:
+            return None
+        return truth.astype(np.int64)
+
+
+def _load_nc(path: Path, variables=None) -> xr.Dataset:
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            if variables is not None:
+                ds = ds[[v for v in variables if v in ds]]
+            return ds.load()
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable ({exc})") from None
+
+
+def load_run(path) -> Run:
+    """Load the run directory ``path`` (InputError naming the missing file when it is not a complete run)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: no such run directory")
+    required = ("config.json", "draws.nc", "z_draws.nc", "segmentation.nc")
+    missing = [name for name in required if not (path / name).is_file()]
+    if missing:
+        raise InputError(f"{path}: not a finished run directory (missing {', '.join(missing)}); "
+                         "run `npbrs run ... --out` into it, or `npbrs run --resume` an interrupted run")
+    notes = []
+    try:
+        config = json.loads((path / "config.json").read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path / 'config.json'}: not JSON ({exc})") from None
+    summary = {}
+    if (path / "summary.json").is_file():
+        try:
+            summary = json.loads((path / "summary.json").read_text())
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path / 'summary.json'}: not JSON ({exc})") from None
+    else:
+        notes.append("summary.json is missing: the run stopped while writing its outputs")
+    try:
+        with xr.open_datatree(path / "draws.nc") as dt:
+            draws = dt.load()
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path / 'draws.nc'}: unreadable ({exc})") from None
+    if "posterior" not in draws.children:
+        raise InputError(f"{path / 'draws.nc'}: no posterior group")
+    z_draws = _load_nc(path / "z_draws.nc", ["z", "mask"])
+    segmentation = _load_nc(path / "segmentation.nc")
+    demos = config.get("demos")
+    if demos and not Path(demos).is_file():
+        notes.append(f"the demonstrations file {demos} is not found from here: no truth or domain names")
+    return Run(path, draws, config, summary, z_draws, segmentation, tuple(notes))
+
+
+@dataclass(frozen=True)
+class QuantityDiagnostics:
+    """Convergence figures of one label-invariant quantity over the kept draws of all chains.
+
+    ``rhat``, ``ess_bulk``, ``ess_tail``, ``mcse_mean`` are None where undefined (one chain for R-hat, a
+    constant quantity, too few draws). ``ok`` is True (agrees, well sampled), False (disagrees or too few
+    effective draws) or None (cannot tell). ``status`` is one word for tables: agree, constant, disagree,
+    low-ess, one-chain, too-few-draws or undefined; ``verdict`` says it in a sentence.
+    """
+
+    name: str
+    mean: float
+    sd: float
+    rhat: float | None
+    ess_bulk: float | None
+    ess_tail: float | None
+    mcse_mean: float | None
+    ok: bool | None
+    verdict: str
+    status: str
+
+    @property
+    def disagrees(self) -> bool:
+        """The chains sample visibly different distributions of this quantity."""
+        return self.status == "disagree"
+
+
+@dataclass(frozen=True)
+class MoveAcceptance:
+    """Accepted / tried proposals of one move over the kept sweeps (``rate`` None when never tried)."""
+
+    move: str
+    tried: int
+    accepted: int
+    rate: float | None
+    rate_per_chain: tuple
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """What :func:`diagnose` found: per quantity, per move, and an overall verdict in words."""
+
+    chains: int
+    draws: int
+    burn_in: int
+    quantities: tuple
+    acceptance: tuple
+    verdict: str
+    ok: bool | None
+    rhat_max: float
+    ess_min: float
+    saturated: int = 0
+    notes: tuple = field(default_factory=tuple)
+
+    def table(self) -> list[dict]:
+        """One row per quantity: name, mean, sd, rhat, ess_bulk, ess_tail, mcse_mean, status, verdict."""
+        return [dict(quantity=q.name, mean=q.mean, sd=q.sd, rhat=q.rhat, ess_bulk=q.ess_bulk,
+                     ess_tail=q.ess_tail, mcse_mean=q.mcse_mean, status=q.status, verdict=q.verdict)
+                for q in self.quantities]
+
+
+def default_burn_in(num_draws: int) -> int:
+    """The default burn-in: the first half of every chain's sweeps."""
+    return num_draws // 2
+
+
+def _finite_or_none(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min: float) -> QuantityDiagnostics:
+    """Diagnostics of one (chain, draw) quantity."""
+    import arviz as az
+
+    arr = np.asarray(values.values, dtype=np.float64)
+    chains, draws = arr.shape
+    mean, sd = float(np.mean(arr)), float(np.std(arr))
+    if not np.all(np.isfinite(arr)):
+        return QuantityDiagnostics(name, mean, sd, None, None, None, None, False,
+                                   f"{name} has non-finite values: the sampler diverged", "disagree")
+    if draws < MIN_DRAWS:
+        return QuantityDiagnostics(name, mean, sd, None, None, None, None, None,
+                                   f"too few draws after burn-in ({draws} per chain): run longer", "too-few-draws")
+    per_chain_constant = np.all(arr == arr[:, :1], axis=1)
+    if per_chain_constant.all():
+        if np.all(arr == arr[0, 0]):
+            return QuantityDiagnostics(name, mean, 0.0, None, None, None, 0.0, True,
+                                       f"constant at {_fmt(arr[0, 0])} in every chain", "constant")
+        stuck = ", ".join(_fmt(v) for v in arr[:, 0])
+        return QuantityDiagnostics(name, mean, sd, None, None, None, None, False,
+                                   f"chains disagree on {name} (each chain stuck at its own value: {stuck}): "
+                                   "run longer or more chains", "disagree")
+    values = values.astype(np.float64)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # degenerate chains give nan, judged below
+        rhat = _finite_or_none(az.rhat(values)) if chains > 1 else None
+        ess_bulk = _finite_or_none(az.ess(values, method="bulk"))
+        ess_tail = _finite_or_none(az.ess(values, method="tail"))
+        mcse = _finite_or_none(az.mcse(values, method="mean"))
+    if chains > 1 and rhat is None:
+        return QuantityDiagnostics(name, mean, sd, None, ess_bulk, ess_tail, mcse, None,
+                                   f"R-hat of {name} is not computable (a chain barely moves): run longer",
+                                   "undefined")
+    if rhat is not None and rhat > rhat_max:
+        return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, False,
+                                   f"chains disagree on {name} (R-hat {rhat:.2f}): run longer or more chains",
+                                   "disagree")
+    low = [f"{kind} ESS " + ("n/a" if ess is None else f"{ess:.0f}")
+           for kind, ess in (("bulk", ess_bulk), ("tail", ess_tail)) if ess is None or ess < ess_min]
+    if chains == 1:
+        verdict = "only one chain: R-hat not available"
+        if low:
+            verdict += f"; few effective draws ({', '.join(low)}): run longer"
+        return QuantityDiagnostics(name, mean, sd, None, ess_bulk, ess_tail, mcse, None, verdict, "one-chain")
+    if low:
+        return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, False,
+                                   f"chains agree on {name}, but few effective draws ({', '.join(low)}): run longer",
+                                   "low-ess")
+    return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, True, "chains agree", "agree")
+
+
+def _acceptance(stats: xr.Dataset) -> tuple:
+    out = []
+    for move in MOVES:
+        acc, tried = f"{move}_accepted", f"{move}_tried"
+        if acc not in stats or tried not in stats:
+            continue
+        a = np.asarray(stats[acc].values, dtype=np.int64)
+        t = np.asarray(stats[tried].values, dtype=np.int64)
+        per_chain = tuple(float(ai / ti) if ti else None for ai, ti in zip(a.sum(1), t.sum(1)))
+        total_t, total_a = int(t.sum()), int(a.sum())
+        out.append(MoveAcceptance(move, total_t, total_a, total_a / total_t if total_t else None, per_chain))
+    return tuple(out)
+
+
+def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: float = 100.0) -> Diagnostics:
+    """Convergence diagnostics of a run's label-invariant quantities across its chains (module docstring).
+
+    Parameters
+    ----------
+    run : Run, xarray.DataTree, or a run directory path
+        The run (or its ``draws.nc`` DataTree).
+    burn_in : int, optional
+        Sweeps discarded at the start of every chain; default :func:`default_burn_in` (the first half).
+    rhat_max : float
+        Largest R-hat at which chains count as agreeing.
+    ess_min : float
+        Smallest bulk and tail ESS at which a quantity counts as well sampled.
+
+    Returns
+    -------
+    Diagnostics
+    """
+    if isinstance(run, (str, Path)):
+        run = load_run(run)
+    draws_tree = run.draws if isinstance(run, Run) else run
+    if not isinstance(draws_tree, xr.DataTree) or "posterior" not in draws_tree.children:
+        raise InputError("diagnose needs a run (load_run) or a DataTree with a posterior group")
+    posterior = draws_tree.posterior.to_dataset()
+    chains, draws = int(posterior.sizes["chain"]), int(posterior.sizes["draw"])
+    if burn_in is None:
+        burn_in = default_burn_in(draws)
+    if not 0 <= burn_in < draws:
+        raise ConfigError(f"burn-in must be in [0, {draws}) sweeps for a run of {draws} sweeps, got {burn_in}")
+    kept = posterior.isel(draw=slice(burn_in, None))
+    quantities = tuple(_diagnose_quantity(name, kept[name], rhat_max, ess_min)
+                       for name in LABEL_INVARIANT if name in kept)
+    acceptance, saturated = (), 0
+    if "sample_stats" in draws_tree.children:
+        stats = draws_tree.sample_stats.to_dataset().isel(draw=slice(burn_in, None))
+        acceptance = _acceptance(stats)
+        if "saturated" in stats:
+            saturated = int(np.asarray(stats["saturated"].values).sum())
+    verdict, ok = _overall(quantities, chains)
+    notes = []
+    if saturated:
+        notes.append(f"{saturated} births after the burn-in found every feature slot in use: the truncation "
+                     "saturated; rerun with a larger --num-modes")
+    return Diagnostics(chains, draws, int(burn_in), quantities, acceptance, verdict, ok, rhat_max, ess_min,
+                       saturated, tuple(notes))
+
+
+def _overall(quantities, chains: int) -> tuple[str, bool | None]:
+    """The overall verdict in words and whether the run can be trusted (None: cannot tell)."""
+    bad = [q for q in quantities if q.disagrees]
+    if bad:
+        parts = [f"{q.name} (R-hat {q.rhat:.2f})" if q.rhat is not None else
+                 f"{q.name} (non-finite values)" if "non-finite" in q.verdict else
+                 f"{q.name} (stuck at a different value in each chain)" for q in bad]
+        return f"chains disagree on {', '.join(parts)}: run longer or more chains", False
+    if any(q.status == "too-few-draws" for q in quantities):
+        return next(q.verdict for q in quantities if q.status == "too-few-draws"), None
+    low = [q.name for q in quantities if q.status == "low-ess" or (q.status == "one-chain" and "few" in q.verdict)]
+    if chains == 1:
+        verdict = "only one chain: R-hat not available; run 2 or more chains (--chains) to check convergence"
+        if low:
+            verdict += f"; few effective draws of {', '.join(low)}: run longer"
+        return verdict, None
+    if low:
+        return f"chains agree, but few effective draws of {', '.join(low)}: run longer", False
+    if any(q.ok is None for q in quantities):
+        return "chains agree where it can be judged; " + "; ".join(q.verdict for q in quantities if q.ok is None), None
+    return "chains agree", True

@@ -1,0 +1,15 @@
+"""Thesis Table 3.2: NPBRS against subgoal states, single-reward IRL and the LDS (AR) model on the quadcopter.
+
+The experiment of :mod:`table_3_1` (same options, same measures) on the quadcopter gate domain (thesis
+3.4.3: 16 trajectories of 500 steps, switch probability 0.02); writes ``OUT/table_3_2.md`` and
+``OUT/table_3_2.csv``, run directories under ``runs/table_3_2``.
+
+Smoke test: ``python scripts/table_3_2.py --runs 1 --trajectories 2 --length 40 --sweeps 3 --out /tmp/t``.
+"""
+
+import sys
+
+from table_3_1 import QUADCOPTER, main
+
+if __name__ == "__main__":
+    sys.exit(main(experiment=QUADCOPTER))

@@ -1,0 +1,146 @@
+"""The run driver: run directory contents, resume equivalence (also after SIGKILL), time limit, refusals."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from npbrs.errors import ConfigError
+from npbrs.inference.run import RunConfig, resume, run
+from npbrs.io import save_demonstrations
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    N, T = 3, 40
+    A = [np.array([[0.95]]), np.array([[-0.6]])]
+    truth = (np.arange(T)[None, :] // 20 + np.arange(N)[:, None]) % 2
+    x = np.zeros((N, T, 1))
+    for i in range(N):
+        for t in range(1, T):
+            x[i, t] = A[truth[i, t]] @ x[i, t - 1] + 0.5 * rng.normal(size=1)
+    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), x),
+                     "length": ("trajectory", np.array([40, 35, 30])),
+                     "true_skill": (("trajectory", "time"), truth)})
+    path = tmp_path_factory.mktemp("demos") / "ar.nc"
+    save_demonstrations(ds, path)
+    return str(path)
+
+
+def _cfg(demos, **kw):
+    base = dict(demos=demos, emission="ar", chains=2, sweeps=8, seed=3, num_modes=5, chunk=3, z_thin=2,
+                checkpoint_every=0.0)
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def _posterior(path):
+    tree = xr.open_datatree(os.path.join(path, "draws.nc"), engine="h5netcdf")
+    return {k: np.asarray(v.values) for k, v in tree["posterior"].data_vars.items()}
+
+
+def test_run_directory_and_summary(demos, tmp_path):
+    out = tmp_path / "r"
+    summary = run(_cfg(demos), out, progress=False)
+    for name in ("config.json", "draws.nc", "z_draws.nc", "segmentation.nc", "checkpoint.npz", "summary.json"):
+        assert (out / name).exists(), name
+    on_disk = json.loads((out / "summary.json").read_text())
+    for key in ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming"):
+        assert key in on_disk
+    assert on_disk["sweeps"] == 8 and summary["sweeps"] == 8
+    assert 0.0 <= on_disk["hamming"] <= 1.0
+    post = _posterior(out)
+    assert post["log_joint"].shape == (2, 8)
+    assert np.all(np.isfinite(post["log_joint"]))
+    z = xr.open_dataset(out / "z_draws.nc", engine="h5netcdf")
+    assert z["z"].shape[:2] == (2, 4)  # every second sweep
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["sweeps"] == 8 and cfg["num_modes"] == 5
+
+
+def test_resume_gives_the_same_draws(demos, tmp_path):
+    full = tmp_path / "full"
+    run(_cfg(demos), full, progress=False)
+    part = tmp_path / "part"
+    run(_cfg(demos, sweeps=5), part, progress=False)
+    resume(part, progress=False, sweeps=8)
+    a, b = _posterior(full), _posterior(part)
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    za = xr.open_dataset(full / "z_draws.nc", engine="h5netcdf")["z"].values
+    zb = xr.open_dataset(part / "z_draws.nc", engine="h5netcdf")["z"].values
+    np.testing.assert_array_equal(za, zb)
+
+
+def test_sigkill_then_resume_gives_the_same_draws(demos, tmp_path):
+    """A run killed with SIGKILL (possibly inside a checkpoint write) resumes to an uninterrupted run's draws."""
+    config = tmp_path / "run.toml"
+    config.write_text(
+        f'demos = "{demos}"\nemission = "ar"\nchains = 2\nsweeps = 100000\nseed = 3\nnum_modes = 5\n'
+        "chunk = 3\nz_thin = 2\ncheckpoint_every = 0.0\n"
+    )
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    log = tmp_path / "stderr.log"
+    with open(log, "wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "npbrs.cli", "run", "--config", str(config), "--out",
+                                 str(out), "--quiet"], env=env, stdout=subprocess.DEVNULL, stderr=err)
+    ckpt = out / "checkpoint.npz"
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline:
+            if ckpt.exists():
+                try:
+                    with np.load(ckpt) as f:
+                        if int(f["sweeps_done"]) >= 9:
+                            break
+                except (OSError, ValueError, KeyError):
+                    pass
+            if proc.poll() is not None:
+                pytest.fail(f"run ended early: {log.read_text()[-2000:]}")
+            time.sleep(0.05)
+        else:
+            pytest.fail("no checkpoint with 9 sweeps within 240 s")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    with np.load(ckpt) as f:
+        done = int(f["sweeps_done"])
+    assert done >= 9
+    total = done + 4
+    resume(out, progress=False, sweeps=total)
+    ref = tmp_path / "ref"
+    run(_cfg(demos, sweeps=total), ref, progress=False)
+    a, b = _posterior(ref), _posterior(out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_time_limit_ends_cleanly(demos, tmp_path):
+    out = tmp_path / "limited"
+    t0 = time.time()
+    summary = run(_cfg(demos, sweeps=10**6, time_limit=25.0), out, progress=False)
+    assert summary["stopped_by_time_limit"] is True
+    assert 1 <= summary["sweeps"] < 10**6
+    assert time.time() - t0 < 25.0 + 20.0  # writing the outputs after the limit takes a few seconds
+    assert (out / "summary.json").exists() and (out / "segmentation.nc").exists()
+
+
+def test_refuses_to_overwrite_and_bad_options(demos, tmp_path):
+    out = tmp_path / "once"
+    run(_cfg(demos, sweeps=2), out, progress=False)
+    with pytest.raises(ConfigError, match="exists"):
+        run(_cfg(demos, sweeps=2), out, progress=False)
+    run(_cfg(demos, sweeps=2), out, progress=False, overwrite=True)
+    with pytest.raises(ConfigError, match="unknown emission"):
+        run(_cfg(demos, emission="lds"), tmp_path / "x", progress=False)
+    with pytest.raises(ConfigError, match="num_modes"):
+        run(_cfg(demos, num_modes=1), tmp_path / "y", progress=False)

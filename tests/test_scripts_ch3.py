@@ -1,0 +1,63 @@
+"""Smoke tests of the chapter 3 scripts (tables 3.1, 3.2 and figures 3.4, 3.7) with tiny arguments.
+
+Every emission runs once across the four scripts (irl and ar in table 3.1, single in table 3.2, subgoal in
+figure 3.7's own run), and figure 3.4 draws table 3.1's runs, so that the whole file stays short.
+"""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
+
+
+def run_script(name, *args, timeout=240):
+    proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+@pytest.fixture(scope="module")
+def table_3_1(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("table_3_1")
+    out = run_script("table_3_1.py", "--runs", "1", *TINY, "--methods", "irl,ar", "--out", str(tmp / "out"),
+                     "--work", str(tmp / "work"))
+    return tmp, out
+
+
+def test_table_3_1(table_3_1):
+    tmp, stdout = table_3_1
+    table = (tmp / "out" / "table_3_1.md").read_text()
+    assert table in stdout
+    for row in ("| Expert |", "| NPBRS |", "| LDS (AR) |", "37832"):
+        assert row in table
+    with open(tmp / "out" / "table_3_1.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [row["method"] for row in rows] == ["irl", "ar"]
+    assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
+
+
+def test_figure_3_4_from_the_table_runs(table_3_1):
+    tmp, _ = table_3_1
+    run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl,ar", "--show", "2",
+               "--out", str(tmp / "fig"))
+    assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
+
+
+def test_table_3_2(tmp_path):
+    run_script("table_3_2.py", "--runs", "1", *TINY, "--methods", "single", "--option", "single:tau=2",
+               "--out", str(tmp_path), "--work", str(tmp_path / "work"))
+    table = (tmp_path / "table_3_2.md").read_text()
+    assert "| Single-reward IRL |" in table and "| 139 |" in table and '"tau": 2' in table
+
+
+def test_figure_3_7_with_its_own_run(tmp_path):
+    run_script("figure_3_7.py", *TINY, "--methods", "subgoal", "--show", "1", "--out", str(tmp_path),
+               "--work", str(tmp_path / "work"))
+    assert (tmp_path / "figure_3_7.png").stat().st_size > 0
+    assert (tmp_path / "work" / "subgoal" / "summary.json").exists()
