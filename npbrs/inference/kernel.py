@@ -52,6 +52,8 @@ class BPHMMKernel(MCMCKernel):
         self.data = data
         self.hastings = hastings
         self._batched = False
+        # the starting segmentation is computed once, outside any trace (it may be data-driven numpy code)
+        self._start = sampler.initial_segmentation(data)
 
     @property
     def model(self):
@@ -74,7 +76,7 @@ class BPHMMKernel(MCMCKernel):
 
     def _init_one(self, rng_key):
         k_init, k_next = jax.random.split(rng_key)
-        chain = self.sampler.init(k_init, self.data)
+        chain = self.sampler.init(k_init, self.data, *self._start)
         _, info = jax.eval_shape(lambda c, k: self.sampler.sweep(k, c, self.data), chain, k_next)
         zeros = jax.tree.map(lambda x: jax.numpy.zeros(x.shape, x.dtype), info)
         return KernelState(chain, self._stats(chain, zeros), k_next)
