@@ -36,13 +36,15 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("npbrs: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # click's usage errors arrive here in non-standalone mode
-        import click
+    except Exception as exc:  # usage errors of the command-line parser arrive here in non-standalone mode
+        from typer._click import exceptions as click_exceptions  # typer bundles its own click
 
-        if isinstance(exc, click.exceptions.ClickException):
+        if isinstance(exc, click_exceptions.ClickException):
             exc.show()
             return 2
-        if isinstance(exc, click.exceptions.Abort):
+        import typer
+
+        if isinstance(exc, typer.Abort):
             return 1
         raise
     return 0

@@ -308,9 +308,9 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
 
     records: dict[str, np.ndarray] = {}
     z_draws = np.zeros((C, 0) + mask.shape, np.int32)
-    names = list(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
-    theta_draws = [np.zeros((C, 0) + np.shape(x)[1:], np.asarray(x).dtype)
-                   for x in jax.vmap(emission.describe)(states.theta).values()]
+    names = sorted(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
+    described = jax.vmap(emission.describe)(states.theta)
+    theta_draws = [np.zeros((C, 0) + np.shape(described[n])[1:], np.asarray(described[n]).dtype) for n in names]
     done, wall_before = 0, 0.0
     if _resume and ckpt_path.exists():
         states, done, records, z_draws, theta_draws, wall_before = _load_checkpoint(ckpt_path, states)
@@ -339,7 +339,8 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         # wall-clock seconds since the command started at the end of each sweep (interpolated in the chunk)
         rec["elapsed_s"] = np.broadcast_to(wall_before + (t0 - t_start) + (t1 - t0) * (np.arange(n) + 1) / n, (C, n))
         z_chunk = rec.pop("z")
-        theta_chunk = [np.asarray(x) for x in rec.pop("theta").values()]
+        described = rec.pop("theta")
+        theta_chunk = [np.asarray(described[name]) for name in names]
         if truth is not None:
             rec["hamming"] = _hamming_draws(z_chunk, truth, mask)
         records = {k: np.concatenate([records[k], v], 1) if k in records else v for k, v in rec.items()}
@@ -357,8 +358,8 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall)
     if z_draws.shape[1] == 0 or done % cfg.z_thin != 0:  # the final draw too (not in the checkpoint)
         z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
-        theta_draws = [np.concatenate([a, np.asarray(b)[:, None]], 1)
-                       for a, b in zip(theta_draws, jax.vmap(emission.describe)(states.theta).values())]
+        described = jax.vmap(emission.describe)(states.theta)
+        theta_draws = [np.concatenate([a, np.asarray(described[n])[:, None]], 1) for a, n in zip(theta_draws, names)]
     summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
                              truth, done, wall, stopped_by_time)
     return summary
@@ -426,7 +427,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     dt.to_netcdf(str(tmp))
     os.replace(tmp, out / "draws.nc")
 
-    names = list(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
+    names = sorted(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
     zds = xr.Dataset(
         {"z": (("chain", "zdraw", "trajectory", "time"), z_draws), "mask": (("trajectory", "time"), mask)},
         attrs={"z_thin": cfg.z_thin, "time_offset": emission.time_offset},
