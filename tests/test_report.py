@@ -18,13 +18,14 @@ FIGURES = ("trace", "rank", "segmentation", "co_assignment", "skills", "acceptan
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Two irl runs (seeds 0 and 1, same shapes: the second compiles from the cache) on 3 x 40 steps."""
+    """Two irl runs (seeds 0 and 1, same shapes: the second compiles from the cache) on 3 x 40 steps; 13 sweeps
+    of 2 chains are the fewest whose 26 draws PSIS-LOO accepts (with --burn-in 0)."""
     root = tmp_path_factory.mktemp("report")
     demos = root / "demos.nc"
     assert main(["simulate", "highway", "--trajectories", "3", "--length", "40", "--seed", "0",
                  "--out", str(demos)]) == 0
     for name, seed in (("irl_a", 0), ("irl_b", 1)):
-        assert main(["run", str(demos), "--emission", "irl", "--chains", "2", "--sweeps", "8", "--seed", str(seed),
+        assert main(["run", str(demos), "--emission", "irl", "--chains", "2", "--sweeps", "13", "--seed", str(seed),
                      "--num-modes", "6", "--out", str(root / name), "--quiet"]) == 0
     return root
 
@@ -75,7 +76,7 @@ def test_report_renders_in_headless_chromium(report_html, tmp_path):
 
 def test_compare_command_writes_table_and_loo(runs, capsys):
     out = runs / "cmp" / "table.md"
-    assert main(["compare", str(runs / "irl_a"), str(runs / "irl_b"), "--out", str(out)]) == 0
+    assert main(["compare", str(runs / "irl_a"), str(runs / "irl_b"), "--out", str(out), "--burn-in", "0"]) == 0
     md = out.read_text()
     for text in ("Reward per trajectory", "Skill switches per trajectory", "Skills found", "Hamming distance",
                  "Wall time (s)", "PSIS-LOO", "Caveats", "sequences", "z summed out"):
@@ -85,8 +86,18 @@ def test_compare_command_writes_table_and_loo(runs, capsys):
     table = pd.read_csv(out.with_suffix(".csv"), index_col=0)
     assert list(table.columns) == ["Expert", "irl_a", "irl_b"]
     loo = pd.read_csv(out.with_suffix(".loo.csv"), index_col=0)
-    assert list(loo.index) == ["irl_a", "irl_b"] and (loo["sequences"] == 3).all()
+    assert list(loo.index) == ["irl_a", "irl_b"] and (loo["sequences"] == 3).all() and (loo["draws"] == 26).all()
+    assert np.isfinite(loo["elpd_loo"]).all() and "az.compare" in md
     assert "Reward per trajectory" in capsys.readouterr().out
+
+
+def test_compare_says_when_too_few_draws_for_loo(runs):
+    from npbrs.analysis.compare import compare_runs
+
+    table, loo = compare_runs([runs / "irl_a", runs / "irl_b"])  # default burn-in: 7 of 13 sweeps kept
+    assert loo.compared is None and loo.per_run["elpd_loo"].isna().all()
+    assert any(c.startswith("Too few kept draws for PSIS-LOO") for c in loo.caveats)
+    assert table.loc["Emission", "irl_a"] == "irl" and table.loc["Sweeps x chains", "irl_b"] == "13 x 2"
 
 
 def test_compare_refuses_other_demonstrations(runs, capsys):

@@ -27,11 +27,14 @@ import pandas as pd
 from npbrs.analysis.diagnostics import Run, default_burn_in, diagnose, load_run
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["LooComparison", "compare_runs", "to_markdown", "write_comparison"]
+__all__ = ["LOO_MIN_DRAWS", "LooComparison", "compare_runs", "to_markdown", "write_comparison"]
 
 #: what each emission's likelihood is a density of: runs compare predictively only within one kind
 _OBSERVES = {"irl": "actions given states", "single": "actions given states", "subgoal": "actions given states",
              "ar": "continuous states"}
+
+#: PSIS fits a generalised Pareto tail to the largest fifth of the importance ratios, which needs 5 of them
+LOO_MIN_DRAWS = 25
 
 _ROWS = ("Reward per trajectory", "Reward ratio", "Skill switches per trajectory", "Skills found",
          "Hamming distance", "Convergence", "Wall time (s)", "Sweeps x chains", "Emission")
@@ -45,10 +48,11 @@ class LooComparison:
     ----------
     per_run : pandas.DataFrame
         One row per run: elpd_loo, se, p_loo, sequences, draws, max_pareto_k, bad_k (sequences with
-        k above the sample-size threshold good_k), good_k.
+        k above the sample-size threshold good_k), unfit_k (sequences whose tail fit failed, k = nan), good_k.
     compared : pandas.DataFrame or None
         ``az.compare`` of the runs (rank, elpd_diff, dse, weight, ...); None when the runs' likelihoods
-        are of different observations and cannot be compared.
+        are of different observations and cannot be compared, or a run has too few draws for PSIS
+        (fewer than :data:`LOO_MIN_DRAWS`; its row in ``per_run`` is then empty).
     warnings : tuple of str
         The warnings ArviZ raised, by run.
     caveats : tuple of str
@@ -107,7 +111,7 @@ def _table(runs: list[Run], names: list[str], diagnostics: list) -> pd.DataFrame
                   or "true_skills" in r.summary]
     if with_truth:
         s = with_truth[0]
-        columns["Expert"] = [s.get("expert_reward_per_trajectory"), 1.0 if "expert_reward_per_trajectory" in s
+        columns["Expert" if "Expert" not in names else "Expert (truth)"] = [s.get("expert_reward_per_trajectory"), 1.0 if "expert_reward_per_trajectory" in s
                              else None, s.get("true_switches_per_trajectory"), s.get("true_skills"), 0.0,
                              None, None, None, "true segmentation"]
     for run, name, diag in zip(runs, names, diagnostics):
@@ -119,11 +123,11 @@ def _table(runs: list[Run], names: list[str], diagnostics: list) -> pd.DataFrame
                          s.get("hamming"), verdict, s.get("wall_s"),
                          f"{s.get('sweeps', run.num_draws)} x {run.num_chains}", run.emission]
     table = pd.DataFrame(columns, index=list(_ROWS), dtype=object)
-    runs_only = table[[n for n in names]]
-    return table[runs_only.notna().any(axis=1)]  # rows no run has (rewards of non-simulated data) are left out
+    return table[table[names].notna().any(axis=1)]  # rows no run has (rewards of non-simulated data) are left out
 
 
 def _loo(runs: list[Run], names: list[str], burn_in: int | None) -> LooComparison:
+    import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
     rows, elpds, caught = [], {}, []
@@ -132,6 +136,12 @@ def _loo(runs: list[Run], names: list[str], burn_in: int | None) -> LooCompariso
         if not 0 <= b < run.num_draws:
             raise ConfigError(f"burn-in must be in [0, {run.num_draws}) for {run.path}, got {b}")
         tree = run.draws.isel(draw=slice(b, None))
+        draws = run.num_chains * (run.num_draws - b)
+        sequences = int(tree.log_likelihood.sizes["trajectory"])
+        if draws < LOO_MIN_DRAWS:
+            rows.append(dict(run=name, elpd_loo=None, se=None, p_loo=None, sequences=sequences, draws=draws,
+                             max_pareto_k=None, bad_k=None, unfit_k=None, good_k=None))
+            continue
         with warnings.catch_warnings(record=True) as got, np.errstate(all="ignore"):
             warnings.simplefilter("always")
             elpd = az.loo(tree, var_name="sequence", pointwise=True)
@@ -142,13 +152,15 @@ def _loo(runs: list[Run], names: list[str], burn_in: int | None) -> LooCompariso
         k = np.asarray(elpd.pareto_k.values if hasattr(elpd.pareto_k, "values") else elpd.pareto_k, dtype=float)
         good_k = float(elpd.good_k)
         elpds[name] = elpd
+        finite = np.isfinite(k)
         rows.append(dict(run=name, elpd_loo=float(elpd.elpd), se=float(elpd.se), p_loo=float(elpd.p),
                          sequences=int(elpd.n_data_points), draws=int(elpd.n_samples),
-                         max_pareto_k=float(np.nanmax(k)), bad_k=int(np.sum(k > good_k)), good_k=good_k))
+                         max_pareto_k=float(k[finite].max()) if finite.any() else None,
+                         bad_k=int(np.sum(k[finite] > good_k)), unfit_k=int(np.sum(~finite)), good_k=good_k))
     per_run = pd.DataFrame(rows).set_index("run")
     kinds = {(_OBSERVES.get(r.emission, r.emission), r.time_offset) for r in runs}
     compared = None
-    if len(kinds) == 1:
+    if len(kinds) == 1 and len(elpds) == len(runs):
         with warnings.catch_warnings(record=True) as got, np.errstate(all="ignore"):
             warnings.simplefilter("always")
             compared = az.compare(elpds, round_to="none")
@@ -169,15 +181,26 @@ def _caveats(runs, per_run: pd.DataFrame, kinds, burn_in) -> list[str]:
         "within a few dse (and any 'N < 100' flag) as no difference." if n < 100 else
         f"{n} sequences: enough units for the normal approximation of the differences.",
     ]
-    bad = per_run[per_run["bad_k"] > 0]
+    short = per_run[per_run["elpd_loo"].isna()]
+    if len(short):
+        which = ", ".join(f"{name} ({int(r.draws)} draws)" for name, r in short.iterrows())
+        out.append(f"Too few kept draws for PSIS-LOO in {which}: it needs at least {LOO_MIN_DRAWS} (chains x sweeps "
+                   "after the burn-in); run longer or lower --burn-in. No comparison was made.")
+    unfit = per_run[per_run["unfit_k"].fillna(0) > 0]
+    if len(unfit):
+        which = ", ".join(f"{name} ({int(r.unfit_k)} of {int(r.sequences)})" for name, r in unfit.iterrows())
+        out.append(f"Pareto k could not be estimated for some sequences of {which}: the tail of the importance "
+                   "ratios is too short or flat to fit, so nothing checks the importance sampling; run longer.")
+    bad = per_run[per_run["bad_k"].fillna(0) > 0]
     if len(bad):
         which = ", ".join(f"{name} ({int(r.bad_k)} of {int(r.sequences)}, max k {r.max_pareto_k:.2f})"
                           for name, r in bad.iterrows())
         out.append(f"Pareto k above the threshold in {which}: importance sampling is unreliable for those "
                    "sequences (leaving one out moves the posterior far, as every sequence has its own features "
                    "and transition weights); only a refit without them (k-fold) gives a trustworthy elpd.")
-    out.append("Only draws after the burn-in enter (" + ("the first half of every chain discarded" if burn_in is None
-               else f"the first {burn_in} sweeps discarded") + "); short, autocorrelated chains make the "
+    discarded = ("the first half of every chain discarded" if burn_in is None else
+                 "no burn-in discarded" if burn_in == 0 else f"the first {burn_in} sweeps discarded")
+    out.append(f"Only draws after the burn-in enter ({discarded}); short, autocorrelated chains make the "
                "estimates themselves Monte Carlo noisy.")
     if len(kinds) > 1:
         desc = "; ".join(f"{r.name}: {r.emission} ({_OBSERVES.get(r.emission, r.emission)}, from step "

@@ -257,6 +257,7 @@ def _fmt(x: float) -> str:
 
 def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min: float) -> QuantityDiagnostics:
     """Diagnostics of one (chain, draw) quantity."""
+    import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
     arr = np.asarray(values.values, dtype=np.float64)

@@ -193,7 +193,7 @@ def segmentation_colors(z: np.ndarray, mask: np.ndarray, truth: np.ndarray | Non
 
 def plot_segmentation(z: np.ndarray, mask: np.ndarray, truth: np.ndarray | None = None,
                       skill_names: Sequence[str] | None = None, max_trajectories: int = 16,
-                      title: str = "segmentation") -> Figure:
+                      title: str = "segmentation", time_offset: int = 0) -> Figure:
     """Coloured bars per trajectory, the true skills above the inferred ones (the thesis's Figure 3.4).
 
     Parameters
@@ -208,6 +208,9 @@ def plot_segmentation(z: np.ndarray, mask: np.ndarray, truth: np.ndarray | None 
         Names of the true skills (by label).
     max_trajectories : int
         At most this many trajectories are drawn (the first ones).
+    title : str
+    time_offset : int
+        Dataset step of column 0 (the emission's ``time_offset``), so the time axis counts dataset steps.
     """
     z, mask = np.asarray(z), np.asarray(mask, dtype=bool)
     true_colors, true_names, est_colors, est_names = segmentation_colors(z, mask, truth, skill_names)
@@ -220,7 +223,8 @@ def plot_segmentation(z: np.ndarray, mask: np.ndarray, truth: np.ndarray | None 
         for r, (labels, colors) in enumerate(([(truth, true_colors)] if truth is not None else []) + [(z, est_colors)]):
             for t in np.flatnonzero(mask[i]):
                 img[r, t] = colors.get(int(labels[i, t]), (0.0, 0.0, 0.0))
-        ax.imshow(img, aspect="auto", interpolation="nearest", extent=(-0.5, z.shape[1] - 0.5, rows - 0.5, -0.5))
+        ax.imshow(img, aspect="auto", interpolation="nearest",
+                  extent=(time_offset - 0.5, time_offset + z.shape[1] - 0.5, rows - 0.5, -0.5))
         ax.set_yticks(range(rows), (["true", "inferred"] if rows == 2 else ["inferred"]), fontsize="x-small")
         ax.set_ylabel(f"{i}", rotation=0, ha="right", va="center", fontsize="small")
         if i < n - 1:

@@ -101,7 +101,8 @@ def run_figures(run: Run, diagnostics: Diagnostics, demos=None) -> dict:
         "trace": plots.plot_trace(posterior, burn_in),
         "rank": plots.plot_rank(posterior, burn_in),
         "segmentation": plots.plot_segmentation(z, mask, truth, skill_names,
-                                                title=f"{run.name}: chosen segmentation ({run.emission})"),
+                                                title=f"{run.name}: chosen segmentation ({run.emission})",
+                                                time_offset=run.time_offset),
         "co_assignment": plots.plot_co_assignment(_kept_z_draws(run, burn_in), mask),
     }
     _, _, _, est_names = plots.segmentation_colors(z, mask, truth, skill_names)
