@@ -37,13 +37,12 @@ def main(argv=None) -> int:
         print("npbrs: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # usage errors of the command-line parser arrive here in non-standalone mode
+        import typer
         from typer._click import exceptions as click_exceptions  # typer bundles its own click
 
         if isinstance(exc, click_exceptions.ClickException):
             exc.show()
             return 2
-        import typer
-
         if isinstance(exc, typer.Abort):
             return 1
         raise
