@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 PYTHON312 := $(shell for p in python3.12 python3.13 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do \
 	  if command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else 1)' 2>/dev/null; then echo $$p; break; fi; done)
 
-.PHONY: demo test bench setup clean
+.PHONY: demo test test-slow bench setup clean
 
 $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "npbrs needs Python >= 3.12 (jax >= 0.11 and arviz >= 1.0 require it); none was found on PATH or under ~/.pyenv. Install one and retry." >&2; exit 1; fi
@@ -23,7 +23,10 @@ test: $(VENV)/.installed
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
 	  echo "note: chromium not installed; the browser check of the report will be skipped"; }
-	$(PY) -m pytest -q -n 2 tests
+	$(PY) -m pytest -q -n 2 --dist loadfile tests
+
+test-slow: $(VENV)/.installed
+	$(PY) -m pytest -q -n 2 --dist loadfile -m slow tests
 
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_planning.py

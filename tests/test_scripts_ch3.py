@@ -1,7 +1,8 @@
 """Smoke tests of the chapter 3 scripts (tables 3.1, 3.2 and figures 3.4, 3.7) with tiny arguments.
 
 Every emission runs once across the four scripts (irl and ar in table 3.1, single in table 3.2, subgoal in
-figure 3.7's own run), and figure 3.4 draws table 3.1's runs, so that the whole file stays short.
+figure 3.7's own run), and figure 3.4 draws table 3.1's runs. The quadcopter scripts (table 3.2, figure
+3.7) are marked slow (about 3 minutes of compilation on 2 cores) and run with ``make test-slow``.
 """
 
 import csv
@@ -49,6 +50,7 @@ def test_figure_3_4_from_the_table_runs(table_3_1):
     assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_table_3_2(tmp_path):
     run_script("table_3_2.py", "--runs", "1", *TINY, "--methods", "single", "--option", "single:tau=2",
                "--out", str(tmp_path), "--work", str(tmp_path / "work"))
@@ -56,6 +58,7 @@ def test_table_3_2(tmp_path):
     assert "| Single-reward IRL |" in table and "| 139 |" in table and '"tau": 2' in table
 
 
+@pytest.mark.slow
 def test_figure_3_7_with_its_own_run(tmp_path):
     run_script("figure_3_7.py", *TINY, "--methods", "subgoal", "--show", "1", "--out", str(tmp_path),
                "--work", str(tmp_path / "work"))
