@@ -204,8 +204,9 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         )
 
     def one_chain(state, key, start, n):
-        st0, info0 = sampler.sweep(jax.random.fold_in(key, 0), state, data)  # shapes only
-        rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), record(st0, info0))
+        # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
+        shapes = jax.eval_shape(lambda st, k: record(*sampler.sweep(k, st, data)), state, key)
+        rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), shapes)
 
         def body(t, carry):
             st, rec = carry
