@@ -273,7 +273,14 @@ def test_proposal_density_is_recomputed_exactly():
         assert theta_k.w.shape == (64,) and theta_k.log_pi.shape == (64, 4)
         np.testing.assert_allclose(log_proposal(theta_k, data, window), log_q, rtol=1e-10)
     # the fitted component explains the window better than the prior's mean reward
-    w_fit = emission._window_fit(data, window)
+    w_fit = emission.proposal_context(data, window[None])[0]
+    # the batched fits of several windows are the fits of each window alone
+    other = jnp.zeros(states.shape).at[0, 5:20].set(1.0)
+    both = jax.jit(emission.proposal_context)(data, jnp.stack([other, window]))
+    np.testing.assert_allclose(both[1], w_fit, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(both[0], emission.proposal_context(data, other[None])[0], rtol=1e-9, atol=1e-12)
+    theta_k, log_q = draws[0]
+    np.testing.assert_allclose(emission.log_proposal_from(theta_k, data, w_fit), log_q, rtol=1e-10)
     theta = emission.params(jnp.stack([w_fit, jnp.zeros(64)]), jnp.ones(2))
     fitted, uniform = jnp.sum(emission.log_likelihood(theta, data) * window[..., None], axis=(0, 1))
     assert fitted > uniform + 5.0

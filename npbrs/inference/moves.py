@@ -123,35 +123,41 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
     log_a = jnp.log(state.alpha / K)
     log_half = jnp.log(0.5)
 
+    # Everything a proposal needs that does not depend on the state is drawn first, for all N sequences at
+    # once (an IRL window fit then runs batched instead of N times in the scan); the scan below is the same
+    # sequential kernel.
+    sub = jax.vmap(lambda kk: jax.random.split(kk, 6))(jax.random.split(key, N))
+    k_move, k_slot, k_win, k_prop, k_prior, k_acc = (sub[:, j] for j in range(6))
+    weights = jax.vmap(lambda kw, i: _window_weights(kw, mask, i, config.window))(k_win, jnp.arange(N))
+    context = emission.proposal_context(data, weights)
+    theta_star, log_q_star = emission.propose_batch(k_prop, data, context)
+    theta_p0 = emission.sample_prior_batch(k_prior)
+
     def body(carry, inputs):
         F, theta, ll_all, ll = carry
-        i, kk = inputs
-        k_move, k_slot, k_win, k_prop, k_prior, k_acc = jax.random.split(kk, 6)
+        i, k_move_i, k_slot_i, k_acc_i, context_i, theta_star_i, log_q_star_i, theta_p0_i = inputs
         f_i = F[i]
         col = F.sum(0)
         unique = f_i & (col == 1)
         empty = col == 0
         U, E, K_i = unique.sum(), empty.sum(), f_i.sum()
-        birth = (U == 0) | jax.random.bernoulli(k_move, 0.5)
-        weights = _window_weights(k_win, mask, i, config.window)
-        k_birth = jax.random.categorical(k_slot, jnp.where(empty, 0.0, _NEG_INF))
-        k_death = jax.random.categorical(k_slot, jnp.where(unique, 0.0, _NEG_INF))
+        birth = (U == 0) | jax.random.bernoulli(k_move_i, 0.5)
+        k_birth = jax.random.categorical(k_slot_i, jnp.where(empty, 0.0, _NEG_INF))
+        k_death = jax.random.categorical(k_slot_i, jnp.where(unique, 0.0, _NEG_INF))
         k = jnp.where(birth, k_birth, k_death)
-        theta_star, log_q_star = emission.propose(k_prop, data, weights)
-        theta_p0 = tree_take(emission.sample_prior(k_prior, 1), 0)
-        theta_new = jax.tree.map(lambda a, b: jnp.where(birth, a, b), theta_star, theta_p0)
+        theta_new = jax.tree.map(lambda a, b: jnp.where(birth, a, b), theta_star_i, theta_p0_i)
         theta_old = tree_take(theta, k)
         one = lambda t: jax.tree.map(lambda x: x[None], t)
         lp0_new = emission.log_prior(one(theta_new))[0]
         lp0_old = emission.log_prior(one(theta_old))[0]
-        log_q_old = emission.log_proposal(theta_old, data, weights)
+        log_q_old = emission.log_proposal_from(theta_old, data, context_i)
         col_new = emission.log_likelihood(one(theta_new), data)[..., 0]  # (N, T)
         ll_i_new = ll_all[i].at[:, k].set(col_new[i])
         f_new = f_i.at[k].set(birth)
         ll_new = _seq_marginal(state.eta[i], f_new, ll_i_new, mask[i])
         Uf, Ef = U.astype(dtype), E.astype(dtype)
         log_pb = lambda u: jnp.where(u == 0, 0.0, log_half)
-        q_fwd_birth = log_pb(U) - jnp.log(jnp.maximum(Ef, 1.0)) + log_q_star
+        q_fwd_birth = log_pb(U) - jnp.log(jnp.maximum(Ef, 1.0)) + log_q_star_i
         q_rev_birth = log_half - jnp.log(Uf + 1.0) + lp0_old
         q_fwd_death = log_half - jnp.log(jnp.maximum(Uf, 1.0)) + lp0_new
         q_rev_death = log_pb(U - 1) - jnp.log(Ef + 1.0) + log_q_old
@@ -159,7 +165,7 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
         log_hastings = jnp.where(birth, q_rev_birth - q_fwd_birth, q_rev_death - q_fwd_death)
         log_r = ll_new - ll[i] + log_prior_f + lp0_new - lp0_old + hastings * log_hastings
         valid = jnp.where(birth, E > 0, (U > 0) & (K_i > 1))
-        acc = valid & (jnp.log(jax.random.uniform(k_acc, dtype=dtype)) < log_r)
+        acc = valid & (jnp.log(jax.random.uniform(k_acc_i, dtype=dtype)) < log_r)
         F = jnp.where(acc, F.at[i].set(f_new), F)
         theta = jax.tree.map(lambda a, b: jnp.where(acc, a, b), tree_set(theta, k, theta_new), theta)
         ll_all = jnp.where(acc, ll_all.at[:, :, k].set(col_new), ll_all)
@@ -168,7 +174,8 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
         return (F, theta, ll_all, ll), stats
 
     carry0 = (state.F, state.theta, log_lik, ll0)
-    (F, theta, ll_all, _), stats = jax.lax.scan(body, carry0, (jnp.arange(N), jax.random.split(key, N)))
+    inputs = (jnp.arange(N), k_move, k_slot, k_acc, context, theta_star, log_q_star, theta_p0)
+    (F, theta, ll_all, _), stats = jax.lax.scan(body, carry0, inputs)
     b_acc, b_try, d_acc, d_try, sat = (s.sum() for s in stats)
     info = dict(birth_accepted=b_acc, birth_tried=b_try, death_accepted=d_acc, death_tried=d_try, saturated=sat)
     return F, theta, ll_all, info

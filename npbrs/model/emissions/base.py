@@ -86,6 +86,31 @@ class Emission(abc.ABC):
     def log_proposal(self, theta_k: PyTree, data: PyTree, weights: jnp.ndarray) -> jnp.ndarray:
         """log q(theta_k | window) of ``propose``."""
 
+    # --- batched proposals (optional; the birth move uses these) -----------------------------------
+    def proposal_context(self, data: PyTree, weights: jnp.ndarray) -> PyTree:
+        """What proposals from M windows ``weights`` (M, N, T) share and that does not depend on the chain's
+        state (say, a fit to each window), computed for all M at once: a pytree with leading axis M.
+
+        The birth/death move draws every sequence's window before its sequential scan and calls this once,
+        so an expensive fit runs batched rather than once per sequence. Default: the weights themselves."""
+        return weights
+
+    def propose_from(self, key, data: PyTree, context: PyTree) -> tuple[PyTree, jnp.ndarray]:
+        """:meth:`propose` given one window's :meth:`proposal_context` (leading axis removed)."""
+        return self.propose(key, data, context)
+
+    def propose_batch(self, keys, data: PyTree, context: PyTree) -> tuple[PyTree, jnp.ndarray]:
+        """:meth:`propose_from` for M keys and contexts at once: (parameters with leading axis M, (M,))."""
+        return jax.vmap(self.propose_from, in_axes=(0, None, 0))(keys, data, context)
+
+    def sample_prior_batch(self, keys) -> PyTree:
+        """One independent draw from p0 per key (M keys): leaves with leading axis M."""
+        return jax.vmap(lambda key: tree_take(self.sample_prior(key, 1), 0))(keys)
+
+    def log_proposal_from(self, theta_k: PyTree, data: PyTree, context: PyTree) -> jnp.ndarray:
+        """:meth:`log_proposal` given one window's :meth:`proposal_context` (leading axis removed)."""
+        return self.log_proposal(theta_k, data, context)
+
     @abc.abstractmethod
     def simulate(self, key, theta: PyTree, z: jnp.ndarray, data: PyTree) -> PyTree:
         """New observations given modes z (N, T), returned as a data pytree of the same structure

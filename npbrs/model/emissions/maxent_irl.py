@@ -350,11 +350,13 @@ class MaxEntIRL(Emission):
         empty = counts.sum((1, 2)) == 0
         return self.params(jnp.where(empty[:, None], w_prior, w), jnp.where(empty, tau_prior, tau))
 
-    def _window_fit(self, data, weights):
-        counts = self._counts(data, weights[..., None])
-        w0 = jnp.zeros((1, self.num_weights), counts.dtype)
-        v0 = jnp.zeros((1, self.mdp.num_states), counts.dtype)
-        return self._fit(w0, jnp.full((1,), self.tau), counts, v0, self.propose_steps)[0]
+    def _window_fits(self, data, weights):
+        """The deterministic Adam fits to M windows (M, N, T) at once, from w = 0 and V = 0: (M, F)."""
+        counts = self._counts(data, jnp.moveaxis(weights, 0, -1))
+        num = weights.shape[0]
+        w0 = jnp.zeros((num, self.num_weights), counts.dtype)
+        v0 = jnp.zeros((num, self.mdp.num_states), counts.dtype)
+        return self._fit(w0, jnp.full((num,), self.tau), counts, v0, self.propose_steps)
 
     def _log_q(self, w, tau, w_fit):
         log_q = jnp.logaddexp(_log_normal(w, w_fit, self.proposal_scale),
@@ -363,18 +365,42 @@ class MaxEntIRL(Emission):
             log_q = log_q + _log_gamma_density(tau, *self.tau_prior)
         return log_q
 
-    def propose(self, key, data: IRLData, weights) -> tuple[IRLParams, jnp.ndarray]:
-        """w* ~ 0.5 N(w_fit(window), proposal_scale^2 I) + 0.5 p0 (tau* fixed or from its prior)."""
+    def proposal_context(self, data: IRLData, weights) -> jnp.ndarray:
+        """The window fits w_fit of M windows (M, N, T), batched: (M, F)."""
+        return self._window_fits(data, weights)
+
+    def _propose_weights(self, key, w_fit):
         key_mix, key_noise, key_prior = jax.random.split(key, 3)
-        w_fit = self._window_fit(data, weights)
         w_prior, tau = self._prior_draw(key_prior, 1)
         noise = jax.random.normal(key_noise, w_fit.shape, w_fit.dtype)
         w = jnp.where(jax.random.bernoulli(key_mix), w_fit + self.proposal_scale * noise, w_prior[0])
-        return tree_take(self.params(w[None], tau), 0), self._log_q(w, tau[0], w_fit)
+        return w, tau[0], self._log_q(w, tau[0], w_fit)
+
+    def propose_from(self, key, data: IRLData, w_fit) -> tuple[IRLParams, jnp.ndarray]:
+        """w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0 (tau* fixed or from its prior)."""
+        w, tau, log_q = self._propose_weights(key, w_fit)
+        return tree_take(self.params(w[None], tau[None]), 0), log_q
+
+    def propose_batch(self, keys, data: IRLData, w_fit) -> tuple[IRLParams, jnp.ndarray]:
+        """:meth:`propose_from` for M windows, with one batched solve for the M policies."""
+        w, tau, log_q = jax.vmap(self._propose_weights)(keys, w_fit)
+        return self.params(w, tau), log_q
+
+    def sample_prior_batch(self, keys) -> IRLParams:
+        """One independent p0 draw per key, with one batched solve for the policies."""
+        w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
+        return self.params(w[:, 0], tau[:, 0])
+
+    def log_proposal_from(self, theta_k: IRLParams, data: IRLData, w_fit) -> jnp.ndarray:
+        return self._log_q(theta_k.w, theta_k.tau, w_fit)
+
+    def propose(self, key, data: IRLData, weights) -> tuple[IRLParams, jnp.ndarray]:
+        """w* ~ 0.5 N(w_fit(window), proposal_scale^2 I) + 0.5 p0 (tau* fixed or from its prior)."""
+        return self.propose_from(key, data, self._window_fits(data, weights[None])[0])
 
     def log_proposal(self, theta_k: IRLParams, data: IRLData, weights) -> jnp.ndarray:
         """log q(w_k, tau_k | window) of :meth:`propose` (the window fit recomputed)."""
-        return self._log_q(theta_k.w, theta_k.tau, self._window_fit(data, weights))
+        return self.log_proposal_from(theta_k, data, self._window_fits(data, weights[None])[0])
 
     def simulate(self, key, theta: IRLParams, z, data: IRLData) -> IRLData:
         """New actions a_t ~ pi_{z_t}(. | s_t) at the data's states (the states are held fixed: the
