@@ -97,6 +97,9 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
     """The command line (see the module docstring)."""
     parser = argparse.ArgumentParser(description=f"Reproduce thesis {experiment.caption}.")
     parser.add_argument("--runs", type=int, default=10, help="independent runs (seeds 0..R-1); thesis: 10")
+    parser.add_argument("--comparator-runs", type=int, default=None,
+                        help="runs of the comparators (subgoal, single, ar): the first R' of the runs "
+                             "(default: all)")
     parser.add_argument("--trajectories", type=int, default=16, help="demonstrations per run; thesis: 16")
     parser.add_argument("--length", type=int, default=500, help="steps per demonstration; thesis: 500")
     parser.add_argument("--switch-prob", type=float, default=0.02, help="skill switch chance per step")
@@ -167,6 +170,8 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
         demos = simulate_switching(experiment.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
         for method in args.methods:
+            if method != "irl" and args.comparator_runs is not None and r >= args.comparator_runs:
+                continue
             t0 = time.time()
             summary = run_method(demos_path, method, args, seed=r, out=run_dir / method)
             record = {"run": r, "method": method, **{k: summary.get(k) for k in _FIGURES}}
@@ -202,15 +207,15 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
     thesis = THESIS[experiment.name]
     by_method = {m: [rec for rec in records if rec["method"] == m] for m in args.methods}
     first = next(iter(by_method.values()))
-    header = ["", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
+    header = ["", "Runs", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
               "Thesis reward", "Thesis ratio", "Thesis switches", "Thesis skills"]
-    rows = [["Expert", _stat([rec["expert_reward_per_trajectory"] for rec in first], 1), "1.000",
+    rows = [["Expert", str(len(first)), _stat([rec["expert_reward_per_trajectory"] for rec in first], 1), "1.000",
              _stat([rec["true_switches_per_trajectory"] for rec in first], 2),
              _stat([rec["true_skills"] for rec in first], 1), "0", "—",
              *_reference(thesis, "Expert")]]
     for method, recs in by_method.items():
         row = METHODS[method]
-        rows.append([row, _stat([rec["inferred_reward_per_trajectory"] for rec in recs], 1),
+        rows.append([row, str(len(recs)), _stat([rec["inferred_reward_per_trajectory"] for rec in recs], 1),
                      _stat([rec["reward_ratio"] for rec in recs], 3),
                      _stat([rec["switches_per_trajectory"] for rec in recs], 2),
                      _stat([rec["skills_found"] for rec in recs], 1), _stat([rec["hamming"] for rec in recs], 3),
@@ -219,7 +224,9 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
     lines = [
         f"# {experiment.caption} (NPBRS and comparators)",
         "",
-        f"{args.runs} run(s) of {args.trajectories} trajectories x {args.length} steps, switch probability "
+        f"{args.runs} run(s) (the comparators: the first "
+        f"{args.runs if args.comparator_runs is None else min(args.runs, args.comparator_runs)}) of "
+        f"{args.trajectories} trajectories x {args.length} steps, switch probability "
         f"{args.switch_prob}; {args.chains} chain(s) x {args.sweeps} sweeps"
         + (f", time limit {args.time_limit:g} s" if args.time_limit else "")
         + f", K = {args.num_modes}. Emission options: "

@@ -26,8 +26,8 @@ def run_script(name, *args, timeout=240):
 @pytest.fixture(scope="module")
 def table_3_1(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("table_3_1")
-    out = run_script("table_3_1.py", "--runs", "1", *TINY, "--methods", "irl,ar", "--out", str(tmp / "out"),
-                     "--work", str(tmp / "work"))
+    out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *TINY, "--methods", "irl,ar",
+                     "--out", str(tmp / "out"), "--work", str(tmp / "work"))
     return tmp, out
 
 
@@ -35,11 +35,11 @@ def test_table_3_1(table_3_1):
     tmp, stdout = table_3_1
     table = (tmp / "out" / "table_3_1.md").read_text()
     assert table in stdout
-    for row in ("| Expert |", "| NPBRS |", "| LDS (AR) |", "37832"):
+    for row in ("| Expert | 2 |", "| NPBRS | 2 |", "| LDS (AR) | 1 |", "37832"):
         assert row in table
     with open(tmp / "out" / "table_3_1.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert [row["method"] for row in rows] == ["irl", "ar"]
+    assert [(row["run"], row["method"]) for row in rows] == [("0", "irl"), ("0", "ar"), ("1", "irl")]
     assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
 
 
