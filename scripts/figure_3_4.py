@@ -152,15 +152,18 @@ def _runs(z: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(s), int(e - s), int(z[s])) for s, e in zip(starts, ends)]
 
 
-def plot_segmentations(demos, result: dict, show: int, title: str, path: Path) -> None:
-    """Draw the segmentation bars of the first ``show`` trajectories and save the figure to ``path``."""
+def plot_segmentations(demos, result: dict, show: int, title: str, path: Path,
+                       labels: dict[str, str] | None = None) -> None:
+    """Draw the segmentation bars of the first ``show`` trajectories and save the figure to ``path``; a bar
+    is labelled by ``labels[key]`` for each key of ``result`` (default :data:`METHODS`)."""
     import matplotlib.pyplot as plt
 
     truth = demos["true_skill"].values
     lengths = demos["length"].values
     skills = demos.attrs["skill_names"].split(",")
     rows = [("Truth", truth, {k: (chr(ord("A") + k), k, 0) for k in range(len(skills))})]
-    rows += [(METHODS[m], z, mode_names(labels, z)) for m, (z, labels) in result.items()]
+    bar_labels = METHODS if labels is None else labels
+    rows += [(bar_labels[m], z, mode_names(modes, z)) for m, (z, modes) in result.items()]
     show = min(show, truth.shape[0])
     fig, axes = plt.subplots(show, 1, figsize=(11, 0.55 * len(rows) * show + 1.2), squeeze=False)
     for i, ax in enumerate(axes[:, 0]):

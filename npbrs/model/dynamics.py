@@ -487,8 +487,10 @@ def model_accuracy(mdp: TabularMDP, predicted: Sequence[np.ndarray], variables, 
     kept = ~exclude
     key = np.ravel_multi_index(tuple(np.moveaxis(true_values[:, :, kept], -1, 0)),
                                tuple(int(r) for r in variables.values[:, kept].max(axis=0) + 1))
-    same = key[:, :, None] == key[:, None, :]
-    true_at = (same * true_prob[:, None, :]).sum(axis=2)  # P_true of each branch's successor
+    # P_true of each branch's successor: sum the branches of a row that name the same kept variables
+    width = int(key.max()) + 1
+    _, group = np.unique(rows * width + key, return_inverse=True)
+    true_at = np.bincount(group.ravel(), weights=true_prob.ravel())[group].reshape(true_prob.shape)
     if measure == "overlap":
         weight = np.divide(true_prob, true_at, out=np.zeros_like(true_prob), where=true_at > 0)
         state = (weight * np.minimum(learned_at_true, true_at)).sum(axis=1).mean()

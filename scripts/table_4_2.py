@@ -1,0 +1,15 @@
+"""Thesis Table 4.2 and Figure 4.5: NPBRS with the true and the learned transition model on the quadcopter.
+
+The experiment of :mod:`table_4_1` (same options, same measures) on the quadcopter gate domain (thesis
+4.3.1: 16 trajectories of 500 steps, switch probability 0.02); writes ``OUT/table_4_2.md``,
+``OUT/table_4_2.csv`` and ``OUT/figure_4_5.png``, run directories under ``runs/table_4_2``.
+
+Smoke test: ``python scripts/table_4_2.py --runs 1 --trajectories 2 --length 40 --sweeps 3 --out /tmp/t``.
+"""
+
+import sys
+
+from table_4_1 import QUADCOPTER, main
+
+if __name__ == "__main__":
+    sys.exit(main(experiment=QUADCOPTER))

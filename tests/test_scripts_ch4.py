@@ -1,0 +1,62 @@
+"""Smoke tests of the chapter 4 scripts (model accuracy, Figures 4.2 and 4.4; true against learned model,
+Tables 4.1 and 4.2 with Figures 4.3 and 4.5) with tiny arguments. The table scripts compile the irl sweep
+twice (about 2 to 5 minutes on 2 loaded cores) and are marked slow."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
+
+
+def run_script(name, *args, timeout=600):
+    proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+@pytest.mark.parametrize("script, policies", [("figure_4_2.py", {"collide", "right", "left", "mixed"}),
+                                              ("figure_4_4.py", {"hoop", "top", "bottom", "mixed"})])
+def test_accuracy_figures(tmp_path, script, policies):
+    stdout = run_script(script, "--repeats", "1", "--trajectories", "2", "--length", "30", "--samples", "10,40",
+                        "--trees", "3", "--out", str(tmp_path))
+    name = script.removesuffix(".py")
+    assert (tmp_path / f"{name}.png").stat().st_size > 0
+    assert (tmp_path / f"{name}.md").read_text() in stdout
+    with open(tmp_path / f"{name}.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {row["policy"] for row in rows} == policies
+    assert sorted({int(row["samples"]) for row in rows}) == [10, 40]
+    for row in rows:
+        for key in ("state_overlap", "variable_overlap", "state_agreement", "variable_agreement"):
+            assert 0.0 <= float(row[key]) <= 1.0
+    if name == "figure_4_4":
+        assert "h_4_overlap" not in rows[0]  # the newest hoop is drawn afresh: excluded
+
+
+@pytest.mark.slow
+def test_table_4_1_and_figure_4_3(tmp_path):
+    stdout = run_script("table_4_1.py", "--runs", "1", *TINY, "--show", "1", "--out", str(tmp_path / "out"),
+                        "--work", str(tmp_path / "work"))
+    table = (tmp_path / "out" / "table_4_1.md").read_text()
+    assert table in stdout
+    for row in ("| Expert |", "| True model |", "| Learned model |", "35418", "37554"):
+        assert row in table
+    with open(tmp_path / "out" / "table_4_1.csv") as fh:
+        assert [row["dynamics"] for row in csv.DictReader(fh)] == ["true", "learned"]
+    assert (tmp_path / "out" / "figure_4_3.png").stat().st_size > 0
+    assert (tmp_path / "work" / "r0" / "learned" / "summary.json").exists()
+
+
+@pytest.mark.slow
+def test_table_4_2(tmp_path):
+    run_script("table_4_2.py", "--runs", "1", *TINY, "--show", "1", "--out", str(tmp_path), "--work",
+               str(tmp_path / "work"))
+    table = (tmp_path / "table_4_2.md").read_text()
+    assert "| Learned model |" in table and "78235" in table
+    assert (tmp_path / "figure_4_5.png").stat().st_size > 0
