@@ -16,6 +16,9 @@ Outputs: ``OUT/figure_4_2.png`` (two panels, mean ± sd over repeats), ``OUT/fig
 and ``OUT/figure_4_2.md`` (the means at every n, with the thesis's plateaus). :mod:`figure_4_4` does the
 quadcopter (``main(..., figure=FIGURE_4_4)``).
 
+``--domain highway_continuous`` runs it on the highway whose demonstrations come from continuous distances
+(:mod:`npbrs.domains.highway_continuous`), writing ``OUT/figure_4_2_highway_continuous.*``.
+
 Smoke test: ``python scripts/figure_4_2.py --repeats 1 --trajectories 2 --length 30 --samples 20,50 --out /tmp/f``.
 """
 
@@ -67,6 +70,9 @@ def parse_args(argv, figure: Figure) -> argparse.Namespace:
     parser.add_argument("--samples", default="25,50,100,200,500,1000,2000,4000,8000",
                         help="comma-separated sample sizes n (clipped to the transitions available)")
     parser.add_argument("--trees", type=int, default=10, help="trees per variable")
+    parser.add_argument("--domain", default=figure.domain,
+                        help=f"domain (default {figure.domain}; e.g. highway_continuous, whose demonstrations "
+                             "come from continuous distances)")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="directory of the outputs")
     args = parser.parse_args(argv)
     args.samples = sorted({int(x) for x in args.samples.split(",") if x.strip()})
@@ -102,7 +108,7 @@ def measure_accuracy(args, figure: Figure) -> list[dict]:
     from npbrs.domains.variables import state_variables
     from npbrs.model.dynamics import ForestDynamics, marginals, model_accuracy
 
-    domain = get_domain(figure.domain)
+    domain = get_domain(args.domain)
     variables = state_variables(domain)
     policies = expert_policies(domain)
     records = []
@@ -196,6 +202,9 @@ def main(argv=None, figure: Figure = FIGURE_4_2) -> int:
     args = parse_args(argv, figure)
     records = measure_accuracy(args, figure)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.domain != figure.domain:
+        figure = dataclasses.replace(figure, name=f"{figure.name}_{args.domain}",
+                                     title=f"{figure.title} ({args.domain})")
     plot(records, figure, args.out / f"{figure.name}.png")
     keys = list(dict.fromkeys(k for rec in records for k in rec))
     with open(args.out / f"{figure.name}.csv", "w", newline="") as fh:

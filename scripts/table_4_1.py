@@ -17,6 +17,9 @@ both inferred ones of the first ``--show`` trajectories of run 0) to ``OUT/figur
 directories go to ``--work`` (default ``runs/table_4_1``); ``--reuse`` keeps a finished run whose
 configuration is unchanged.
 
+``--domain highway_continuous`` runs it on the highway whose demonstrations come from continuous distances
+(:mod:`npbrs.domains.highway_continuous`), writing ``OUT/table_4_1_highway_continuous.*``.
+
 Smoke test: ``python scripts/table_4_1.py --runs 1 --trajectories 2 --length 40 --sweeps 3 --out /tmp/t``.
 :mod:`table_4_2` runs the same experiment on the quadcopter (``main(..., experiment=QUADCOPTER)``).
 """
@@ -68,16 +71,19 @@ THESIS = {
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
-    """One of the chapter's tables: name (file stem, key of :data:`THESIS`), domain, caption, figure."""
+    """One of the chapter's tables: name (file stem), domain, caption, figure (file stem) and the key of its
+    figures in :data:`THESIS`."""
 
     name: str
     domain: str
     caption: str
     figure: str
+    thesis: str
 
 
-HIGHWAY = Experiment("table_4_1", "highway", "Table 4.1: the highway domain", "figure_4_3")
-QUADCOPTER = Experiment("table_4_2", "quadcopter", "Table 4.2: the quadcopter gate domain", "figure_4_5")
+HIGHWAY = Experiment("table_4_1", "highway", "Table 4.1: the highway domain", "figure_4_3", "table_4_1")
+QUADCOPTER = Experiment("table_4_2", "quadcopter", "Table 4.2: the quadcopter gate domain", "figure_4_5",
+                        "table_4_2")
 
 _FIGURES = ("inferred_reward_per_trajectory", "expert_reward_per_trajectory", "reward_ratio",
             "switches_per_trajectory", "true_switches_per_trajectory", "skills_found", "true_skills", "hamming",
@@ -99,6 +105,8 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
     parser.add_argument("--num-modes", type=int, default=20, help="truncation K of the beta process")
     parser.add_argument("--option", action="append", default=[], metavar="irl:KEY=VALUE",
                         help="an option of the irl emission (VALUE as JSON), e.g. irl:tau=2; repeatable")
+    parser.add_argument("--domain", default=experiment.domain,
+                        help=f"domain (default {experiment.domain}; e.g. highway_continuous)")
     parser.add_argument("--show", type=int, default=3, help="trajectories drawn in the figure")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results",
                         help="directory of the table (.md), the per-run figures (.csv) and the figure (.png)")
@@ -108,7 +116,8 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
     args = parser.parse_args(argv)
     args.options = parse_options(parser, args.option)["irl"]
     if args.work is None:
-        args.work = Path("runs") / experiment.name
+        args.work = Path("runs") / (experiment.name if args.domain == experiment.domain
+                                    else f"{experiment.name}_{args.domain}")
     return args
 
 
@@ -127,7 +136,7 @@ def run_dynamics(demos_path: Path, dynamics: str, args, seed: int, out: Path) ->
 
 def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
     """The table: measured means (± sd over runs) beside the thesis's figures, with the settings."""
-    thesis = THESIS[experiment.name]
+    thesis = THESIS[experiment.thesis]
     by_row = {d: [rec for rec in records if rec["dynamics"] == d] for d in ROWS}
     first = by_row["true"] or by_row["learned"]
     header = ["", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
@@ -203,7 +212,7 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
         run_dir = args.work / f"r{r}"
         run_dir.mkdir(parents=True, exist_ok=True)
         demos_path = run_dir / "demos.nc"
-        demos = simulate_switching(experiment.domain, args.trajectories, args.length, args.switch_prob, seed=r)
+        demos = simulate_switching(args.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
         for dynamics in ROWS:
             t0 = time.time()
@@ -236,9 +245,9 @@ def draw_figure(args, experiment: Experiment) -> Path:
             z = dataset_segmentation(seg["z"].values, int(seg.attrs["time_offset"]), demos.sizes["time"])
         labels = json.loads((source / dynamics / "summary.json").read_text())["skill_labels"]
         result[dynamics] = (z, {int(k): None if v is None else names.index(v) for k, v in labels.items()})
-    number = experiment.figure.split("_", 1)[1].replace("_", ".")
+    number = experiment.figure.split("_")[1] + "." + experiment.figure.split("_")[2]
     path = args.out / f"{experiment.figure}.png"
-    plot_segmentations(demos, result, args.show, f"Figure {number}: {experiment.domain} segmentations, "
+    plot_segmentations(demos, result, args.show, f"Figure {number}: {args.domain} segmentations, "
                        "true and learned model", path, labels=ROWS)
     return path
 
@@ -246,6 +255,10 @@ def draw_figure(args, experiment: Experiment) -> Path:
 def main(argv=None, experiment: Experiment = HIGHWAY) -> int:
     """Run the experiment, write its table and draw its figure; returns the exit status."""
     args = parse_args(argv, experiment)
+    if args.domain != experiment.domain:  # its own file names, the same thesis reference
+        experiment = dataclasses.replace(experiment, name=f"{experiment.name}_{args.domain}",
+                                         figure=f"{experiment.figure}_{args.domain}",
+                                         caption=f"{experiment.caption} ({args.domain})")
     from npbrs._jaxsetup import configure_jax
 
     configure_jax()

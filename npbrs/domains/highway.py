@@ -143,6 +143,8 @@ class HighwayDomain(FactoredDomain):
     params_type = HighwayParams
     action_names = ("stay", "left", "right")
     skill_names = ("collide", "right", "left")
+    #: one lane's distance chain ``(params, lane) -> (successors (D, W), probabilities (D, W))``
+    lane_kernel = staticmethod(_lane_kernel)
 
     def __init__(self, params: HighwayParams | None = None):
         params = HighwayParams() if params is None else params
@@ -153,7 +155,7 @@ class HighwayDomain(FactoredDomain):
 
         # the joint chain is the product of the independent lanes: one branch per combination of lane branches
         distances = np.stack(np.unravel_index(np.arange(num_d ** num_l), shape), axis=1)  # (E, L)
-        kernels = [_lane_kernel(params, lane) for lane in range(num_l)]
+        kernels = [self.lane_kernel(params, lane) for lane in range(num_l)]
         combos = np.array(list(itertools.product(*(range(k[0].shape[1]) for k in kernels))))  # (W^L, L)
         next_d = np.stack([kernels[i][0][distances[:, i]][:, combos[:, i]] for i in range(num_l)], axis=-1)
         prob = np.prod([kernels[i][1][distances[:, i]][:, combos[:, i]] for i in range(num_l)], axis=0)
