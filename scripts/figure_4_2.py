@@ -70,6 +70,9 @@ def parse_args(argv, figure: Figure) -> argparse.Namespace:
     parser.add_argument("--samples", default="25,50,100,200,500,1000,2000,4000,8000",
                         help="comma-separated sample sizes n (clipped to the transitions available)")
     parser.add_argument("--trees", type=int, default=10, help="trees per variable")
+    parser.add_argument("--position", default="row_col", choices=("row_col", "cell"),
+                        help="the quadcopter's position as row and column (what npbrs learns, default) or as "
+                             "the thesis's single cell index p")
     parser.add_argument("--domain", default=figure.domain,
                         help=f"domain (default {figure.domain}; e.g. highway_continuous, whose demonstrations "
                              "come from continuous distances)")
@@ -109,7 +112,7 @@ def measure_accuracy(args, figure: Figure) -> list[dict]:
     from npbrs.model.dynamics import ForestDynamics, marginals, model_accuracy
 
     domain = get_domain(args.domain)
-    variables = state_variables(domain)
+    variables = state_variables(domain, args.position)
     policies = expert_policies(domain)
     records = []
     for r in range(args.repeats):
@@ -170,6 +173,14 @@ def plot(records, figure: Figure, path: Path, measure: str = "overlap") -> None:
     plt.close(fig)
 
 
+def state_variables_names(args) -> tuple[str, ...]:
+    """The names of the state variables the models learn."""
+    from npbrs.domains import get_domain
+    from npbrs.domains.variables import state_variables
+
+    return state_variables(get_domain(args.domain), args.position).names
+
+
 def markdown(records, args, figure: Figure) -> str:
     """The mean accuracies per policy and sample size, both measures."""
     policies = list(dict.fromkeys(rec["policy"] for rec in records))
@@ -177,7 +188,7 @@ def markdown(records, args, figure: Figure) -> str:
     lines = [f"# {figure.title}", "",
              f"{args.repeats} repeat(s); per policy {args.trajectories} trajectories x {args.length} steps "
              f"(mixed: switch probability {args.switch_prob}); {args.trees} trees per variable on 55% of the "
-             "samples. Accuracy over every state and action of the true model, the variables drawn afresh "
+             f"samples; state variables {', '.join(state_variables_names(args))}. Accuracy over every state and action of the true model, the variables drawn afresh "
              "excluded; overlap = sum min(P_learned, P_true), agreement = sum P_learned P_true "
              "(npbrs.model.dynamics). Mean over repeats.",
              f"Measured {datetime.datetime.now().isoformat(timespec='minutes')}; load average (1, 5, 15 min) "
@@ -205,6 +216,9 @@ def main(argv=None, figure: Figure = FIGURE_4_2) -> int:
     if args.domain != figure.domain:
         figure = dataclasses.replace(figure, name=f"{figure.name}_{args.domain}",
                                      title=f"{figure.title} ({args.domain})")
+    if args.position != "row_col" and figure.domain == "quadcopter":
+        figure = dataclasses.replace(figure, name=f"{figure.name}_{args.position}",
+                                     title=f"{figure.title} (position as {args.position})")
     plot(records, figure, args.out / f"{figure.name}.png")
     keys = list(dict.fromkeys(k for rec in records for k in rec))
     with open(args.out / f"{figure.name}.csv", "w", newline="") as fh:

@@ -150,10 +150,18 @@ def test_learned_highway_model_is_a_valid_mdp_and_beats_a_shuffled_control(highw
 
 
 def test_quadcopter_variables_exclude_the_newest_hoop():
-    variables = state_variables(get_domain("quadcopter"))
+    domain = get_domain("quadcopter")
+    variables = state_variables(domain)
     assert variables.names == ("position", "h_1", "h_2", "h_3", "h_4", "collision")
     np.testing.assert_array_equal(variables.random, [False, False, False, False, True, False])
     np.testing.assert_array_equal(variables.encode(variables.values[:, :5]), np.arange(variables.values.shape[0]))
+    split = state_variables(domain, "row_col")
+    assert split.names == ("row", "col", "h_1", "h_2", "h_3", "h_4", "collision")
+    np.testing.assert_array_equal(split.random, [False] * 5 + [True, False])
+    np.testing.assert_array_equal(split.encode(split.values[:, :6]), np.arange(domain.num_states))
+    np.testing.assert_array_equal(split.values[:, 0] * 3 + split.values[:, 1], variables.values[:, 0])
+    with pytest.raises(ConfigError, match="position"):
+        state_variables(domain, "xy")
 
 
 def test_bad_input_is_named():

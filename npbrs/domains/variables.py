@@ -62,8 +62,15 @@ class StateVariables(NamedTuple):
         return np.ravel_multi_index(tuple(np.moveaxis(clipped, -1, 0)), tuple(int(r) for r in self.radix))
 
 
-def state_variables(domain: FactoredDomain) -> StateVariables:
-    """The chapter 4 state variables of a highway or quadcopter domain (module docstring)."""
+def state_variables(domain: FactoredDomain, position: str = "cell") -> StateVariables:
+    """The chapter 4 state variables of a highway or quadcopter domain (module docstring).
+
+    ``position`` (quadcopter only): ``"cell"`` writes the position as the thesis's single variable
+    p = row * cols + col; ``"row_col"`` as two variables ``row`` and ``col``, whose walls a relative model
+    gets right by clipping alone.
+    """
+    if position not in ("cell", "row_col"):
+        raise ConfigError(f"position must be 'cell' or 'row_col', got {position!r}")
     from npbrs.domains.highway import HighwayDomain
     from npbrs.domains.quadcopter import QuadcopterDomain
 
@@ -79,11 +86,15 @@ def state_variables(domain: FactoredDomain) -> StateVariables:
     elif isinstance(domain, QuadcopterDomain):
         row, col, hoops = domain.decode_state(states)
         p = domain.params
-        values = np.concatenate([(row * p.cols + col)[:, None], hoops, collision[:, None]], axis=1)
-        names = ("position", *(f"h_{k + 1}" for k in range(p.lookahead)), "collision")
-        radix = np.array([domain.num_positions, *([len(p.hoops)] * p.lookahead)])
+        if position == "cell":
+            where, where_names, where_radix = (row * p.cols + col)[:, None], ("position",), [domain.num_positions]
+        else:
+            where, where_names, where_radix = np.stack([row, col], axis=1), ("row", "col"), [p.rows, p.cols]
+        values = np.concatenate([where, hoops, collision[:, None]], axis=1)
+        names = (*where_names, *(f"h_{k + 1}" for k in range(p.lookahead)), "collision")
+        radix = np.array([*where_radix, *([len(p.hoops)] * p.lookahead)])
         random = np.zeros(len(names), dtype=bool)
-        random[p.lookahead] = True  # h_n: the newly drawn slice
+        random[len(where_names) + p.lookahead - 1] = True  # h_n: the newly drawn slice
     else:
         raise ConfigError(f"no state variables are defined for the {domain.name} domain")
     values = values.astype(np.int64)

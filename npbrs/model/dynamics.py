@@ -37,6 +37,12 @@ Choices the thesis leaves open (each a parameter):
   renormalised); the product over variables keeps the ``max_branches`` most probable successors and is
   renormalised. Variables that do not name a state (the collision flag) are predicted but the state named
   by the others decides its value.
+- The quadcopter's position is learned as two variables, row and column (``position="row_col"``), rather
+  than the thesis's single cell index p (``position="cell"``): a relative effect on p cannot express the
+  walls (up from the top row does nothing, but -3 elsewhere), so a forest gets p wrong at the (cell,
+  action) pairs the experts never tried, while clipping row and column to the grid gets every wall right.
+  Measured on 16 x 500 mixed demonstrations (seed 0): the experts planned on the learned model earn 0.913
+  of the expert's reward with p and 0.995 with row and column.
 - Accuracy: ``measure="overlap"`` scores a prediction by ``sum_x min(P_learned(x), P_true(x))`` (1 minus
   the total-variation distance; 1 exactly when the predicted distribution is the true one);
   ``measure="agreement"`` by ``sum_x P_learned(x) P_true(x)``, the chance that a predicted successor equals
@@ -392,7 +398,7 @@ def tabular(model: ForestDynamics, variables, features, *, min_prob: float = 0.0
 
 
 def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55, seed: int = 0,
-                min_prob: float = 0.01, max_branches: int = 128) -> TabularMDP:
+                min_prob: float = 0.01, max_branches: int = 128, position: str = "row_col") -> TabularMDP:
     """The tabular transition model of a discrete domain learned from its demonstrations alone.
 
     The forests (:class:`ForestDynamics`) learn from the transitions (s_t, a_t, s_{t+1}) of ``ds``, with states
@@ -409,6 +415,10 @@ def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55
         As for :class:`ForestDynamics`.
     min_prob, max_branches
         As for :func:`tabular`.
+    position : "row_col" or "cell"
+        How the quadcopter's position is written (:func:`~npbrs.domains.variables.state_variables`): as
+        row and column (default; the walls then come from clipping, and the position is learned exactly
+        from the demonstrations) or as the thesis's single cell index p.
 
     Returns
     -------
@@ -416,7 +426,7 @@ def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55
     """
     from npbrs.domains.variables import state_variables
 
-    variables = state_variables(domain)
+    variables = state_variables(domain, position)
     s, a, s_next = transitions_from_dataset(ds, domain.num_states, domain.num_actions)
     model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed)
     model.fit(variables.values[s], a, variables.values[s_next], discrete=True, num_actions=domain.num_actions)
