@@ -70,6 +70,8 @@ def parse_args(argv, figure: Figure) -> argparse.Namespace:
     parser.add_argument("--samples", default="25,50,100,200,500,1000,2000,4000,8000",
                         help="comma-separated sample sizes n (clipped to the transitions available)")
     parser.add_argument("--trees", type=int, default=10, help="trees per variable")
+    parser.add_argument("--min-samples-leaf", type=int, default=1,
+                        help="the forests' smallest leaf (scikit-learn's min_samples_leaf; default 1: grown out)")
     parser.add_argument("--position", default="row_col", choices=("row_col", "cell"),
                         help="the quadcopter's position as row and column (what npbrs learns, default) or as "
                              "the thesis's single cell index p")
@@ -122,7 +124,8 @@ def measure_accuracy(args, figure: Figure) -> list[dict]:
             for n in args.samples:
                 pick = order[: min(n, s.size)]
                 t0 = time.time()
-                model = ForestDynamics(n_estimators=args.trees, seed=r).fit(
+                model = ForestDynamics(n_estimators=args.trees, seed=r,
+                                       min_samples_leaf=args.min_samples_leaf).fit(
                     variables.values[s[pick]], a[pick], variables.values[s_next[pick]], discrete=True,
                     num_actions=domain.num_actions)
                 predicted = marginals(model, variables)
@@ -216,6 +219,9 @@ def main(argv=None, figure: Figure = FIGURE_4_2) -> int:
     if args.domain != figure.domain:
         figure = dataclasses.replace(figure, name=f"{figure.name}_{args.domain}",
                                      title=f"{figure.title} ({args.domain})")
+    if args.min_samples_leaf != 1:
+        figure = dataclasses.replace(figure, name=f"{figure.name}_leaf{args.min_samples_leaf}",
+                                     title=f"{figure.title} (min_samples_leaf {args.min_samples_leaf})")
     if args.position != "row_col" and figure.domain == "quadcopter":
         figure = dataclasses.replace(figure, name=f"{figure.name}_{args.position}",
                                      title=f"{figure.title} (position as {args.position})")

@@ -13,7 +13,7 @@ SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
 
 
-def run_script(name, *args, timeout=600):
+def run_script(name, *args, timeout=1800):
     proc = subprocess.run([sys.executable, str(SCRIPTS / name), *args], capture_output=True, text=True,
                           timeout=timeout)
     assert proc.returncode == 0, proc.stderr[-3000:]

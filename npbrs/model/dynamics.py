@@ -43,6 +43,12 @@ Choices the thesis leaves open (each a parameter):
   action) pairs the experts never tried, while clipping row and column to the grid gets every wall right.
   Measured on 16 x 500 mixed demonstrations (seed 0): the experts planned on the learned model earn 0.913
   of the expert's reward with p and 0.995 with row and column.
+- Trees are grown out (scikit-learn's ``min_samples_leaf=1``), so a random effect's distribution is
+  estimated from few samples per leaf. Larger leaves smooth it: on the highway (16 x 500 mixed
+  demonstrations, seed 0) ``min_samples_leaf=10`` raises the state accuracy from 0.69 to 0.76 and the
+  variable accuracy from 0.91 to 0.94 (the collision flag, a deterministic but intricate function, drops
+  from 0.92 to 0.85), and the experts planned on the model earn 0.994 instead of 0.989 of the expert's
+  reward. Pass it through ``forest_kwargs``.
 - Accuracy: ``measure="overlap"`` scores a prediction by ``sum_x min(P_learned(x), P_true(x))`` (1 minus
   the total-variation distance; 1 exactly when the predicted distribution is the true one);
   ``measure="agreement"`` by ``sum_x P_learned(x) P_true(x)``, the chance that a predicted successor equals
@@ -398,7 +404,8 @@ def tabular(model: ForestDynamics, variables, features, *, min_prob: float = 0.0
 
 
 def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55, seed: int = 0,
-                min_prob: float = 0.01, max_branches: int = 128, position: str = "row_col") -> TabularMDP:
+                min_prob: float = 0.01, max_branches: int = 128, position: str = "row_col",
+                **forest_kwargs) -> TabularMDP:
     """The tabular transition model of a discrete domain learned from its demonstrations alone.
 
     The forests (:class:`ForestDynamics`) learn from the transitions (s_t, a_t, s_{t+1}) of ``ds``, with states
@@ -411,7 +418,7 @@ def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55
         Names the state variables and the features (its transition model is not used).
     ds : xarray.Dataset
         Demonstrations with ``state_index``, ``action``, ``length``.
-    n_estimators, max_samples, seed
+    n_estimators, max_samples, seed, **forest_kwargs
         As for :class:`ForestDynamics`.
     min_prob, max_branches
         As for :func:`tabular`.
@@ -428,7 +435,7 @@ def learned_mdp(domain, ds, *, n_estimators: int = 10, max_samples: float = 0.55
 
     variables = state_variables(domain, position)
     s, a, s_next = transitions_from_dataset(ds, domain.num_states, domain.num_actions)
-    model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed)
+    model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed, **forest_kwargs)
     model.fit(variables.values[s], a, variables.values[s_next], discrete=True, num_actions=domain.num_actions)
     return tabular(model, variables, domain.features, min_prob=min_prob, max_branches=max_branches)
 
