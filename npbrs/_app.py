@@ -32,7 +32,7 @@ def import_cmd(
 
 @app.command()
 def simulate(
-    domain: str = typer.Argument(..., help="highway or quadcopter"),
+    domain: str = typer.Argument(..., help="highway, quadcopter or highway_continuous"),
     trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),

@@ -12,7 +12,8 @@ Because the exogenous chain ignores the agent, a trajectory's exogenous path ``e
 up front from a seed and stored; the states of any policy in that same world are then a function of its
 positions alone (:meth:`FactoredDomain.rollout`), which is what replaying inferred skills needs.
 
-:func:`get_domain` builds a domain by name ("highway", "quadcopter") with optional parameters, and
+:func:`get_domain` builds a domain by name ("highway", "quadcopter", "highway_continuous") with optional
+parameters, and
 :func:`domain_from_dataset` rebuilds the one a demonstrations Dataset was simulated in.
 """
 
