@@ -181,7 +181,7 @@ def test_dataset_format(domain, demos):
     assert demos.attrs["switch_prob"] == 0.05
     assert json.loads(demos.attrs["domain_params"]) == json.loads(domain.params_json())
     assert demos.attrs["skill_names"].split(",") == list(domain.skill_names)
-    if domain.name == "highway":
+    if isinstance(domain, HighwayDomain):
         assert demos["car_distance"].dims == ("trajectory", "step", "lane")
         assert demos["car_distance"].shape == (6, 121, 3)
     else:
@@ -287,7 +287,7 @@ def _without_attr(dataset, name):
 # --- registry, parameters, environments -----------------------------------------------------------------
 
 def test_registry():
-    assert set(DOMAIN_NAMES) == {"highway", "quadcopter"}
+    assert set(DOMAIN_NAMES) == {"highway", "quadcopter", "highway_continuous"}
     with pytest.raises(ConfigError, match="highway, quadcopter"):
         get_domain("boat")
     with pytest.raises(ConfigError, match="num_lanes"):
