@@ -1,6 +1,7 @@
 """Smoke tests of the chapter 4 scripts (model accuracy, Figures 4.2 and 4.4; true against learned model,
 Tables 4.1 and 4.2 with Figures 4.3 and 4.5) with tiny arguments. The table scripts compile the irl sweep
-twice (about 2 to 5 minutes on 2 loaded cores) and are marked slow."""
+twice (about 2 to 5 minutes on 2 loaded cores, far more on the quadcopter) and the quadcopter's accuracy
+figure plans its experts on 11,664 states: those are marked slow."""
 
 import csv
 import subprocess
@@ -20,8 +21,10 @@ def run_script(name, *args, timeout=1800):
     return proc.stdout
 
 
-@pytest.mark.parametrize("script, policies", [("figure_4_2.py", {"collide", "right", "left", "mixed"}),
-                                              ("figure_4_4.py", {"hoop", "top", "bottom", "mixed"})])
+@pytest.mark.parametrize("script, policies", [
+    ("figure_4_2.py", {"collide", "right", "left", "mixed"}),
+    pytest.param("figure_4_4.py", {"hoop", "top", "bottom", "mixed"}, marks=pytest.mark.slow),
+])
 def test_accuracy_figures(tmp_path, script, policies):
     stdout = run_script(script, "--repeats", "1", "--trajectories", "2", "--length", "30", "--samples", "10,40",
                         "--trees", "3", "--out", str(tmp_path))
