@@ -61,5 +61,5 @@ def test_table_4_2(tmp_path):
     run_script("table_4_2.py", "--runs", "1", *TINY, "--show", "1", "--out", str(tmp_path), "--work",
                str(tmp_path / "work"))
     table = (tmp_path / "table_4_2.md").read_text()
-    assert "| Learned model |" in table and "78235" in table
+    assert "| Learned model |" in table and "| 78235 | 0.947 | 7.13 | 6.1 |" in table
     assert (tmp_path / "figure_4_5.png").stat().st_size > 0
