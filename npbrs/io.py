@@ -82,8 +82,8 @@ def load_demonstrations(path: str | os.PathLike) -> xr.Dataset:
     try:
         with xr.open_dataset(path, engine="h5netcdf") as opened:
             ds = opened.load()
-    except (OSError, ValueError) as err:
-        raise InputError(f"{source}: not a readable netCDF file ({err})") from err
+    except Exception as err:  # noqa: BLE001 - any failure to decode a foreign or damaged file is the file's
+        raise InputError(f"{source}: not a readable netCDF file ({type(err).__name__}: {err})") from err
     validate_demonstrations(ds, source=source)
     return ds
 

@@ -155,8 +155,8 @@ def load_mdp(path) -> TabularMDP:
                 arrays[name] = np.asarray(ds[name].values)
     except InputError:
         raise
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: not a readable netCDF MDP file ({err})") from err
+    except Exception as err:  # noqa: BLE001 - any failure to decode a foreign or damaged file is the file's
+        raise InputError(f"{path}: not a readable netCDF MDP file ({type(err).__name__}: {err})") from err
     return validate_mdp(TabularMDP(**arrays), source=str(path))
 
 
@@ -167,14 +167,18 @@ def save_mdp(mdp: TabularMDP, path) -> None:
     path = Path(path)
     mdp = validate_mdp(mdp, source=str(path))
     ds = xr.Dataset({name: (dims, np.asarray(getattr(mdp, name))) for name, dims in _MDP_DIMS.items()})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise InputError(f"{path}: cannot write to directory '{path.parent}' ({err.strerror or err})") from None
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="h5netcdf")
         os.replace(tmp, path)
-    except BaseException:
+    except OSError as err:
+        raise InputError(f"{path}: could not write the MDP ({err.strerror or err})") from None
+    finally:
         Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _integer_steps(values: np.ndarray, valid: np.ndarray, name: str, upper: int, what: str, source: str):

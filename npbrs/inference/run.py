@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from npbrs.errors import ConfigError, InputError
+from npbrs.errors import ConfigError, InputError, NumericalError
+from npbrs.inference import guards
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import HyperPrior
@@ -88,6 +89,7 @@ class RunConfig:
     init: str = "agglomerative"
 
     def validate(self) -> "RunConfig":
+        guards.check_config_types(self)
         if self.emission not in EMISSIONS:
             raise ConfigError(f"unknown emission {self.emission!r}; choose one of {', '.join(EMISSIONS)}")
         if self.dynamics not in ("true", "learned"):
@@ -117,8 +119,10 @@ def load_config(path) -> RunConfig:
             raw = tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such config file") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file ({exc.strerror or exc})") from None
     known = {f.name for f in dataclasses.fields(RunConfig)}
     unknown = sorted(set(raw) - known)
     if unknown:
@@ -128,6 +132,13 @@ def load_config(path) -> RunConfig:
 
 # --- building the problem -----------------------------------------------------------------------------
 def build_emission(cfg: RunConfig, ds: xr.Dataset):
+    try:
+        return _build_emission(cfg, ds)
+    except TypeError as exc:  # an emission_options key the emission's constructor does not take
+        raise ConfigError(f"emission_options for the {cfg.emission} emission: {exc}") from None
+
+
+def _build_emission(cfg: RunConfig, ds: xr.Dataset):
     """The emission named by the config, configured for the demonstrations, and the demonstrations it reads:
     ``ds`` itself, or for the ar emission on discrete demonstrations (``state_index``, no ``state``) their
     continuous view (:func:`npbrs.domains.replay.continuous_view`, features of the --mdp or the domain)."""
@@ -241,6 +252,32 @@ def _atomic_write(path: Path, writer):
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"{path}: could not write ({exc.strerror or exc})") from None
+
+
+def _fsync_dir(directory: Path):
+    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _write_netcdf(obj, path: Path, **kwargs):
+    """Write an xarray Dataset or DataTree to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        obj.to_netcdf(str(tmp), **kwargs)
+        os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise InputError(f"{path}: could not write ({exc.strerror or exc})") from None
@@ -260,11 +297,7 @@ def _save_checkpoint(path: Path, states, sweeps_done, records, z_draws, theta_dr
 
 
 def _load_checkpoint(path: Path, template_states):
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: unreadable checkpoint ({exc})") from None
+    arrays = guards.read_checkpoint(path, jax.tree.leaves(template_states))
     treedef = jax.tree.structure(template_states)
     n_leaves = treedef.num_leaves
     states = jax.tree.unflatten(treedef, [jnp.asarray(arrays[f"state_{i}"]) for i in range(n_leaves)])
@@ -280,6 +313,9 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     cfg.validate()
     out = Path(out)
     ckpt_path = out / "checkpoint.npz"
+    from npbrs.io import load_demonstrations
+
+    ds = load_demonstrations(cfg.demos)  # before the run directory is made: a bad file leaves nothing behind
     if not _resume:
         if out.exists() and any(out.iterdir()) and not overwrite:
             raise ConfigError(f"{out}: run directory exists and is not empty; use --overwrite or --resume")
@@ -291,9 +327,6 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
             (out / stale).unlink(missing_ok=True)
         _atomic_write(out / "config.json", lambda fh: fh.write(json.dumps(dataclasses.asdict(cfg), indent=2).encode()))
 
-    from npbrs.io import load_demonstrations
-
-    ds = load_demonstrations(cfg.demos)
     emission, ds = build_emission(cfg, ds)
     data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, sampler_config(cfg))
@@ -331,6 +364,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
                 break
             n = max(n, 1)
         t0 = time.time()
+        before = states
         states, rec = chunk_fn(states, chain_keys, done, n)
         rec = jax.tree.map(lambda x: np.asarray(x)[:, :n], rec)
         if not first_call:
@@ -345,6 +379,10 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         if truth is not None:
             rec["hamming"] = _hamming_draws(z_chunk, truth, mask)
         records = {k: np.concatenate([records[k], v], 1) if k in records else v for k, v in rec.items()}
+        failed_at = guards.first_failures(records)
+        if (failed_at >= 0).any():  # freeze chains that went non-finite (see npbrs.inference.guards)
+            records = guards.blank_failed_records(records, failed_at)
+            states = guards.freeze_failed(before, states, failed_at >= 0)
         keep = [t for t in range(n) if (done + t + 1) % cfg.z_thin == 0]
         if keep:
             z_draws = np.concatenate([z_draws, z_chunk[:, keep]], 1)
@@ -361,8 +399,29 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
         described = jax.vmap(emission.describe)(states.theta)
         theta_draws = [np.concatenate([a, np.asarray(described[n])[:, None]], 1) for a, n in zip(theta_draws, names)]
+    failed_at = guards.first_failures(records)
+    healthy = np.flatnonzero(failed_at < 0)
+    failures = [{"chain": int(c), "sweep": int(failed_at[c]) + 1} for c in np.flatnonzero(failed_at >= 0)]
+    if not healthy.size:
+        raise NumericalError(f"{out}: every chain went non-finite (NaN or inf in the log joint or the "
+                             f"hyperparameters): " + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}"
+                                                               for f in failures))
+    if failures:  # the outputs hold the healthy chains only; the checkpoint keeps them all
+        pick = lambda x: x[healthy]
+        states = jax.tree.map(lambda x: x[jnp.asarray(healthy)], states)
+        records, z_draws = {k: pick(v) for k, v in records.items()}, pick(z_draws)
+        theta_draws = [pick(a) for a in theta_draws]
+        cfg = dataclasses.replace(cfg, chains=int(healthy.size))
     summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
                              truth, done, wall, stopped_by_time)
+    if failures:
+        summary["failed_chains"] = failures
+        summary["healthy_chains"] = [int(c) for c in healthy]
+        summary["chosen_draw"]["chain"] = int(healthy[summary["chosen_draw"]["chain"]])
+        note = ("chain(s) went non-finite and were frozen, their draws left out of the outputs: "
+                + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures))
+        summary["warning"] = f"{summary['warning']}; {note}" if "warning" in summary else note
+        _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
     return summary
 
 
@@ -373,6 +432,12 @@ def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
         raw = json.loads((out / "config.json").read_text())
     except FileNotFoundError:
         raise ConfigError(f"{out}: not a run directory (no config.json)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{out / 'config.json'}: unreadable run configuration ({exc})") from None
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    if not isinstance(raw, dict) or set(raw) - known:
+        raise ConfigError(f"{out / 'config.json'}: not a run configuration (unknown keys "
+                          f"{sorted(set(raw) - known) if isinstance(raw, dict) else raw!r})")
     cfg = RunConfig(**raw)
     if sweeps is not None:
         cfg.sweeps = sweeps
@@ -424,9 +489,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
         dims={"sequence": ["trajectory"], "length": ["trajectory"]},
     )
     dt.attrs["emission"] = cfg.emission
-    tmp = out / "draws.nc.tmp"
-    dt.to_netcdf(str(tmp))
-    os.replace(tmp, out / "draws.nc")
+    _write_netcdf(dt, out / "draws.nc")
 
     names = sorted(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
     zds = xr.Dataset(
@@ -435,9 +498,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     )
     for name, arr in zip(names, theta_draws):
         zds[f"theta_{name}"] = (("chain", "thetadraw") + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 2)), arr)
-    tmp = out / "z_draws.nc.tmp"
-    zds.to_netcdf(str(tmp), engine="h5netcdf")
-    os.replace(tmp, out / "z_draws.nc")
+    _write_netcdf(zds, out / "z_draws.nc", engine="h5netcdf")
 
     # the chosen segmentation: least-squares (Dahl) draw among the second half of the thinned draws
     M = z_draws.shape[1]
@@ -479,9 +540,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     theta_best = [arr[chain_best, min(M // 2 + draw_best, arr.shape[1] - 1)] for arr in theta_draws]
     for name, arr in zip(names, theta_best):
         seg[f"theta_{name}"] = (("mode",) + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 1)), arr)
-    tmp = out / "segmentation.nc.tmp"
-    seg.to_netcdf(str(tmp), engine="h5netcdf")
-    os.replace(tmp, out / "segmentation.nc")
+    _write_netcdf(seg, out / "segmentation.nc", engine="h5netcdf")
     if summary["saturated_births"]:
         summary["warning"] = (f"the truncation saturated: {summary['saturated_births']} births found all "
                               f"{cfg.num_modes} feature slots in use; rerun with a larger --num-modes")

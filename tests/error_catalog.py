@@ -1,0 +1,420 @@
+"""The catalogue of bad inputs behind ``docs/errors.md``: every case is run by ``tests/test_errors_doc.py``,
+which checks that it raises a user error (InputError or ConfigError, or a command-line usage error) with the
+message shown in the document, so the document cannot go stale.
+
+Regenerate the document after changing a message: ``python tests/error_catalog.py`` (writes
+``docs/errors.md``). Paths in messages are shown relative to the folder the cases run in (``DIR/``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import xarray as xr
+
+REPO = Path(__file__).resolve().parent.parent
+DOC = REPO / "docs" / "errors.md"
+
+
+@dataclass(frozen=True)
+class Case:
+    area: str
+    bad: str
+    call: Callable[[Path], object]  # given the case folder, does the bad thing
+
+
+def _demos(d: Path, **change) -> Path:
+    """A valid continuous demonstrations file in ``d``, with variables replaced or removed (None)."""
+    rng = np.random.default_rng(0)
+    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), rng.normal(size=(2, 6, 2))),
+                     "length": ("trajectory", np.array([6, 4])),
+                     "true_skill": (("trajectory", "time"), np.zeros((2, 6), np.int64))})
+    for name, value in change.items():
+        if value is None:
+            ds = ds.drop_vars(name)
+        elif callable(value):
+            ds = value(ds)
+        else:
+            ds[name] = value
+    path = d / "demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _discrete(d: Path, state=None, action=None) -> Path:
+    ds = xr.Dataset({"state_index": (("trajectory", "time"), np.array([[0, 1, 2, 3]]) if state is None else state),
+                     "action": (("trajectory", "time"), np.array([[1, 1, 0, 3]]) if action is None else action),
+                     "length": ("trajectory", np.array([4]))})
+    path = d / "grid_demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _mdp(d: Path, **change) -> Path:
+    from npbrs.domains.tabular import gridworld
+
+    mdp = gridworld(3)
+    arrays = {"next_state": np.array(mdp.next_state), "prob": np.array(mdp.prob), "features": np.array(mdp.features)}
+    dims = {"next_state": ("state", "action", "branch"), "prob": ("state", "action", "branch"),
+            "features": ("state", "feature")}
+    for name, fn in change.items():
+        if fn is None:
+            del arrays[name]
+        else:
+            arrays[name] = fn(arrays[name])
+    path = d / "mdp.nc"
+    xr.Dataset({k: (dims[k] if v.ndim == len(dims[k]) else tuple(f"d{i}" for i in range(v.ndim)), v)
+                for k, v in arrays.items()}).to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _text(d: Path, name: str, text: str | bytes) -> Path:
+    path = d / name
+    (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
+    return path
+
+
+def _run(d: Path, demos=None, **options):
+    from npbrs.inference.run import RunConfig, run
+
+    cfg = RunConfig(demos=str(demos if demos is not None else _demos(d)), chains=1, sweeps=1, num_modes=3,
+                    **options)
+    return run(cfg, d / "run", progress=False)
+
+
+def _toml(d: Path, text: str):
+    from npbrs.inference.run import load_config
+
+    path = _text(d, "run.toml", text)
+    return load_config(path).validate()
+
+
+def _cli(*args):
+    """Run the command line in-process; raise SystemExit-free: returns (status, stderr)."""
+    from npbrs.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        status = main([str(a) for a in args])
+    return status, err.getvalue()
+
+
+class CommandLineError(Exception):
+    """What the command line printed on stderr with a non-zero status (for the table)."""
+
+
+def _cli_case(*args):
+    def call(d: Path):
+        status, err = _cli(*[a(d) if callable(a) else a for a in args])
+        if status != 0:
+            lines = [line.strip(" │╭╰─") for line in err.strip().splitlines() if line.strip(" │╭╰─")]
+            raise CommandLineError(lines[-1] if lines else f"status {status}")
+        return status
+
+    return call
+
+
+def _truncated(d: Path) -> Path:
+    path = _demos(d)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    return path
+
+
+def _finished_run(d: Path) -> Path:
+    (d / "run").mkdir()
+    (d / "run" / "config.json").write_text(json.dumps({"demos": "x.nc"}))
+    return d / "run"
+
+
+CASES: list[Case] = [
+    # demonstrations files
+    Case("demonstrations file", "file missing", lambda d: _load(d / "missing.nc")),
+    Case("demonstrations file", "truncated netCDF", lambda d: _load(_truncated(d))),
+    Case("demonstrations file", "not netCDF (a text file)", lambda d: _load(_text(d, "demos.nc", "1 2 3\n"))),
+    Case("demonstrations file", "no `length`", lambda d: _load(_demos(d, length=None))),
+    Case("demonstrations file", "no `state` nor `state_index`", lambda d: _load(_demos(d, state=None))),
+    Case("demonstrations file", "`state_index` without `action`",
+         lambda d: _load(_demos(d, state_index=(("trajectory", "time"), np.zeros((2, 6), np.int64))))),
+    Case("demonstrations file", "`state` of the wrong dims",
+         lambda d: _load(_demos(d, state=(("trajectory", "time"), np.zeros((2, 6)))))),
+    Case("demonstrations file", "no trajectories", lambda d: _load(_demos(d, x=lambda ds: ds.isel(trajectory=[])))),
+    Case("demonstrations file", "`length` 0", lambda d: _load(_demos(d, length=("trajectory", np.array([6, 0]))))),
+    Case("demonstrations file", "`length` beyond the time axis",
+         lambda d: _load(_demos(d, length=("trajectory", np.array([6, 9]))))),
+    Case("demonstrations file", "`length` not integer",
+         lambda d: _load(_demos(d, length=("trajectory", np.array([6.0, 4.0]))))),
+    Case("demonstrations file", "NaN in `state`",
+         lambda d: _load(_demos(d, x=lambda ds: ds.assign(state=ds.state.where(ds.time != 2))))),
+    Case("demonstrations file", "inf in `state`",
+         lambda d: _load(_demos(d, x=lambda ds: ds.assign(state=ds.state.where(ds.time != 3, np.inf))))),
+    Case("demonstrations file", "`state` of integers",
+         lambda d: _load(_demos(d, state=(("trajectory", "time", "state_dim"), np.zeros((2, 6, 2), np.int64))))),
+    Case("demonstrations file", "negative `true_skill`",
+         lambda d: _load(_demos(d, true_skill=(("trajectory", "time"), -np.ones((2, 6), np.int64))))),
+    Case("demonstrations file", "attribute `domain` not a string",
+         lambda d: _load(_demos(d, x=lambda ds: ds.assign_attrs(domain=3)))),
+    Case("demonstrations file", "constant sequences (no variation for the AR prior)",
+         lambda d: _run(d, _demos(d, state=(("trajectory", "time", "state_dim"), np.ones((2, 6, 2)))))),
+    Case("demonstrations file", "trajectory too short for the AR order",
+         lambda d: _run(d, _demos(d, length=("trajectory", np.array([6, 1]))))),
+    Case("demonstrations file", "discrete emission on continuous data",
+         lambda d: _run(d, emission="irl")),
+    Case("demonstrations file", "unknown simulated domain",
+         lambda d: _run(d, _discrete_with_attrs(d, domain="boatyard"), emission="irl")),
+    Case("demonstrations file", "unknown domain parameter",
+         lambda d: _run(d, _discrete_with_attrs(d, domain="highway", domain_params='{"lanes": 3, "speed": 9}'),
+                        emission="irl")),
+    Case("demonstrations file", "`domain_params` not JSON",
+         lambda d: _run(d, _discrete_with_attrs(d, domain="highway", domain_params="{lanes"), emission="irl")),
+    # demonstrations on an MDP
+    Case("demonstrations on an MDP", "action out of range",
+         lambda d: _run(d, _discrete(d, action=np.array([[1, 1, 4, 0]])), emission="irl", mdp=str(_mdp(d)))),
+    Case("demonstrations on an MDP", "state out of range",
+         lambda d: _run(d, _discrete(d, state=np.array([[0, 9, 2, 3]])), emission="irl", mdp=str(_mdp(d)))),
+    # tabular MDP files
+    Case("tabular MDP file", "file missing", lambda d: _load_mdp(d / "none.nc")),
+    Case("tabular MDP file", "truncated netCDF",
+         lambda d: _load_mdp(_text(d, "mdp.nc", _mdp(d).read_bytes()[:300]))),
+    Case("tabular MDP file", "no `prob`", lambda d: _load_mdp(_mdp(d, prob=None))),
+    Case("tabular MDP file", "`features` of the wrong dims", lambda d: _load_mdp(_mdp(d, features=lambda f: f[None]))),
+    Case("tabular MDP file", "`next_state` out of range",
+         lambda d: _load_mdp(_mdp(d, next_state=lambda x: np.where(x == 4, 9, x)))),
+    Case("tabular MDP file", "`next_state` not integer", lambda d: _load_mdp(_mdp(d, next_state=lambda x: x + 0.5))),
+    Case("tabular MDP file", "unnormalised `prob`", lambda d: _load_mdp(_mdp(d, prob=lambda p: p * 0.9))),
+    Case("tabular MDP file", "negative `prob`", lambda d: _load_mdp(_mdp_negative_branch(d))),
+    Case("tabular MDP file", "NaN in `prob`", lambda d: _load_mdp(_mdp(d, prob=lambda p: np.where(p > 0, np.nan, p)))),
+    Case("tabular MDP file", "inf in `features`",
+         lambda d: _load_mdp(_mdp(d, features=lambda f: np.where(f > 0, np.inf, f)))),
+    # imported text sequences
+    Case("imported text sequence", "file missing", lambda d: _import([d / "seq.txt"])),
+    Case("imported text sequence", "empty file", lambda d: _import([_text(d, "seq.txt", "# only a comment\n\n")])),
+    Case("imported text sequence", "not a number", lambda d: _import([_text(d, "seq.txt", "1 2\n3 x\n")])),
+    Case("imported text sequence", "empty cell", lambda d: _import([_text(d, "seq.txt", "1,,2\n")])),
+    Case("imported text sequence", "ragged rows", lambda d: _import([_text(d, "seq.txt", "1 2\n3 4 5\n")])),
+    Case("imported text sequence", "NaN or inf value", lambda d: _import([_text(d, "seq.txt", "1 2\n3 inf\n")])),
+    Case("imported text sequence", "files of different widths",
+         lambda d: _import([_text(d, "a.txt", "1 2\n"), _text(d, "b.txt", "1 2 3\n")])),
+    Case("imported text sequence", "binary file", lambda d: _import([_text(d, "seq.txt", b"\x89PNG\xff\xfe\x00")])),
+    Case("imported text sequence", "labels: wrong number of lines",
+         lambda d: _import([_text(d, "a.txt", "1\n2\n")], _text(d, "labels.txt", "0 0\n1 1\n"))),
+    Case("imported text sequence", "labels: wrong length",
+         lambda d: _import([_text(d, "a.txt", "1\n2\n")], _text(d, "labels.txt", "0 0 1\n"))),
+    Case("imported text sequence", "labels: not an integer",
+         lambda d: _import([_text(d, "a.txt", "1\n2\n")], _text(d, "labels.txt", "0 1.5\n"))),
+    Case("imported text sequence", "labels: negative",
+         lambda d: _import([_text(d, "a.txt", "1\n2\n")], _text(d, "labels.txt", "0 -1\n"))),
+    # TOML configs
+    Case("TOML config", "file missing", lambda d: _toml_missing(d)),
+    Case("TOML config", "not TOML", lambda d: _toml(d, "chains = \n")),
+    Case("TOML config", "unknown option", lambda d: _toml(d, 'colour = "red"\n')),
+    Case("TOML config", "wrong type", lambda d: _toml(d, 'chains = "2"\n')),
+    Case("TOML config", "NaN seconds", lambda d: _toml(d, "checkpoint_every = nan\n")),
+    Case("TOML config", "unknown emission", lambda d: _toml(d, 'emission = "lds"\n')),
+    Case("TOML config", "truncation too small", lambda d: _toml(d, "num_modes = 1\n")),
+    Case("TOML config", "bad annealing range", lambda d: _toml(d, "anneal = [10, 5]\n")),
+    Case("TOML config", "unknown emission option", lambda d: _run(d, emission_options={"temperature": 2.0})),
+    Case("TOML config", "bad emission option value",
+         lambda d: _run(d, _discrete(d), emission="irl", mdp=str(_mdp(d)), emission_options={"tau": -1.0})),
+    # command-line flags
+    Case("command line", "a flag's value of the wrong type", _cli_case("run", "x.nc", "--chains", "two", "--out", "r")),
+    Case("command line", "`--chains 0`", _cli_case("run", _demos, "--chains", "0", "--out", lambda d: d / "r")),
+    Case("command line", "no demonstrations", _cli_case("run", "--out", "r")),
+    Case("command line", "no `--out`", _cli_case("run", "x.nc")),
+    Case("command line", "unknown domain to simulate", _cli_case("simulate", "boatyard", "--out", "x.nc")),
+    Case("command line", "negative switch probability",
+         _cli_case("simulate", "highway", "--switch-prob", "-0.1", "--out", lambda d: d / "x.nc")),
+    Case("command line", "report of a folder that is not a run", _cli_case("report", lambda d: d)),
+    # run directories and output
+    Case("run directory", "exists and is not empty", lambda d: (_finished_run(d), _run(d))),
+    Case("run directory", "cannot be created (a file is in the way)",
+         lambda d: _run_into(d, _text(d, "blocker", "") / "run")),
+    Case("run directory", "`--resume` of a folder that is not a run", lambda d: _resume(d)),
+    Case("run directory", "`--resume` with a corrupt checkpoint", lambda d: _resume(_corrupt_checkpoint(d))),
+    Case("run directory", "demonstrations written into a missing folder",
+         lambda d: _save(d / "no" / "such" / "folder" / "demos.nc")),
+    # Python API arguments
+    Case("Python API", "`make_demonstrations` with inconsistent lengths", lambda d: _make_inconsistent()),
+    Case("Python API", "`validate_demonstrations` of a non-Dataset", lambda d: _validate_non_dataset()),
+    Case("Python API", "`RunConfig` with a wrong type", lambda d: _runconfig_bad_type()),
+    Case("Python API", "`get_domain` of an unknown name", lambda d: _get_domain("boatyard")),
+    Case("Python API", "`validate_mdp` with mismatched shapes", lambda d: _validate_mdp_mismatch()),
+]
+
+
+def _load(path):
+    from npbrs.io import load_demonstrations
+
+    return load_demonstrations(path)
+
+
+def _load_mdp(path):
+    from npbrs.domains.tabular import load_mdp
+
+    return load_mdp(path)
+
+
+def _mdp_negative_branch(d: Path) -> Path:
+    """A slippery gridworld whose first (state, action) row has one negative branch (still summing to 1)."""
+    from npbrs.domains.tabular import gridworld
+
+    mdp = gridworld(3, slip=0.2)
+    prob = np.array(mdp.prob)
+    prob[0, 0, 1] += prob[0, 0, 0] + 0.1
+    prob[0, 0, 0] = -0.1
+    path = d / "mdp.nc"
+    xr.Dataset({"next_state": (("state", "action", "branch"), np.array(mdp.next_state)),
+                "prob": (("state", "action", "branch"), prob),
+                "features": (("state", "feature"), np.array(mdp.features))}).to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _discrete_with_attrs(d: Path, **attrs) -> Path:
+    path = _discrete(d)
+    ds = xr.load_dataset(path, engine="h5netcdf").assign_attrs(**attrs)
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _import(files, labels=None):
+    from npbrs.io import import_sequences
+
+    return import_sequences(files, labels_file=labels)
+
+
+def _toml_missing(d: Path):
+    from npbrs.inference.run import load_config
+
+    return load_config(d / "none.toml")
+
+
+def _run_into(d: Path, out: Path):
+    from npbrs.inference.run import RunConfig, run
+
+    return run(RunConfig(demos=str(_demos(d)), chains=1, sweeps=1, num_modes=3), out, progress=False)
+
+
+def _resume(d: Path):
+    from npbrs.inference.run import resume
+
+    return resume(d, progress=False)
+
+
+def _corrupt_checkpoint(d: Path) -> Path:
+    out = d / "run"
+    out.mkdir()
+    cfg = {"demos": str(_demos(d)), "chains": 1, "sweeps": 2, "num_modes": 3}
+    (out / "config.json").write_text(json.dumps(cfg))
+    (out / "checkpoint.npz").write_bytes(b"PK\x03\x04 truncated")
+    return out
+
+
+def _save(path: Path):
+    from npbrs.io import make_demonstrations, save_demonstrations
+
+    return save_demonstrations(make_demonstrations(state=[np.zeros((3, 1))]), path)
+
+
+def _make_inconsistent():
+    from npbrs.io import make_demonstrations
+
+    return make_demonstrations(state_index=[np.array([0, 1, 2])], action=[np.array([0, 1])])
+
+
+def _validate_non_dataset():
+    from npbrs.io import validate_demonstrations
+
+    return validate_demonstrations({"state": [1, 2]}, source="my_data")
+
+
+def _runconfig_bad_type():
+    from npbrs.inference.run import RunConfig
+
+    return RunConfig(demos="d.nc", sweeps=10.5).validate()
+
+
+def _get_domain(name):
+    from npbrs.domains import get_domain
+
+    return get_domain(name)
+
+
+def _validate_mdp_mismatch():
+    from npbrs.domains.tabular import TabularMDP, validate_mdp
+
+    return validate_mdp(TabularMDP(np.zeros((2, 2, 1), np.int64), np.ones((2, 2, 2)) / 2, np.zeros((2, 3))))
+
+
+def run_case(case: Case, folder: Path) -> tuple[str, str]:
+    """Run one case in ``folder``; (error type, message with ``folder`` shown as DIR). Raises AssertionError if
+    the case does not end with a user error."""
+    from npbrs.errors import NpbrsError
+
+    folder.mkdir(parents=True, exist_ok=True)
+    cwd = os.getcwd()
+    os.chdir(folder)  # relative paths of the command-line cases land here
+    try:
+        case.call(folder)
+    except (NpbrsError, CommandLineError) as err:
+        kind = "usage error" if isinstance(err, CommandLineError) else type(err).__name__
+        message = str(err).replace(str(folder.resolve()), "DIR").replace(str(folder), "DIR")
+        return kind, message
+    except Exception as err:  # noqa: BLE001
+        raise AssertionError(f"{case.area} / {case.bad}: {type(err).__name__} instead of a user error: {err}") from err
+    finally:
+        os.chdir(cwd)
+    raise AssertionError(f"{case.area} / {case.bad}: no error")
+
+
+def render(results: list[tuple[Case, str, str]]) -> str:
+    lines = [
+        "# Errors: every bad input and its message",
+        "",
+        "npbrs checks everything a user gives it and stops with one message that names the file, the variable,",
+        "the position and the problem. The command line prints `npbrs: error: MESSAGE` on stderr and exits with",
+        "status 2, without a Python traceback; from Python the same message comes as `npbrs.errors.InputError`",
+        "(bad data or files) or `npbrs.errors.ConfigError` (bad options), both subclasses of `ValueError`. A run",
+        "whose every chain went non-finite ends with `NumericalError`; a chain that goes non-finite while others",
+        "stay healthy is frozen and reported in `summary.json` (`failed_chains`) and on the command line.",
+        "",
+        "This table is produced by running each case (`tests/error_catalog.py`; `tests/test_errors_doc.py`",
+        "checks that it is current). `DIR` stands for the folder the files are in.",
+        "",
+        "| input | bad input | error | message |",
+        "|---|---|---|---|",
+    ]
+    for case, kind, message in results:
+        cell = message.replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| {case.area} | {case.bad} | {kind} | {cell} |")
+    return "\n".join(lines) + "\n"
+
+
+def generate(root: Path) -> str:
+    results = []
+    for n, case in enumerate(CASES):
+        kind, message = run_case(case, root / f"case{n:02d}")
+        results.append((case, kind, message))
+    return render(results)
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    sys.path.insert(0, str(REPO))
+    from npbrs._jaxsetup import configure_jax
+
+    configure_jax()
+    import numpyro  # noqa: F401
+
+    with tempfile.TemporaryDirectory() as tmp:
+        DOC.write_text(generate(Path(tmp) / "cases"))
+    print(f"wrote {DOC}")
