@@ -67,22 +67,25 @@ def simulate_ar(n: int, t: int, d: int, skills: int, switch_prob: float, seed: i
     return state, truth
 
 
-def summarise(samples: list[tuple[float, float]], elapsed: np.ndarray) -> tuple[list[tuple[float, int, float]], dict]:
+def summarise(samples: list[tuple[float, float]], elapsed: np.ndarray, offset: float = 0.0):
     """Map (t, rss) samples to sweeps done with the run's per-sweep clock; figures of the growth.
 
-    ``elapsed[s]`` is the time (since the run started) at which sweep s + 1 ended. Returns the rows
-    (t_s, sweeps, rss_mb) and a dict with the peak, the RSS at the first sample after compilation (the
-    first sweep), at the end, and the least-squares slope of RSS over the second half of the sweeps in
-    MiB per 1,000 sweeps.
+    ``elapsed[s]`` is the time since the run started at which sweep s + 1 ended, and the run started
+    ``offset`` seconds after the samples' clock. Returns the rows (t_s, sweeps, rss_mb) and a dict: the
+    peak; the RSS once 10% of the sweeps were done (compilation and the first allocations over) and at the
+    last sample before the final outputs were written; their difference; and the least-squares slope of
+    RSS over the second half of the sweeps, in MiB per 1,000 sweeps.
     """
-    rows = [(t, int(np.searchsorted(elapsed, t, side="right")), r) for t, r in samples]
+    rows = [(t, int(np.searchsorted(elapsed + offset, t, side="right")), r) for t, r in samples]
     total = len(elapsed)
-    after = [r for r in rows if r[1] >= 1]
-    second = [r for r in rows if r[1] >= total // 2]
     figures = {"peak_rss_mb": max(r for _, r in samples), "sweeps": total}
-    if after:
-        figures["rss_after_first_sweep_mb"] = after[0][2]
-        figures["rss_end_mb"] = after[-1][2]
+    early = [r for r in rows if r[1] >= max(total // 10, 1)]
+    sampling = [r for r in rows if r[1] < total]
+    if early and sampling and sampling[-1][1] >= early[0][1]:
+        figures["rss_at_10pct_sweeps_mb"] = early[0][2]
+        figures["rss_at_last_sweeps_mb"] = sampling[-1][2]
+        figures["growth_10pct_to_last_mb"] = sampling[-1][2] - early[0][2]
+    second = [r for r in sampling if r[1] >= total // 2]
     if len(second) >= 2 and second[-1][1] > second[0][1]:
         x = np.array([r[1] for r in second], float)
         y = np.array([r[2] for r in second], float)
@@ -143,6 +146,7 @@ def main(argv=None) -> dict:
     thread = threading.Thread(target=sample, daemon=True)
     rss_start = rss_mb()
     thread.start()
+    run_start = time.time() - t0
     try:
         summary = run(cfg, work / "run", overwrite=True, progress=False)
     finally:
@@ -159,8 +163,10 @@ def main(argv=None) -> dict:
     retained_mb += sum(np.asarray(v.values).nbytes for v in zd.data_vars.values()) / 2**20
     tree.close()
     zd.close()
-    rows, figures = summarise(samples, elapsed)
-    figures.update(rss_before_run_mb=rss_start, retained_draws_mb=retained_mb, wall_s=summary["wall_s"],
+    rows, figures = summarise(samples, elapsed, offset=run_start)
+    figures.update(rss_before_run_mb=rss_start, retained_draws_mb=retained_mb,
+                   retained_draws_mb_per_1000_sweeps=retained_mb * 1000.0 / max(args.sweeps, 1),
+                   wall_s=summary["wall_s"],
                    all_log_joints_finite=bool(np.isfinite(post["log_joint"]).all()),
                    hamming=summary.get("hamming"), n_skills=summary["n_skills"])
 

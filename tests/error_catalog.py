@@ -364,7 +364,7 @@ def run_case(case: Case, folder: Path) -> tuple[str, str]:
     try:
         case.call(folder)
     except (NpbrsError, CommandLineError) as err:
-        kind = "usage error" if isinstance(err, CommandLineError) else type(err).__name__
+        kind = "stderr, exit status 2" if isinstance(err, CommandLineError) else type(err).__name__
         message = str(err).replace(str(folder.resolve()), "DIR").replace(str(folder), "DIR")
         return kind, message
     except Exception as err:  # noqa: BLE001

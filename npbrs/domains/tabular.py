@@ -113,7 +113,7 @@ def validate_mdp(mdp: TabularMDP, source: str = "mdp") -> TabularMDP:
     bad = np.abs(totals - 1.0) > _PROB_TOL
     if bad.any():
         idx = _first(bad)
-        raise InputError(f"{source}: variable 'prob' at (state, action)={idx} sums to {totals[idx]!r} over "
+        raise InputError(f"{source}: variable 'prob' at (state, action)={idx} sums to {float(totals[idx])!r} over "
                          f"the branches, not 1 (tolerance {_PROB_TOL})")
     if not np.issubdtype(features.dtype, np.number) or np.iscomplexobj(features):
         raise InputError(f"{source}: variable 'features' must be real numbers, got dtype {features.dtype}")

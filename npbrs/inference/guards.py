@@ -13,6 +13,7 @@ summary lists every failed chain with its first bad sweep. A run whose every cha
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import zipfile
@@ -22,7 +23,7 @@ import numpy as np
 
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["check_config_types", "first_failures", "freeze_failed", "blank_failed_records", "read_checkpoint",
+__all__ = ["check_config_types", "naming", "first_failures", "freeze_failed", "blank_failed_records", "read_checkpoint",
            "FINITE_RECORDS"]
 
 #: the records that must stay finite in a healthy chain
@@ -71,6 +72,21 @@ def check_config_types(cfg) -> None:
             continue
         if not ok:
             raise ConfigError(f"option '{f.name}' must be {want}, got {value!r} ({type(value).__name__})")
+
+
+@contextlib.contextmanager
+def naming(source):
+    """Prefix ``source: `` to InputError and ConfigError messages raised inside that do not name it yet."""
+    source = str(source)
+    try:
+        yield
+    except (InputError, ConfigError) as err:
+        message = str(err)
+        if source in message:
+            raise
+        if message.startswith("demonstrations: "):  # the generic name of the data, replaced by the file's
+            message = message[len("demonstrations: "):]
+        raise type(err)(f"{source}: {message}") from None
 
 
 def first_failures(records: dict) -> np.ndarray:
@@ -129,8 +145,8 @@ def read_checkpoint(path: Path, template_leaves: list) -> dict:
         The file is truncated or not a checkpoint, an entry is missing, or the state's shapes differ from
         the configuration's (the run directory's data or options were changed).
     """
-    try:
-        with np.load(path, allow_pickle=False) as f:
+    try:  # the handle is ours: np.load leaks its own when the zip directory is unreadable
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise InputError(f"{path}: unreadable checkpoint ({exc}); remove it to start the run again") from None

@@ -127,7 +127,10 @@ def load_config(path) -> RunConfig:
     unknown = sorted(set(raw) - known)
     if unknown:
         raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    return RunConfig(**raw)
+    cfg = RunConfig(**raw)
+    with guards.naming(path):
+        guards.check_config_types(cfg)
+    return cfg
 
 
 # --- building the problem -----------------------------------------------------------------------------
@@ -327,8 +330,9 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
             (out / stale).unlink(missing_ok=True)
         _atomic_write(out / "config.json", lambda fh: fh.write(json.dumps(dataclasses.asdict(cfg), indent=2).encode()))
 
-    emission, ds = build_emission(cfg, ds)
-    data = emission.prepare(ds)
+    with guards.naming(cfg.demos):  # messages about the data name the demonstrations file
+        emission, ds = build_emission(cfg, ds)
+        data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)

@@ -101,7 +101,11 @@ class ARGaussian(Emission):
         state, lengths = _state_and_lengths(dataset, order)
         diffs = [np.diff(state[i, : lengths[i]], axis=0) for i in range(state.shape[0])]
         d = np.concatenate(diffs, 0)
-        cov = np.atleast_2d(np.cov(d, rowvar=False))
+        cov = np.atleast_2d(np.cov(d, rowvar=False)) if d.shape[0] >= 2 else np.zeros((d.shape[1],) * 2)
+        if not np.isfinite(cov).all() or not np.trace(cov) > 0:
+            raise InputError("variable 'state' does not vary from step to step (the covariance of its first "
+                             "differences is zero or undefined), so the AR prior's scale cannot be set; "
+                             "give data that move, or the prior scale S0 explicitly")
         cov = cov + 1e-8 * np.trace(cov) / cov.shape[0] * np.eye(cov.shape[0])
         return cls(dim=state.shape[-1], order=order, S0=scale * cov, **kwargs)
 
