@@ -34,6 +34,7 @@ from npbrs.errors import InputError
 
 __all__ = [
     "load_demonstrations",
+    "probe_netcdf",
     "validate_demonstrations",
     "save_demonstrations",
     "make_demonstrations",
@@ -79,6 +80,7 @@ def load_demonstrations(path: str | os.PathLike) -> xr.Dataset:
     source = str(path)
     if not Path(path).exists():
         raise InputError(f"{source}: no such file")
+    probe_netcdf(path, source)
     try:
         with xr.open_dataset(path, engine="h5netcdf") as opened:
             ds = opened.load()
@@ -86,6 +88,58 @@ def load_demonstrations(path: str | os.PathLike) -> xr.Dataset:
         raise InputError(f"{source}: not a readable netCDF file ({type(err).__name__}: {err})") from err
     validate_demonstrations(ds, source=source)
     return ds
+
+
+#: seconds a damaged file may take to read before it is declared unreadable (see :func:`probe_netcdf`)
+READ_TIMEOUT = float(os.environ.get("NPBRS_READ_TIMEOUT", "60"))
+
+
+def probe_netcdf(path: str | os.PathLike, source: str, timeout: float | None = None) -> None:
+    """Read a netCDF file completely in a forked child process first, so that a damaged file that sends the
+    HDF5 library into an endless loop (some corrupted attribute records do) is reported instead of hanging.
+
+    The child opens the file, reads every variable and attribute and exits; if it has not finished after
+    ``timeout`` seconds (default :data:`READ_TIMEOUT`, ``$NPBRS_READ_TIMEOUT``) it is killed and the file
+    reported as unreadable. Whether the child succeeded or failed otherwise, the caller then reads the file
+    itself (so a readable file's errors are reported with their own messages). Where ``os.fork`` is not
+    available this check is skipped.
+
+    Raises
+    ------
+    InputError
+        The file could not be read within the time limit.
+    """
+    import signal
+    import time
+    import warnings
+
+    if not hasattr(os, "fork"):
+        return
+    limit = READ_TIMEOUT if timeout is None else timeout
+    with warnings.catch_warnings():  # fork warns in a multithreaded (JAX) process; the child only reads HDF5
+        warnings.simplefilter("ignore")
+        pid = os.fork()
+    if pid == 0:  # the child: read everything, report nothing but the exit status
+        status = 1
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            with xr.open_dataset(path, engine="h5netcdf") as opened:
+                opened.load()
+            status = 0
+        finally:
+            os._exit(status)
+    deadline = time.monotonic() + limit
+    while True:
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            raise InputError(f"{source}: not a readable netCDF file (reading it did not finish within {limit:g} s; "
+                             "the file is damaged)")
+        time.sleep(0.005)
 
 
 def validate_demonstrations(ds: xr.Dataset, source: str = "<dataset>") -> None:
@@ -380,6 +434,8 @@ def import_sequences(
         NaN or infinite value, a labels file with a different number of lines than sequences, a labels
         line whose length differs from its sequence's, a non-integer or negative label.
     """
+    if isinstance(seq_files, (str, bytes, os.PathLike)):
+        raise InputError(f"import_sequences: give a list of sequence files, got the single path {seq_files!r}")
     paths = [Path(p) for p in seq_files]
     if not paths:
         raise InputError("import_sequences: no sequence files given")

@@ -139,6 +139,7 @@ CASES: list[Case] = [
     # demonstrations files
     Case("demonstrations file", "file missing", lambda d: _load(d / "missing.nc")),
     Case("demonstrations file", "truncated netCDF", lambda d: _load(_truncated(d))),
+    Case("demonstrations file", "damaged netCDF on which HDF5 loops forever", lambda d: _hanging(d)),
     Case("demonstrations file", "not netCDF (a text file)", lambda d: _load(_text(d, "demos.nc", "1 2 3\n"))),
     Case("demonstrations file", "no `length`", lambda d: _load(_demos(d, length=None))),
     Case("demonstrations file", "no `state` nor `state_index`", lambda d: _load(_demos(d, state=None))),
@@ -246,8 +247,22 @@ CASES: list[Case] = [
     Case("Python API", "`validate_demonstrations` of a non-Dataset", lambda d: _validate_non_dataset()),
     Case("Python API", "`RunConfig` with a wrong type", lambda d: _runconfig_bad_type()),
     Case("Python API", "`get_domain` of an unknown name", lambda d: _get_domain("boatyard")),
+    Case("Python API", "`import_sequences` of one path instead of a list", lambda d: _import("seq.txt")),
+    Case("Python API", "`run` of something that is not a RunConfig", lambda d: _run_not_config(d)),
     Case("Python API", "`validate_mdp` with mismatched shapes", lambda d: _validate_mdp_mismatch()),
 ]
+
+
+def _hanging(d: Path):
+    import npbrs.io as npbrs_io
+
+    path = d / "demos.nc"
+    path.write_bytes((REPO / "tests" / "data" / "hanging_attribute.nc").read_bytes())
+    saved, npbrs_io.READ_TIMEOUT = npbrs_io.READ_TIMEOUT, 5.0
+    try:
+        return _load(path)
+    finally:
+        npbrs_io.READ_TIMEOUT = saved
 
 
 def _load(path):
@@ -339,6 +354,12 @@ def _runconfig_bad_type():
     from npbrs.inference.run import RunConfig
 
     return RunConfig(demos="d.nc", sweeps=10.5).validate()
+
+
+def _run_not_config(d: Path):
+    from npbrs.inference.run import run
+
+    return run({"demos": "d.nc"}, d / "run", progress=False)
 
 
 def _get_domain(name):

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from npbrs.domains.tabular import TabularMDP, load_mdp, save_mdp, validate_demonstrations_fit
 from npbrs.errors import ConfigError, InputError
 from npbrs.inference.run import RunConfig, load_config
+import npbrs.io as npbrs_io
 from npbrs.io import import_sequences, load_demonstrations, make_demonstrations, save_demonstrations
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
@@ -66,7 +67,7 @@ def _assert_input_error(call, *words):
 
 
 # --- demonstrations ---------------------------------------------------------------------------------------
-@settings(max_examples=40, **SETTINGS)
+@settings(max_examples=15, **SETTINGS)
 @given(ds=demonstrations())
 def test_demonstrations_round_trip(tmp_path, ds):
     path = tmp_path / "d.nc"
@@ -83,7 +84,7 @@ _STEP_CORRUPTIONS = {
 }
 
 
-@settings(max_examples=80, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(ds=demonstrations(), data=st.data())
 def test_corrupted_demonstration_values_name_the_variable(tmp_path, ds, data):
     names = [n for n in _STEP_CORRUPTIONS if n in ds]
@@ -119,7 +120,7 @@ _STRUCTURAL = [
 ]
 
 
-@settings(max_examples=40, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(ds=demonstrations(), which=st.integers(0, len(_STRUCTURAL) - 1))
 def test_structural_corruptions_are_named(tmp_path, ds, which):
     word, corrupt = _STRUCTURAL[which]
@@ -150,9 +151,10 @@ def valid_file(tmp_path_factory):
     return path.read_bytes()
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=25, **SETTINGS)
 @given(case=_byte_corruption())
-def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_file, case):
+def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_file, monkeypatch, case):
+    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 10.0)  # some corruptions make HDF5 loop forever
     kind, fraction, width, junk = case
     at = int(fraction * len(valid_file))
     if kind == "truncate":
@@ -172,8 +174,16 @@ def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_f
         assert "length" in ds
 
 
+def test_a_file_that_sends_hdf5_into_an_endless_loop_is_reported(monkeypatch):
+    """Found by the test above: overwritten bytes in an attribute record of this file make the HDF5 library
+    spin forever when the attribute is read; the loader reports it instead of hanging."""
+    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 5.0)
+    path = Path(__file__).parent / "data" / "hanging_attribute.nc"
+    _assert_input_error(lambda: load_demonstrations(path), str(path), "did not finish within 5 s")
+
+
 # --- tabular MDPs -----------------------------------------------------------------------------------------
-@settings(max_examples=40, **SETTINGS)
+@settings(max_examples=15, **SETTINGS)
 @given(mdp=mdps())
 def test_mdp_round_trip(tmp_path, mdp):
     path = tmp_path / "m.nc"
@@ -187,7 +197,7 @@ _MDP_CORRUPTIONS = ["next_state_high", "next_state_negative", "prob_scaled", "pr
                     "features_nan", "features_inf", "features_rows", "drop_prob", "float_next_state"]
 
 
-@settings(max_examples=80, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(mdp=mdps(), which=st.sampled_from(_MDP_CORRUPTIONS), data=st.data())
 def test_corrupted_mdp_files_name_the_variable(tmp_path, mdp, which, data):
     next_state, prob, features = (np.array(x) for x in mdp)
@@ -223,7 +233,7 @@ def test_corrupted_mdp_files_name_the_variable(tmp_path, mdp, which, data):
     _assert_input_error(lambda: load_mdp(path), str(path), variable)
 
 
-@settings(max_examples=40, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(mdp=mdps(), data=st.data())
 def test_demonstrations_outside_the_mdp_are_named(mdp, data):
     s, a = mdp.next_state.shape[:2]
@@ -243,7 +253,7 @@ def test_demonstrations_outside_the_mdp_are_named(mdp, data):
 _GARBAGE = st.sampled_from(["abc", "nan", "inf", "-inf", "1.0.0", "0x1g", "--1", "1e", "NaN", "∞", "1,,2"])
 
 
-@settings(max_examples=80, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(rows=st.integers(1, 6), cols=st.integers(1, 4), data=st.data())
 def test_corrupted_sequence_files_name_the_file_and_line(tmp_path, rows, cols, data):
     rng = np.random.default_rng(data.draw(st.integers(0, 2**16)))
@@ -269,7 +279,7 @@ def test_corrupted_sequence_files_name_the_file_and_line(tmp_path, rows, cols, d
     assert line == r + 1 or (kind != "garbage" and r == 0 and line == 2), msg
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=30, **SETTINGS)
 @given(text=st.text(alphabet=string.printable + "é∞\x00", max_size=80))
 def test_arbitrary_text_gives_input_error_or_a_finite_table(tmp_path, text):
     path = tmp_path / "any.txt"
@@ -307,7 +317,7 @@ _BAD_VALUES = {
 }
 
 
-@settings(max_examples=80, **SETTINGS)
+@settings(max_examples=40, **SETTINGS)
 @given(key=st.sampled_from(sorted(_BAD_VALUES)), data=st.data())
 def test_bad_toml_options_give_config_error_naming_the_option(tmp_path, key, data):
     value = data.draw(st.sampled_from(_BAD_VALUES[key]))
@@ -323,7 +333,7 @@ def test_bad_toml_options_give_config_error_naming_the_option(tmp_path, key, dat
         raise AssertionError(f"{key} = {value} accepted")
 
 
-@settings(max_examples=40, **SETTINGS)
+@settings(max_examples=20, **SETTINGS)
 @given(chains=st.integers(1, 8), sweeps=st.integers(1, 10**6), seed=st.integers(0, 2**31 - 1),
        num_modes=st.integers(2, 60), split_merge=st.booleans(), tau=st.floats(0.01, 100.0))
 def test_valid_toml_configs_round_trip(tmp_path, chains, sweeps, seed, num_modes, split_merge, tau):

@@ -143,6 +143,9 @@ def load_mdp(path) -> TabularMDP:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such MDP file")
+    from npbrs.io import probe_netcdf
+
+    probe_netcdf(path, str(path))
     try:
         with xr.open_dataset(path, engine="h5netcdf", mask_and_scale=False, decode_times=False) as ds:
             arrays = {}

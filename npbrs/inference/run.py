@@ -128,8 +128,8 @@ def load_config(path) -> RunConfig:
     if unknown:
         raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     cfg = RunConfig(**raw)
-    with guards.naming(path):
-        guards.check_config_types(cfg)
+    with guards.naming(path):  # the file's values are checked on their own (flags may override them later)
+        cfg.validate()
     return cfg
 
 
@@ -313,6 +313,8 @@ def _load_checkpoint(path: Path, template_states):
 def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _resume: bool = False) -> dict:
     """Run the chains of ``cfg`` into directory ``out`` and return the summary."""
     t_start = time.time()
+    if not isinstance(cfg, RunConfig):
+        raise ConfigError(f"run() needs a RunConfig, got {type(cfg).__name__}")
     cfg.validate()
     out = Path(out)
     ckpt_path = out / "checkpoint.npz"
