@@ -35,6 +35,7 @@ from npbrs.errors import InputError
 __all__ = [
     "load_demonstrations",
     "probe_netcdf",
+    "read_netcdf",
     "validate_demonstrations",
     "save_demonstrations",
     "make_demonstrations",
@@ -80,13 +81,38 @@ def load_demonstrations(path: str | os.PathLike) -> xr.Dataset:
     source = str(path)
     if not Path(path).exists():
         raise InputError(f"{source}: no such file")
-    probe_netcdf(path, source)
-    try:
-        with xr.open_dataset(path, engine="h5netcdf") as opened:
-            ds = opened.load()
-    except Exception as err:  # noqa: BLE001 - any failure to decode a foreign or damaged file is the file's
-        raise InputError(f"{source}: not a readable netCDF file ({type(err).__name__}: {err})") from err
+    ds = read_netcdf(path, source)
     validate_demonstrations(ds, source=source)
+    return ds
+
+
+def read_netcdf(path: str | os.PathLike, source: str, what: str = "netCDF file", **kwargs) -> xr.Dataset:
+    """Read a netCDF file fully into memory (h5netcdf), or raise InputError naming ``source``.
+
+    Any exception while decoding counts as a damaged or foreign file. The file is first read in a child
+    process (:func:`probe_netcdf`), so one that makes the HDF5 library loop is reported too; and the
+    half-opened file objects a failure leaves behind are collected here, with the errors their finalisers
+    raise (h5netcdf's ``File.close`` on a file it could not open) kept from the user's screen.
+    """
+    import gc
+    import sys
+
+    probe_netcdf(path, source)
+    failure = None
+    saved_hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        try:
+            with xr.open_dataset(path, engine="h5netcdf", **kwargs) as opened:
+                ds = opened.load()
+        except Exception as err:  # noqa: BLE001 - any failure to decode a foreign or damaged file is the file's
+            failure = f"{type(err).__name__}: {err}"
+        if failure is not None:
+            gc.collect()
+    finally:
+        sys.unraisablehook = saved_hook
+    if failure is not None:
+        raise InputError(f"{source}: not a readable {what} ({failure})")
     return ds
 
 

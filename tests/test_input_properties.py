@@ -203,7 +203,8 @@ def test_corrupted_mdp_files_name_the_variable(tmp_path, mdp, which, data):
     next_state, prob, features = (np.array(x) for x in mdp)
     s, a, b = next_state.shape
     idx = (data.draw(st.integers(0, s - 1)), data.draw(st.integers(0, a - 1)), data.draw(st.integers(0, b - 1)))
-    variable = which.split("_")[0] if not which.startswith("next") else "next_state"
+    variable = {"next": "next_state", "float": "next_state", "drop": "prob"}.get(which.split("_")[0],
+                                                                               which.split("_")[0])
     if which == "next_state_high":
         next_state[idx] = s + data.draw(st.integers(0, 5))
     elif which == "next_state_negative":

@@ -138,28 +138,19 @@ def load_mdp(path) -> TabularMDP:
         When the file is missing or unreadable, a variable is missing or has other dims, or
         :func:`validate_mdp` rejects the values.
     """
-    import xarray as xr
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such MDP file")
-    from npbrs.io import probe_netcdf
+    from npbrs.io import read_netcdf
 
-    probe_netcdf(path, str(path))
-    try:
-        with xr.open_dataset(path, engine="h5netcdf", mask_and_scale=False, decode_times=False) as ds:
-            arrays = {}
-            for name, dims in _MDP_DIMS.items():
-                if name not in ds.variables:
-                    raise InputError(f"{path}: variable {name!r} is missing (an MDP file needs "
-                                     f"{', '.join(_MDP_DIMS)})")
-                if ds[name].dims != dims:
-                    raise InputError(f"{path}: variable {name!r} has dims {ds[name].dims}, expected {dims}")
-                arrays[name] = np.asarray(ds[name].values)
-    except InputError:
-        raise
-    except Exception as err:  # noqa: BLE001 - any failure to decode a foreign or damaged file is the file's
-        raise InputError(f"{path}: not a readable netCDF MDP file ({type(err).__name__}: {err})") from err
+    ds = read_netcdf(path, str(path), "netCDF MDP file", mask_and_scale=False, decode_times=False)
+    arrays = {}
+    for name, dims in _MDP_DIMS.items():
+        if name not in ds.variables:
+            raise InputError(f"{path}: variable {name!r} is missing (an MDP file needs {', '.join(_MDP_DIMS)})")
+        if ds[name].dims != dims:
+            raise InputError(f"{path}: variable {name!r} has dims {ds[name].dims}, expected {dims}")
+        arrays[name] = np.asarray(ds[name].values)
     return validate_mdp(TabularMDP(**arrays), source=str(path))
 
 
