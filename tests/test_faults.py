@@ -81,6 +81,7 @@ def _poison(monkeypatch, at_start: int, chains: tuple[int, ...]):
 
 
 # --- a chain that goes NaN ------------------------------------------------------------------------------
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_path, monkeypatch):
     clean = tmp_path / "clean"
     run(_cfg(demos), clean, progress=False)
@@ -105,6 +106,7 @@ def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_p
     assert np.isfinite(lj[0]).all() and np.isfinite(lj[1, :6]).all() and np.isnan(lj[1, 6:]).all()
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_nan_chain_survives_resume(demos, tmp_path, monkeypatch):
     _poison(monkeypatch, at_start=6, chains=(1,))
     full = tmp_path / "full"
@@ -118,6 +120,7 @@ def test_nan_chain_survives_resume(demos, tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_every_chain_failing_is_an_error_on_the_command_line(demos, tmp_path, monkeypatch, capsys):
     _poison(monkeypatch, at_start=3, chains=(0, 1))
     with pytest.raises(NumericalError, match="every chain went non-finite.*chain 0 at sweep 4.*chain 1 at sweep 4"):
@@ -159,6 +162,7 @@ def _enospc_after(monkeypatch, calls_ok: int):
     monkeypatch.setattr(np, "savez", savez)
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_full_disk_during_a_checkpoint_is_reported_and_the_last_checkpoint_survives(demos, tmp_path, monkeypatch):
     out = tmp_path / "full"
     _enospc_after(monkeypatch, calls_ok=2)
@@ -176,6 +180,7 @@ def test_full_disk_during_a_checkpoint_is_reported_and_the_last_checkpoint_survi
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_full_disk_while_writing_the_draws(demos, tmp_path, monkeypatch, capsys):
     def to_netcdf(self, *args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
@@ -234,6 +239,9 @@ def _copy_run(src, dst):
         (lambda d: (d / "config.json").unlink(), ConfigError, ["not a run directory"]),
     ],
 )
+
+
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_corrupt_run_directories(finished, tmp_path, corrupt, error, words):
     d = _copy_run(finished, tmp_path / "copy")
     corrupt(d)
@@ -243,6 +251,7 @@ def test_corrupt_run_directories(finished, tmp_path, corrupt, error, words):
         assert w in str(info.value)
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_checkpoint_of_another_configuration_is_refused(demos, finished, tmp_path):
     d = _copy_run(finished, tmp_path / "copy")
     cfg = json.loads((d / "config.json").read_text())
@@ -267,6 +276,7 @@ def test_no_pickles_anywhere():
     assert not offenders, offenders
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_checkpoint_with_an_object_array_is_refused(finished, tmp_path):
     d = _copy_run(finished, tmp_path / "copy")
     with np.load(d / "checkpoint.npz") as f:
@@ -301,6 +311,7 @@ _PAUSING_RUN = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_sigkill_inside_a_checkpoint_write_then_resume(demos, tmp_path):
     config = tmp_path / "run.toml"
     config.write_text(f'demos = "{demos}"\nemission = "ar"\nchains = 2\nsweeps = 30\nseed = 5\nnum_modes = 4\n'

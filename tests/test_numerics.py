@@ -189,6 +189,7 @@ def _reference_problem(x64: bool) -> dict:
     return json.loads(proc.stdout)
 
 
+@pytest.mark.slow  # two fresh processes
 def test_float32_agrees_with_float64_on_a_reference_problem():
     """The same AR likelihood, forward filter, MNIW marginal and soft value iteration with x64 off and on
     (in fresh processes): float32 agrees to its precision (relative 1e-4 on sums of thousands of terms, 1e-3
