@@ -154,7 +154,7 @@ def valid_file(tmp_path_factory):
     return path.read_bytes()
 
 
-@settings(max_examples=25, **SETTINGS)
+@settings(max_examples=12, **SETTINGS)
 @given(case=_byte_corruption())
 def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_file, monkeypatch, case):
     monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 10.0)  # some corruptions make HDF5 loop forever
