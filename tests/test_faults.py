@@ -336,9 +336,8 @@ def test_sigkill_inside_a_checkpoint_write_then_resume(demos, tmp_path):
         proc.wait()
     tmp = out / "checkpoint.npz.tmp"
     assert tmp.exists() and tmp.stat().st_size > 0  # killed mid-write: a partial temporary file
-    with pytest.raises(Exception):
-        with np.load(tmp, allow_pickle=False) as f:
-            [f[k] for k in f.files]
+    with pytest.raises(InputError, match="unreadable checkpoint"):
+        guards.read_checkpoint(tmp, [])
     with np.load(out / "checkpoint.npz", allow_pickle=False) as f:
         assert int(f["sweeps_done"]) == 6  # the second checkpoint is whole
     resume(out, progress=False, sweeps=12)
