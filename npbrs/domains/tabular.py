@@ -113,7 +113,7 @@ def validate_mdp(mdp: TabularMDP, source: str = "mdp") -> TabularMDP:
     bad = np.abs(totals - 1.0) > _PROB_TOL
     if bad.any():
         idx = _first(bad)
-        raise InputError(f"{source}: variable 'prob' at (state, action)={idx} sums to {totals[idx]!r} over "
+        raise InputError(f"{source}: variable 'prob' at (state, action)={idx} sums to {float(totals[idx])!r} over "
                          f"the branches, not 1 (tolerance {_PROB_TOL})")
     if not np.issubdtype(features.dtype, np.number) or np.iscomplexobj(features):
         raise InputError(f"{source}: variable 'features' must be real numbers, got dtype {features.dtype}")
@@ -138,25 +138,19 @@ def load_mdp(path) -> TabularMDP:
         When the file is missing or unreadable, a variable is missing or has other dims, or
         :func:`validate_mdp` rejects the values.
     """
-    import xarray as xr
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such MDP file")
-    try:
-        with xr.open_dataset(path, engine="h5netcdf", mask_and_scale=False, decode_times=False) as ds:
-            arrays = {}
-            for name, dims in _MDP_DIMS.items():
-                if name not in ds.variables:
-                    raise InputError(f"{path}: variable {name!r} is missing (an MDP file needs "
-                                     f"{', '.join(_MDP_DIMS)})")
-                if ds[name].dims != dims:
-                    raise InputError(f"{path}: variable {name!r} has dims {ds[name].dims}, expected {dims}")
-                arrays[name] = np.asarray(ds[name].values)
-    except InputError:
-        raise
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: not a readable netCDF MDP file ({err})") from err
+    from npbrs.io import read_netcdf
+
+    ds = read_netcdf(path, str(path), "netCDF MDP file", mask_and_scale=False, decode_times=False)
+    arrays = {}
+    for name, dims in _MDP_DIMS.items():
+        if name not in ds.variables:
+            raise InputError(f"{path}: variable {name!r} is missing (an MDP file needs {', '.join(_MDP_DIMS)})")
+        if ds[name].dims != dims:
+            raise InputError(f"{path}: variable {name!r} has dims {ds[name].dims}, expected {dims}")
+        arrays[name] = np.asarray(ds[name].values)
     return validate_mdp(TabularMDP(**arrays), source=str(path))
 
 
@@ -167,14 +161,18 @@ def save_mdp(mdp: TabularMDP, path) -> None:
     path = Path(path)
     mdp = validate_mdp(mdp, source=str(path))
     ds = xr.Dataset({name: (dims, np.asarray(getattr(mdp, name))) for name, dims in _MDP_DIMS.items()})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as err:
+        raise InputError(f"{path}: cannot write to directory '{path.parent}' ({err.strerror or err})") from None
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="h5netcdf")
         os.replace(tmp, path)
-    except BaseException:
+    except OSError as err:
+        raise InputError(f"{path}: could not write the MDP ({err.strerror or err})") from None
+    finally:
         Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _integer_steps(values: np.ndarray, valid: np.ndarray, name: str, upper: int, what: str, source: str):
