@@ -44,6 +44,7 @@ __all__ = [
 _REGISTRY = {
     "highway": ("npbrs.domains.highway", "HighwayDomain"),
     "quadcopter": ("npbrs.domains.quadcopter", "QuadcopterDomain"),
+    "boat": ("npbrs.domains.boat", "BoatDomain"),  # continuous (npbrs.domains.continuous)
 }
 #: names accepted by :func:`get_domain`
 DOMAIN_NAMES = tuple(_REGISTRY)

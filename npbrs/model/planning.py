@@ -44,6 +44,8 @@ __all__ = [
     "occupancy",
     "expected_feature_counts",
     "demonstration_log_likelihood",
+    "LOOKAHEAD_BACKUPS",
+    "finite_horizon_q",
 ]
 
 
@@ -417,3 +419,78 @@ def demonstration_log_likelihood(
     grad = tau_k[:, :, 0] * (n_k - d_sk.T)
     log_lik = jnp.sum(counts * log_pi, axis=(1, 2))
     return DemoLikelihood(log_lik, grad, v, d_sk.T, log_pi)
+
+
+#: the value of a lookahead node from its action values, see :func:`finite_horizon_q`
+LOOKAHEAD_BACKUPS = ("soft", "boltzmann", "max")
+
+
+def finite_horizon_q(rewards, prob, num_actions, num_successors, discount, tau, backup="soft", leaf=None):
+    """Depth-h action values of the roots of lookahead trees (receding-horizon planning, sparse sampling).
+
+    A tree of depth h has (A C)^k nodes at level k = 0..h (one root at level 0): node j at level k has, for
+    every action a and branch c, the child j * A * C + a * C + c at level k + 1, reached with probability
+    ``prob[k][child]`` (the C branches of one (node, a) sum to 1; C = 1 for a deterministic model; unused
+    branches have probability 0). Rewards are those of the state reached, r(s'). The recursion is
+
+        V_h(node) = leaf(node) (0 when ``leaf`` is None),
+        Q_{k-1}(node, a) = sum_c p(child) [r(child) + discount V_k(child)],   child = (node, a, c),
+        V_{k-1}(node) = the backup over a of Q_{k-1}(node, .),
+
+    with ``backup`` one of :data:`LOOKAHEAD_BACKUPS`:
+
+    - ``"soft"``: V = (1 / tau) log sum_a exp(tau Q_a) (maximum causal entropy; the irl emission's choice);
+    - ``"boltzmann"``: V = sum_a softmax(tau Q)_a Q_a (the Boltzmann average of MacGlashan and Littman's
+      differentiable sparse sampling);
+    - ``"max"``: V = max_a Q_a (the optimal finite-horizon planner; experts).
+
+    Returns Q at the roots. Pure jnp, so ``jax.grad`` differentiates it in rewards (and leaf values).
+    The node axis comes first and any batch axes (roots, rewards) after it: reductions over actions and
+    branches then run over leading axes, vectorised along the long batch axes (about 10x faster on CPU
+    than reducing a trailing axis of length A).
+
+    Parameters
+    ----------
+    rewards : sequence of h float arrays ((A C)^k, ...), k = 1..h
+        r(s') of every node below the roots, level by level, with batch axes ``...`` (e.g. (M, K)).
+    prob : sequence of h float arrays ((A C)^k, ...) broadcasting against ``rewards``
+        The branch probability of every node.
+    num_actions, num_successors : int
+        A and C.
+    discount : float
+    tau : float or array broadcasting against the batch axes (e.g. (K,) for one per reward)
+        Inverse temperature of the soft and Boltzmann backups (ignored by ``"max"``).
+    backup : str
+    leaf : float array ((A C)^h, ...), optional
+        Values of the deepest nodes.
+
+    Returns
+    -------
+    float (A, ...)
+        Q_h(root, a).
+    """
+    if backup not in LOOKAHEAD_BACKUPS:
+        raise ValueError(f"backup must be one of {LOOKAHEAD_BACKUPS}, got {backup!r}")
+    depth = len(rewards)
+    if depth < 1 or len(prob) != depth:
+        raise ValueError(f"need one reward and one probability array per level, got {len(rewards)} and {len(prob)}")
+    tau = jnp.asarray(tau)
+
+    def node_value(q):  # q: (parents, A, ...)
+        if backup == "max":
+            return jnp.max(q, axis=1)
+        if backup == "soft":
+            return jax.nn.logsumexp(tau * q, axis=1) / tau
+        return jnp.sum(jax.nn.softmax(tau * q, axis=1) * q, axis=1)
+
+    value = None if leaf is None else jnp.asarray(leaf)
+    q = None
+    for level in range(depth - 1, -1, -1):
+        r = jnp.asarray(rewards[level])
+        target = r if value is None else r + discount * value
+        weighted = jnp.asarray(prob[level]) * target
+        parents = weighted.shape[0] // (num_actions * num_successors)
+        q = weighted.reshape((parents, num_actions, num_successors) + weighted.shape[1:]).sum(2)
+        if level > 0:
+            value = node_value(q)
+    return q[0]

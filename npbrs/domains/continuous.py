@@ -1,0 +1,302 @@
+"""Continuous domains: the lookahead-model protocol, lookahead trees, planner experts and switching demos.
+
+Exact value functions do not exist in continuous state spaces, so the skills of a continuous domain act
+by planning a few steps ahead (receding-horizon planning; the ``rhirl`` emission,
+:mod:`npbrs.model.emissions.receding_horizon_irl`). What a planner needs of a domain is a **lookahead
+model**, any object with
+
+``num_actions`` : int
+    A, the discrete actions (indices 0..A-1).
+``num_successors`` : int
+    C, the branches :meth:`successors` returns per (state, action): 1 for a deterministic model; the
+    number of sampled (or enumerated) successors otherwise.
+``num_features`` : int
+    F, the length of the reward features.
+``features(states)`` : float (m, d) -> float (m, F)
+    Reward features phi(s); a skill's reward is r(s') = w . phi(s') of the state reached.
+``successors(states, actions, rng)`` : float (m, d), int (A',), numpy Generator or None ->
+    (next_states float (m, A', C, d), prob float (m, A', C))
+    The successors of every state under each of the given actions and their probabilities (each (m, a)
+    row sums to 1). ``rng`` is for models that sample successors; deterministic ones ignore it.
+
+A **continuous domain** is a lookahead model of its own true dynamics that can also be simulated:
+
+``name``, ``params`` (a frozen dataclass), ``params_json()``, ``state_names`` (d str),
+``action_names`` (A str), ``feature_names`` (F str), ``skill_names`` (K str),
+``true_weights`` float (K, F), ``expert_horizon`` int, ``expert_discount`` float,
+``reset(rng, num)`` -> float (num, d)
+    Initial states.
+``step(states, actions, rng)`` -> float (m, d)
+    One step of the true dynamics. The random numbers it draws must not depend on ``states`` or
+    ``actions`` (only on m): then the same Generator gives the same exogenous randomness (the other boats,
+    the objects) to any policy, which is what replaying inferred skills in the demonstrations' world needs.
+
+Lookahead trees (:func:`lookahead_tree`) enumerate, from each root state, all A actions and the C branches of
+each, h levels deep: (A C)^k nodes at level k, node j's child for (a, c) being j * A * C + a * C + c, the
+layout :func:`npbrs.model.planning.finite_horizon_q` backs up. Experts (:func:`planner_actions`) are that
+planner with hard max backups and the true weights; :func:`simulate_switching` records demonstrations that
+switch between them with a sticky skill sequence (as :func:`npbrs.domains.experts.simulate_switching` does
+for the discrete domains), and :func:`rollout` replays any policy in the same world.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+import xarray as xr
+
+from npbrs.errors import ConfigError, InputError
+
+__all__ = [
+    "ContinuousDomain",
+    "LookaheadModel",
+    "LookaheadTree",
+    "expert_policy",
+    "is_continuous_domain",
+    "lookahead_tree",
+    "params_json",
+    "planner_actions",
+    "rollout",
+    "simulate_switching",
+    "world_rngs",
+]
+
+
+@runtime_checkable
+class LookaheadModel(Protocol):
+    """What planners need of a model (module docstring)."""
+
+    num_actions: int
+    num_successors: int
+    num_features: int
+
+    def features(self, states: np.ndarray) -> np.ndarray: ...
+
+    def successors(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator | None
+                   ) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@runtime_checkable
+class ContinuousDomain(LookaheadModel, Protocol):
+    """A lookahead model of a domain's true dynamics that can be simulated (module docstring)."""
+
+    name: str
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    feature_names: tuple[str, ...]
+    skill_names: tuple[str, ...]
+    true_weights: np.ndarray
+    expert_horizon: int
+    expert_discount: float
+
+    def params_json(self) -> str: ...
+
+    def reset(self, rng: np.random.Generator, num: int) -> np.ndarray: ...
+
+    def step(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
+
+
+def is_continuous_domain(domain: Any) -> bool:
+    """Whether ``domain`` follows the :class:`ContinuousDomain` protocol."""
+    return isinstance(domain, ContinuousDomain)
+
+
+class LookaheadTree(NamedTuple):
+    """The lookahead trees of m root states, level by level (module docstring).
+
+    Attributes
+    ----------
+    features : tuple of h float arrays (m, (A C)^k, F), k = 1..h
+        phi of every node below the roots.
+    prob : tuple of h float arrays (m, (A C)^k)
+        The probability of the branch leading to every node, given its parent and action.
+    num_actions, num_successors : int
+    """
+
+    features: tuple
+    prob: tuple
+    num_actions: int
+    num_successors: int
+
+
+def lookahead_tree(model: LookaheadModel, states: np.ndarray, horizon: int,
+                   rng: np.random.Generator | None = None, chunk: int = 4096) -> LookaheadTree:
+    """Expand every root state h levels deep under every action and branch of ``model``.
+
+    Parameters
+    ----------
+    model : LookaheadModel
+    states : float (m, d)
+    horizon : int >= 1
+    rng : numpy Generator, optional
+        Passed to ``model.successors`` (models that sample successors).
+    chunk : int
+        Nodes expanded per call of ``model.successors`` (bounds memory).
+
+    Returns
+    -------
+    LookaheadTree
+    """
+    if int(horizon) != horizon or horizon < 1:
+        raise ConfigError(f"lookahead horizon must be a positive integer, got {horizon!r}")
+    states = np.asarray(states, dtype=np.float64)
+    if states.ndim != 2:
+        raise InputError(f"lookahead roots must be states of shape (m, d), got {states.shape}")
+    num_roots, dim = states.shape
+    num_a, num_c = int(model.num_actions), int(model.num_successors)
+    actions = np.arange(num_a)
+    frontier = states
+    features, probs = [], []
+    for _ in range(int(horizon)):
+        nxt, pr = [], []
+        for start in range(0, frontier.shape[0], chunk):
+            s, p = model.successors(frontier[start:start + chunk], actions, rng)
+            nxt.append(np.asarray(s, dtype=np.float64).reshape(-1, num_a * num_c, dim))
+            pr.append(np.asarray(p, dtype=np.float64).reshape(-1, num_a * num_c))
+        frontier = np.concatenate(nxt).reshape(-1, dim)
+        level_prob = np.concatenate(pr).reshape(num_roots, -1)
+        phi = np.asarray(model.features(frontier), dtype=np.float64)
+        features.append(phi.reshape(num_roots, level_prob.shape[1], -1))
+        probs.append(level_prob)
+    return LookaheadTree(tuple(features), tuple(probs), num_a, num_c)
+
+
+def planner_actions(model: LookaheadModel, states: np.ndarray, weights: np.ndarray, horizon: int,
+                    discount: float, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Greedy actions of the depth-h planner with hard max backups for reward weights per state.
+
+    a(s) = argmax_a Q_h(s, a) with Q_h from :func:`npbrs.model.planning.finite_horizon_q` (``"max"``),
+    r(s') = weights . phi(s'); ties within 1e-9 (relative) go to the lowest action index.
+
+    Parameters
+    ----------
+    model : LookaheadModel
+    states : float (m, d)
+    weights : float (m, F) or (F,)
+        The reward weights of the skill acting in each state.
+    horizon : int
+    discount : float
+    rng : numpy Generator, optional
+
+    Returns
+    -------
+    int (m,)
+    """
+    from npbrs.domains.experts import greedy_policy
+    from npbrs.model.planning import finite_horizon_q
+
+    tree = lookahead_tree(model, states, horizon, rng)
+    weights = np.broadcast_to(np.asarray(weights, dtype=np.float64), (len(states), model.num_features))
+    rewards = [np.einsum("mjf,mf->jm", f, weights) for f in tree.features]
+    q = finite_horizon_q(rewards, [p.T for p in tree.prob], tree.num_actions, tree.num_successors, discount,
+                         1.0, "max")
+    return greedy_policy(np.asarray(q).T)
+
+
+def rollout(domain: ContinuousDomain, initial_states: np.ndarray, skills: np.ndarray,
+            policy: Callable[[np.ndarray, np.ndarray], np.ndarray], rng: np.random.Generator
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Run agents in the true dynamics, acting at step t with ``policy(states, skills[:, t])``.
+
+    Parameters
+    ----------
+    domain : ContinuousDomain
+    initial_states : float (N, d)
+    skills : int (N, T)
+    policy : callable (states (N, d), skills (N,)) -> actions (N,)
+    rng : numpy Generator
+        The world's randomness (``domain.step``); the same Generator state gives the same world.
+
+    Returns
+    -------
+    states : float (N, T + 1, d)
+        s_0..s_T (s_{t+1} is the state step t's action led to).
+    actions : int (N, T)
+    """
+    num_traj, num_steps = skills.shape
+    states = np.empty((num_traj, num_steps + 1, initial_states.shape[1]))
+    actions = np.empty((num_traj, num_steps), dtype=np.int64)
+    states[:, 0] = initial_states
+    for t in range(num_steps):
+        actions[:, t] = policy(states[:, t], skills[:, t])
+        states[:, t + 1] = domain.step(states[:, t], actions[:, t], rng)
+    return states, actions
+
+
+def expert_policy(domain: ContinuousDomain) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The experts of the true skills: the depth-``expert_horizon`` hard-max planner of the true model."""
+    weights = np.asarray(domain.true_weights, dtype=np.float64)
+
+    def policy(states, skills):
+        return planner_actions(domain, states, weights[skills], domain.expert_horizon, domain.expert_discount)
+
+    return policy
+
+
+def world_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The independent streams of a simulation: (world, initial states, skill sequence)."""
+    return tuple(np.random.default_rng(int(seed)).spawn(3))
+
+
+def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: int, switch_prob: float,
+                       seed: int) -> xr.Dataset:
+    """Demonstrations of a continuous domain whose experts switch with a sticky skill sequence.
+
+    z_0 uniform, then z_t = z_{t-1} with probability 1 - ``switch_prob``, else a uniformly drawn other
+    skill; the agent acts with the planner expert of z_t (:func:`expert_policy`). The reward of step t is
+    r_{z_t}(s_{t+1}) = true_weights[z_t] . phi(s_{t+1}).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``state`` (trajectory, time, state_dim) s_0..s_{T-1}; ``final_state`` (trajectory, state_dim) s_T;
+        ``action``, ``true_skill``, ``reward`` (trajectory, time); ``length`` (trajectory); attributes
+        ``domain``, ``domain_params`` (JSON), ``seed``, ``switch_prob``, ``num_actions`` and the
+        comma-separated ``skill_names``, ``action_names``, ``feature_names``.
+    """
+    from npbrs.domains.experts import _check_positive_int, _sticky_skills
+
+    num_trajectories = _check_positive_int("num_trajectories", num_trajectories)
+    length = _check_positive_int("length", length)
+    if isinstance(switch_prob, bool) or not isinstance(switch_prob, (int, float)) \
+            or not 0.0 <= switch_prob <= 1.0:
+        raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    rng_world, rng_initial, rng_skill = world_rngs(seed)
+    initial = domain.reset(rng_initial, num_trajectories)
+    skills = _sticky_skills(rng_skill, num_trajectories, length, len(domain.skill_names), float(switch_prob))
+    states, actions = rollout(domain, initial, skills, expert_policy(domain), rng_world)
+    phi_next = domain.features(states[:, 1:].reshape(-1, states.shape[-1])).reshape(num_trajectories, length, -1)
+    reward = np.einsum("ntf,ntf->nt", phi_next, np.asarray(domain.true_weights)[skills])
+    dims = ("trajectory", "time")
+    return xr.Dataset(
+        {
+            "state": (dims + ("state_dim",), states[:, :-1]),
+            "final_state": (("trajectory", "state_dim"), states[:, -1]),
+            "action": (dims, actions),
+            "true_skill": (dims, skills.astype(np.int64)),
+            "reward": (dims, reward),
+            "length": (("trajectory",), np.full(num_trajectories, length, dtype=np.int64)),
+        },
+        coords={"state_dim": list(domain.state_names)},
+        attrs={
+            "domain": domain.name,
+            "domain_params": domain.params_json(),
+            "seed": int(seed),
+            "switch_prob": float(switch_prob),
+            "num_actions": int(domain.num_actions),
+            "skill_names": ",".join(domain.skill_names),
+            "action_names": ",".join(domain.action_names),
+            "feature_names": ",".join(domain.feature_names),
+        },
+    )
+
+
+def params_json(params) -> str:
+    """A parameters dataclass as the JSON object stored in a Dataset's ``domain_params``."""
+    import dataclasses
+
+    return json.dumps(dataclasses.asdict(params), sort_keys=True)
