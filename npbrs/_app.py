@@ -32,7 +32,7 @@ def import_cmd(
 
 @app.command()
 def simulate(
-    domain: str = typer.Argument(..., help="highway or quadcopter"),
+    domain: str = typer.Argument(..., help="highway, quadcopter or boat"),
     trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
@@ -45,7 +45,14 @@ def simulate(
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
-    ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
+    from npbrs.domains.continuous import is_continuous_domain
+
+    if is_continuous_domain(dom):
+        from npbrs.domains.continuous import simulate_switching as simulate_continuous
+
+        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed)
+    else:
+        ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
 
@@ -54,7 +61,8 @@ def simulate(
 def run(
     demos: Optional[Path] = typer.Argument(None, help="demonstrations netCDF file"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of options (flags override it)"),
-    emission: Optional[str] = typer.Option(None, "--emission", help="ar | irl | subgoal | single  [default: ar]"),
+    emission: Optional[str] = typer.Option(None, "--emission",
+                                           help="ar | irl | subgoal | single | rhirl  [default: ar]"),
     mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
     dynamics: Optional[str] = typer.Option(None, "--dynamics", help="true | learned  [default: true]"),
     chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: 2]"),

@@ -27,6 +27,13 @@ A mode that z never uses never acts, so its policy is immaterial (an empty AR mo
 An emission scores steps t' = 0..T'-1 of its own (``mask``, ``z`` of shape (N, T')), which are the dataset's
 steps t = t' + ``time_offset`` (the AR emission drops its first ``order`` steps, which are regressors only);
 the dataset steps before the offset take the mode of the first scored step (:func:`dataset_segmentation`).
+
+Continuous domains (``rhirl``, :class:`~npbrs.model.emissions.receding_horizon_irl.RecedingHorizonIRL`):
+the policy of mode k is the emission's own depth-h planner with reward w_k, planning with the emission's
+lookahead model (the true simulator or the learned model it was fitted with) from the replayed state, acting
+greedily (or drawing from its Boltzmann policy with ``greedy=False``); the world is the true simulator with
+the demonstration's randomness (:func:`~npbrs.domains.replay.replay_continuous`), and the expert's reward
+is the planner experts' replay with the true segmentation.
 """
 
 from __future__ import annotations
@@ -36,10 +43,15 @@ import numpy as np
 from npbrs.analysis.metrics import count_skills, count_switches, majority_labels
 from npbrs.domains import FactoredDomain, domain_from_dataset
 from npbrs.domains.experts import greedy_policy
-from npbrs.domains.replay import replay_experts, replay_segmentation
+from npbrs.domains.replay import (
+    replay_continuous,
+    replay_continuous_experts,
+    replay_experts,
+    replay_segmentation,
+)
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["dataset_segmentation", "evaluate_segmentation", "mode_policies"]
+__all__ = ["dataset_segmentation", "evaluate_segmentation", "mode_policies", "planner_policy"]
 
 
 def dataset_segmentation(z, time_offset: int, num_steps: int) -> np.ndarray:
@@ -187,6 +199,8 @@ def evaluate_segmentation(ds, emission, z, theta, mask, *, greedy: bool = True, 
         true skills over the whole trajectories); ``skills_found`` (distinct modes in z); ``skill_labels``
         ``{mode: true skill name, or None when no true skill holds more than half of the mode's steps}``.
     """
+    if "domain" in ds.attrs and "state_index" not in ds and "state" in ds and "true_skill" in ds:
+        return _evaluate_continuous(ds, emission, z, theta, mask, greedy=greedy, seed=seed, domain=domain)
     if "domain" not in ds.attrs or "state_index" not in ds or "true_skill" not in ds:
         raise InputError("evaluate_segmentation needs demonstrations simulated in a discrete domain "
                          "(a 'domain' attribute and 'state_index' and 'true_skill' variables)")
@@ -214,6 +228,57 @@ def evaluate_segmentation(ds, emission, z, theta, mask, *, greedy: bool = True, 
         "reward_ratio": inferred_reward / expert_reward if expert_reward != 0 else None,
         "switches_per_trajectory": float(np.mean(count_switches(z, mask))),
         "true_switches_per_trajectory": float(np.mean(count_switches(true_skill.astype(np.int64), full_mask))),
+        "skills_found": int(count_skills(z, mask)),
+        "skill_labels": {mode: None if label is None else domain.skill_names[label]
+                         for mode, label in labels.items()},
+    }
+
+
+def planner_policy(emission, theta, *, greedy: bool = True, rng: np.random.Generator | None = None):
+    """The policies of rhirl modes as a callable (states (m, d), modes (m,)) -> actions (m,): each state's
+    mode plans h steps ahead with the emission's lookahead model and acts greedily (ties to the lowest
+    action) or draws from its Boltzmann policy exp(tau Q) (``greedy=False``, with ``rng``)."""
+    w = np.asarray(theta.w, dtype=np.float64)
+    if not greedy and rng is None:
+        raise ConfigError("stochastic planner policies need a numpy Generator `rng`")
+
+    def policy(states, modes):
+        q = emission.action_values(w[np.asarray(modes)], states)
+        if greedy:
+            return greedy_policy(q)
+        logits = emission.tau * (q - q.max(axis=1, keepdims=True))
+        probs = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+        return (probs.cumsum(axis=1) <= rng.random((len(q), 1))).sum(axis=1).clip(max=q.shape[1] - 1)
+
+    return policy
+
+
+def _evaluate_continuous(ds, emission, z, theta, mask, *, greedy, seed, domain):
+    """evaluate_segmentation for a continuous domain (module docstring)."""
+    from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
+
+    if not isinstance(emission, RecedingHorizonIRL):
+        raise ConfigError(f"the {getattr(emission, 'name', type(emission).__name__)!r} emission has no policy to "
+                          "replay in a continuous domain; evaluate_segmentation supports rhirl there")
+    domain = domain_from_dataset(ds) if domain is None else domain
+    z = np.asarray(z)
+    mask = np.asarray(mask, dtype=bool)
+    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
+        raise InputError(f"the segmentation must be integers of the mask's shape {mask.shape}, "
+                         f"got {z.dtype} {z.shape}")
+    policy = planner_policy(emission, theta, greedy=greedy, rng=np.random.default_rng(seed))
+    inferred = replay_continuous(ds, policy, z, domain=domain)
+    expert = replay_continuous_experts(ds, domain=domain)
+    expert_reward = float(expert.reward.mean())
+    inferred_reward = float(inferred.reward.mean())
+    true_skill = np.asarray(ds["true_skill"].values).astype(np.int64)
+    labels = majority_labels(z, true_skill, mask)
+    return {
+        "expert_reward_per_trajectory": expert_reward,
+        "inferred_reward_per_trajectory": inferred_reward,
+        "reward_ratio": inferred_reward / expert_reward if expert_reward != 0 else None,
+        "switches_per_trajectory": float(np.mean(count_switches(z, mask))),
+        "true_switches_per_trajectory": float(np.mean(count_switches(true_skill, mask))),
         "skills_found": int(count_skills(z, mask)),
         "skill_labels": {mode: None if label is None else domain.skill_names[label]
                          for mode, label in labels.items()},

@@ -18,6 +18,12 @@ The replay's reward is the sum over t < L_n. Replaying the experts with the true
 
 :func:`continuous_view` gives discrete demonstrations the continuous ``state`` the AR Gaussian emission
 reads (the thesis's LDS comparator runs on the same demonstrations as NPBRS).
+
+Continuous domains (:mod:`npbrs.domains.continuous`) replay the same way (:func:`replay_continuous`): the
+agent starts in the demonstration's first state, the world's randomness is the demonstration's own (the
+simulation's world Generator, rebuilt from the ``seed`` attribute: a continuous domain's ``step`` draws
+the same random numbers whatever the agent does), the policy of z_t acts in the replayed state s_t, and
+step t earns r_{true_skill[n, t]}(s_{t+1}) = true_weights[true_skill] . phi(s_{t+1}).
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ from npbrs.domains.experts import DEFAULT_DISCOUNT, expert_policies
 from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit
 from npbrs.errors import InputError
 
-__all__ = ["Replay", "continuous_view", "replay_experts", "replay_segmentation"]
+__all__ = ["ContinuousReplay", "Replay", "continuous_view", "replay_continuous", "replay_continuous_experts",
+           "replay_experts", "replay_segmentation"]
 
 
 class Replay(NamedTuple):
@@ -241,3 +248,77 @@ def continuous_view(demos, *, mdp: TabularMDP | None = None, rtol: float = 1e-6)
     view.attrs["state_view"] = ("continuous_view: reward features phi(s_t) and one-hot action a_t, linearly "
                                 "independent first differences, standardised")
     return view
+
+
+class ContinuousReplay(NamedTuple):
+    """A replay of skills in a continuous domain.
+
+    Attributes
+    ----------
+    reward : float array (N,)
+        Total true reward of each trajectory.
+    step_reward : float array (N, T)
+        The reward of every step; 0 at steps t >= L_n.
+    state : float array (N, T + 1, d)
+        The replayed states s_0..s_T.
+    action : int array (N, T)
+        The replayed actions.
+    """
+
+    reward: np.ndarray
+    step_reward: np.ndarray
+    state: np.ndarray
+    action: np.ndarray
+
+
+def replay_continuous(demos, policy, segmentation, *, domain=None) -> ContinuousReplay:
+    """Replay skills in a continuous domain following a segmentation, scored by the true skills.
+
+    Parameters
+    ----------
+    demos : xarray.Dataset
+        Demonstrations written by :func:`npbrs.domains.continuous.simulate_switching` (``state``,
+        ``true_skill``, ``length`` and the ``seed`` attribute).
+    policy : callable (states (N, d), modes (N,)) -> actions (N,)
+        The skills' policies.
+    segmentation : int array (N, T)
+        The mode acting at every step (ignored at steps t >= L_n, where mode 0 acts unrewarded).
+    domain : ContinuousDomain, optional
+        Default: rebuilt from the demonstrations' attributes.
+
+    Returns
+    -------
+    ContinuousReplay
+    """
+    from npbrs.domains.continuous import rollout, world_rngs
+
+    domain = domain_from_dataset(demos) if domain is None else domain
+    for name in ("state", "true_skill", "length"):
+        if name not in demos:
+            raise InputError(f"the demonstrations have no {name!r} variable, which replay needs")
+    if "seed" not in demos.attrs:
+        raise InputError("the demonstrations have no 'seed' attribute, so their world cannot be replayed")
+    states = np.asarray(demos["state"].values, dtype=np.float64)
+    num_traj, num_steps = states.shape[:2]
+    mask = np.arange(num_steps)[None, :] < np.asarray(demos["length"].values)[:, None]
+    z = np.asarray(segmentation)
+    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
+        raise InputError(f"the segmentation must be integers of shape (N, T) = {mask.shape}, got {z.dtype} {z.shape}")
+    true_skill = np.where(mask, np.asarray(demos["true_skill"].values), 0)
+    rng_world, _, _ = world_rngs(int(demos.attrs["seed"]))
+    path, actions = rollout(domain, states[:, 0], np.where(mask, z, 0), policy, rng_world)
+    phi = domain.features(path[:, 1:].reshape(-1, path.shape[-1])).reshape(num_traj, num_steps, -1)
+    weights = np.asarray(domain.true_weights, dtype=np.float64)[true_skill]
+    step_reward = np.where(mask, np.einsum("ntf,ntf->nt", phi, weights), 0.0)
+    return ContinuousReplay(step_reward.sum(axis=1), step_reward, path, actions)
+
+
+def replay_continuous_experts(demos, *, domain=None) -> ContinuousReplay:
+    """Replay the planner experts of the true skills following the true segmentation: the expert's reward
+    (it reproduces the demonstrations exactly)."""
+    from npbrs.domains.continuous import expert_policy
+
+    if "true_skill" not in demos:
+        raise InputError("the demonstrations have no 'true_skill' variable, so there is no expert to replay")
+    domain = domain_from_dataset(demos) if domain is None else domain
+    return replay_continuous(demos, expert_policy(domain), np.asarray(demos["true_skill"].values), domain=domain)

@@ -39,7 +39,7 @@ from npbrs.model.bp_hmm import HyperPrior
 
 __all__ = ["RunConfig", "run", "resume", "load_config"]
 
-EMISSIONS = ("ar", "irl", "subgoal", "single")
+EMISSIONS = ("ar", "irl", "subgoal", "single", "rhirl")
 
 
 @dataclass
@@ -47,7 +47,8 @@ class RunConfig:
     """Every option of ``npbrs run``, with its default.
 
     demos : path of the demonstrations netCDF file
-    emission : ar (AR Gaussian), irl (maximum-entropy IRL), subgoal, single (one reward for all data)
+    emission : ar (AR Gaussian), irl (maximum-entropy IRL), subgoal, single (one reward for all data),
+        rhirl (receding-horizon IRL, continuous domains)
     mdp : tabular MDP netCDF for irl/subgoal/single (default: the simulated domain's own model)
     dynamics : true (the domain's model) or learned (a model learned from the demonstrations)
     chains : number of chains, run in parallel over the CPU cores
@@ -140,6 +141,14 @@ def build_emission(cfg: RunConfig, ds: xr.Dataset):
 
             ds = continuous_view(ds, mdp=load_mdp(cfg.mdp) if cfg.mdp else None)
         return ARGaussian.from_dataset(ds, order=cfg.ar_order, **cfg.emission_options), ds
+    if cfg.emission == "rhirl":
+        from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
+
+        model = _lookahead_model(cfg, ds)
+        try:
+            return RecedingHorizonIRL(model, **cfg.emission_options), ds
+        except TypeError as exc:
+            raise ConfigError(f"rhirl emission_options: {exc}") from None
     if "state_index" not in ds:
         raise InputError(f"{cfg.demos}: the {cfg.emission} emission needs discrete demonstrations "
                          "('state_index' and 'action'); use --emission ar for continuous 'state' data")
@@ -155,6 +164,27 @@ def build_emission(cfg: RunConfig, ds: xr.Dataset):
     from npbrs.model.emissions.subgoal import Subgoal
 
     return Subgoal(mdp, **cfg.emission_options), ds
+
+
+def _lookahead_model(cfg: RunConfig, ds):
+    """The rhirl emission's lookahead model: the simulated continuous domain's own model (``--dynamics
+    true``) or one learned from the demonstrations (``learned``, :func:`npbrs.domains.continuous.learned_lookahead`)."""
+    from npbrs.domains import domain_from_dataset
+    from npbrs.domains.continuous import is_continuous_domain
+
+    if "state" not in ds or "action" not in ds:
+        raise InputError(f"{cfg.demos}: the rhirl emission needs continuous demonstrations ('state' and 'action')")
+    if "domain" not in ds.attrs:
+        raise InputError(f"{cfg.demos}: the rhirl emission needs a lookahead model, and the file names no "
+                         "simulated continuous domain (attribute 'domain')")
+    domain = domain_from_dataset(ds)
+    if not is_continuous_domain(domain):
+        raise InputError(f"{cfg.demos}: domain {domain.name!r} is discrete; use --emission irl")
+    if cfg.dynamics == "learned":
+        from npbrs.domains.continuous import learned_lookahead
+
+        return learned_lookahead(domain, ds, seed=cfg.seed)
+    return domain
 
 
 def _resolve_mdp(cfg: RunConfig, ds):
@@ -492,7 +522,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
     """Figures of simulated domains (reward of the replayed inferred skills, see npbrs.analysis.evaluate)."""
-    if "domain" not in ds.attrs or "state_index" not in ds:
+    if "domain" not in ds.attrs or ("state_index" not in ds and cfg.emission != "rhirl"):
         return
     from npbrs.analysis.evaluate import evaluate_segmentation
 
