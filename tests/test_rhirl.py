@@ -99,6 +99,7 @@ def test_gradient_of_log_likelihood_matches_finite_differences():
     flat = em._flat(data)
     lp, grad = em._log_post_and_grad(w, flat, z.reshape(-1), flat[3].astype(w.dtype))
 
+    @jax.jit
     def f(w_):
         ll = em.log_likelihood(RHIRLParams(w_, jnp.full(2, 0.8)), data)  # (N, T, K)
         onehot = jax.nn.one_hot(z, 2)
@@ -149,11 +150,11 @@ def test_bad_inputs_get_clear_errors():
 
 @pytest.fixture(scope="module")
 def boat_demos():
-    """Boat demonstrations of each true skill alone (no switching): 2 x 120 steps per skill."""
-    boat = get_domain("boat", {"expert_horizon": 4})
+    """Boat demonstrations of each true skill alone (no switching): 2 x 80 steps per skill."""
+    boat = get_domain("boat", {"expert_horizon": 3})
     out = []
     for skill in range(3):
-        ds = simulate_switching(boat, 2, 120, 0.0, seed=10 + skill)
+        ds = simulate_switching(boat, 2, 80, 0.0, seed=10 + skill)
         # simulate_switching draws z_0 uniformly; relabel by replaying with the chosen skill instead
         out.append(_single_skill(boat, ds, skill))
     return boat, out
@@ -172,15 +173,16 @@ def _single_skill(boat, ds, skill):
 
 def test_map_fit_recovers_the_ranking_of_actions(boat_demos):
     boat, demos = boat_demos
-    em = RecedingHorizonIRL(boat, horizon=3, fit_steps=60)
+    em = RecedingHorizonIRL(boat, horizon=3, fit_steps=100)
     agreement = np.zeros((3, 3))
     fitted = []
+    update = jax.jit(em.update)
     for skill, ds in enumerate(demos):
         data = em.prepare(ds)
         theta = em.sample_prior(jax.random.key(skill), 1)._replace(w=jnp.zeros((1, 3)))
         z = jnp.zeros(ds.action.shape, jnp.int32)
-        for _ in range(4):
-            theta = em.update(jax.random.key(0), theta, data, z)
+        for _ in range(2):
+            theta = update(jax.random.key(0), theta, data, z)
         fitted.append(np.asarray(theta.w[0]))
     # the fitted reward's planner against each true skill's planner, at the states of every skill's demos
     states = np.concatenate([ds.state.values.reshape(-1, boat.state_dim) for ds in demos])

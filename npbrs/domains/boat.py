@@ -8,6 +8,10 @@ limited to +-``max_heading_deg`` (40). One step::
     theta' = clip(theta + turn_deg * delta_a, -max, max),  delta = (0, -1, +1) for (keep, left, right)
     x'     = clip(x + speed * sin(theta'), 0, W)            (x = 0 is the left bank)
 
+and a boat that reaches a bank is straightened (theta' = 0), so it never sits against the bank with its
+heading saturated: turning away from a bank moves it at once, which a short lookahead can see (a boat held
+at -40 degrees against the left bank would need five turns before moving at all).
+
 The other J boats go straight down the river, boat j at its own speed u_j < speed (``boat_speeds``), so the
 agent overtakes them: boat j's lateral position x_j is fixed and its distance ahead of the agent shrinks,
 d_j' = d_j - (speed - u_j). A boat more than ``despawn_behind`` behind is replaced by a new one
@@ -21,16 +25,18 @@ Reward features (F = 3), radial basis functions much wider than a step (so a dep
 see :mod:`npbrs.model.emissions.receding_horizon_irl`):
 
 - ``boats``: sum_j exp(-((x - x_j)^2 + d_j^2) / (2 sigma_b^2)), one Gaussian centred on every boat (summed:
-  the boats are interchangeable), sigma_b = ``boat_width`` = 3, three times the distance a step covers;
+  the boats are interchangeable), sigma_b = ``boat_width`` = 4, four times the distance a step covers, so
+  a boat is felt 8 to 12 units away, 20 to 60 steps before the agent passes it (boat speeds 0.6 to 0.8);
 - ``left``, ``right``: exp(-x^2 / (2 sigma_s^2)) and exp(-(W - x)^2 / (2 sigma_s^2)), the two sides of the
-  river, sigma_s = ``side_width`` = 8 (0.4 W), felt across the whole river.
+  river, sigma_s = ``side_width`` = 5 (W / 4): about 0.14 mid-river and 1 at the bank, so keeping to a side
+  is worth the effort and the middle of the river is worth little to either side.
 
 True skills (weights on (boats, left, right)): A ``safe`` (-boat_reward, 0, 0): steer far from other boats;
 B ``ram_left`` (+boat_reward, side_reward, 0): steer into boats, preferring the left side; C ``ram_right``
 (+boat_reward, 0, side_reward): the same preferring the right side (boat_reward 10, side_reward 2).
 
 The true lookahead model (:meth:`BoatDomain.successors`) is the step above. The only randomness is where a
-replacement boat appears, ``spawn_ahead`` (30) ahead, ten sigma_b beyond the reach of any feature: with
+replacement boat appears, ``spawn_ahead`` (30) ahead, seven sigma_b beyond the reach of any feature: with
 ``lookahead_samples`` = 1 (the default) the planner puts it mid-river (C = 1, a deterministic tree);
 with C > 1 it samples C positions (sparse sampling). Experts are the depth-``expert_horizon`` (6) hard-max
 planner of this model with discount ``expert_discount`` (0.95) (:func:`npbrs.domains.continuous.planner_actions`).
@@ -81,12 +87,12 @@ class BoatParams:
     speed: float = 1.0
     turn_deg: float = 10.0
     max_heading_deg: float = 40.0
-    boat_speeds: tuple[float, ...] = (0.25, 0.45, 0.65)
+    boat_speeds: tuple[float, ...] = (0.6, 0.7, 0.8)
     spawn_ahead: float = 30.0
     despawn_behind: float = 6.0
     margin: float = 1.0
-    boat_width: float = 3.0
-    side_width: float = 8.0
+    boat_width: float = 4.0
+    side_width: float = 5.0
     boat_reward: float = 10.0
     side_reward: float = 2.0
     lookahead_samples: int = 1
@@ -170,7 +176,10 @@ class BoatDomain:
         """One step of states (..., d) under actions (...), replacement positions from uniforms (..., J)."""
         p = self.params
         heading = np.clip(states[..., 1] + self._turn[actions], -p.max_heading_deg, p.max_heading_deg)
-        x = np.clip(states[..., 0] + p.speed * np.sin(np.deg2rad(heading)), 0.0, p.river_width)
+        x = states[..., 0] + p.speed * np.sin(np.deg2rad(heading))
+        # a bank straightens the boat: it slides along the bank with heading 0
+        heading = np.where(((x <= 0.0) & (heading < 0)) | ((x >= p.river_width) & (heading > 0)), 0.0, heading)
+        x = np.clip(x, 0.0, p.river_width)
         boats = states[..., 2:].reshape(states.shape[:-1] + (self.num_boats, 2))
         ahead = boats[..., 1] - self._closing
         replaced = ahead < -p.despawn_behind

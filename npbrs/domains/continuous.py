@@ -37,6 +37,13 @@ layout :func:`npbrs.model.planning.finite_horizon_q` backs up. Experts (:func:`p
 planner with hard max backups and the true weights; :func:`simulate_switching` records demonstrations that
 switch between them with a sticky skill sequence (as :func:`npbrs.domains.experts.simulate_switching` does
 for the discrete domains), and :func:`rollout` replays any policy in the same world.
+
+A learned lookahead model (:class:`LearnedLookahead`, :func:`learned_lookahead`) keeps the domain's reward
+features (they are specified, not learned: the thesis computes them from the state) and replaces its
+dynamics by a :class:`~npbrs.model.dynamics.ForestDynamics` fitted to the demonstrations' own transitions.
+By default (``num_successors`` 1) a successor is the forests' expected next state E[s' | s, a] (a
+deterministic tree); with C > 1 it is C samples, each variable's effect from a randomly drawn tree
+(TEXPLORE's sampling; sparse sampling over the learned model).
 """
 
 from __future__ import annotations
@@ -51,10 +58,12 @@ from npbrs.errors import ConfigError, InputError
 
 __all__ = [
     "ContinuousDomain",
+    "LearnedLookahead",
     "LookaheadModel",
     "LookaheadTree",
     "expert_policy",
     "is_continuous_domain",
+    "learned_lookahead",
     "lookahead_tree",
     "params_json",
     "planner_actions",
@@ -300,3 +309,73 @@ def params_json(params) -> str:
     import dataclasses
 
     return json.dumps(dataclasses.asdict(params), sort_keys=True)
+
+
+class LearnedLookahead:
+    """A lookahead model whose dynamics are learned (module docstring) and whose features are a domain's.
+
+    Parameters
+    ----------
+    dynamics : ForestDynamics
+        Fitted on the domain's states.
+    domain : ContinuousDomain
+        Supplies ``features``, ``num_features``, ``num_actions``, ``state_names``.
+    num_successors : int
+        C: 1 for the expected successor, more for sampled ones.
+    """
+
+    def __init__(self, dynamics, domain, num_successors: int = 1):
+        if isinstance(num_successors, bool) or not isinstance(num_successors, (int, np.integer)) \
+                or num_successors < 1:
+            raise ConfigError(f"learned num_successors must be a positive integer, got {num_successors!r}")
+        self.dynamics = dynamics
+        self.domain = domain
+        self.num_actions = int(domain.num_actions)
+        self.num_features = int(domain.num_features)
+        self.num_successors = int(num_successors)
+        self.state_names = tuple(domain.state_names)
+
+    def features(self, states):
+        """The domain's reward features."""
+        return self.domain.features(states)
+
+    def successors(self, states, actions, rng=None):
+        """Expected (C = 1) or sampled successors (m, A', C, d) of the learned model, probabilities 1/C."""
+        states = np.asarray(states, dtype=np.float64)
+        actions = np.asarray(actions, dtype=np.int64)
+        m, dim, num_a, num_c = states.shape[0], states.shape[1], actions.shape[0], self.num_successors
+        tiled = np.repeat(states, num_a, axis=0)
+        acts = np.tile(actions, m)
+        if num_c == 1:
+            nxt = self.dynamics.expected(tiled, acts)
+        else:
+            rng = np.random.default_rng(0) if rng is None else rng
+            nxt = self.dynamics.successors(tiled, acts, num=num_c, rng=rng)
+        return nxt.reshape(m, num_a, num_c, dim), np.full((m, num_a, num_c), 1.0 / num_c)
+
+
+def learned_lookahead(domain: ContinuousDomain, ds: xr.Dataset, *, num_successors: int = 1,
+                      n_estimators: int = 10, max_samples: float = 0.55, seed: int = 0) -> LearnedLookahead:
+    """A :class:`LearnedLookahead` fitted to the transitions of continuous demonstrations.
+
+    The transitions are (s_t, a_t, s_{t+1}) for every step t inside a trajectory's length, s_{L} being the
+    ``final_state`` variable where the file has it (otherwise the last step is left out). Every state
+    variable is modelled as continuous (a regression forest of its effect s'_v - s_v).
+    """
+    from npbrs.model.dynamics import ForestDynamics
+
+    states = np.asarray(ds["state"].values, dtype=np.float64)
+    actions = np.asarray(ds["action"].values)
+    lengths = np.asarray(ds["length"].values)
+    num_traj, num_steps, dim = states.shape
+    nxt = np.concatenate([states[:, 1:], np.full((num_traj, 1, dim), np.nan)], axis=1)
+    if "final_state" in ds:
+        final = np.asarray(ds["final_state"].values, dtype=np.float64)
+        nxt[np.arange(num_traj), lengths - 1] = final
+    keep = (np.arange(num_steps)[None, :] < lengths[:, None]) & np.isfinite(nxt).all(-1)
+    if not keep.any():
+        raise InputError("the demonstrations have no transitions to learn a model from")
+    model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed)
+    model.fit(states[keep], actions[keep].astype(np.int64), nxt[keep], discrete=False,
+              num_actions=domain.num_actions)
+    return LearnedLookahead(model, domain, num_successors)

@@ -64,6 +64,8 @@ class RunConfig:
     chunk : sweeps per jitted call (progress and time-limit granularity)
     checkpoint_every : seconds between checkpoints (0: after every chunk)
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
+    dynamics_options : keyword arguments of the learned model of continuous domains (num_successors,
+        n_estimators, max_samples; see npbrs.domains.continuous.learned_lookahead)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     """
 
@@ -86,6 +88,7 @@ class RunConfig:
     chunk: int = 25
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
+    dynamics_options: dict = field(default_factory=dict)
     init: str = "agglomerative"
 
     def validate(self) -> "RunConfig":
@@ -183,7 +186,10 @@ def _lookahead_model(cfg: RunConfig, ds):
     if cfg.dynamics == "learned":
         from npbrs.domains.continuous import learned_lookahead
 
-        return learned_lookahead(domain, ds, seed=cfg.seed)
+        try:
+            return learned_lookahead(domain, ds, **{"seed": cfg.seed, **cfg.dynamics_options})
+        except TypeError as exc:
+            raise ConfigError(f"dynamics_options: {exc}") from None
     return domain
 
 

@@ -22,8 +22,11 @@ in a few MB, and at a boat speed of 1 per step a boat within 3 units ahead is se
 the model's own (1 for the true boat model); ``discount`` 0.95 (as the discrete experts); ``tau`` 1 (with a
 fixed tau, the scale of w is the decisiveness, set a priori by ``prior_scale`` 10). Receding-horizon
 planning finds reward only within its horizon, so the domains' reward features are radial basis functions
-with widths much larger than the distance a step covers (the boat domain's are 3 boat lengths wide, see
-:mod:`npbrs.domains.boat`): their gradient is felt at every state of the tree.
+with widths much larger than the distance a step covers (the boat domain's boats are Gaussians of
+standard deviation 4, four steps, and its sides 5, a quarter of the river, see :mod:`npbrs.domains.boat`):
+their gradient is felt at every node of a 3-step tree, so even a depth-3 planner steers towards (or away
+from) a boat 10 units off. (Measured on boat demonstrations of 8 x 500 steps with depth-6 experts: hard-max
+planners of depth 2, 3 and 4 with the true weights replay 0.99 to 1.0 of the experts' reward.)
 
 Base measure p0: w_k ~ N(0, prior_scale^2 I); tau fixed. Updates given z (weights W_k(n, t) = [z_nt = k]):
 - ``mode="map"`` (the thesis): ``fit_steps`` Adam steps (cosine-decayed ``learning_rate``) on

@@ -1,0 +1,201 @@
+"""Thesis Table 4.3 and Figure 4.7: NPBRS with receding-horizon IRL on the boat domain, true and learned model.
+
+For each run r the script simulates N x T boat demonstrations whose depth-6 planner experts switch skill
+with probability p per step (seed r; thesis: 8 x 500), runs NPBRS with the ``rhirl`` emission twice through
+the Python API (:func:`npbrs.inference.run.run`): with the domain's true simulator as the planners'
+lookahead model (``dynamics="true"``) and with a forest model learned from the same demonstrations
+(``dynamics="learned"``, :func:`npbrs.domains.continuous.learned_lookahead`), and reads each run's
+``summary.json``: the reward per trajectory of the inferred skills' planners replayed along the inferred
+segmentation in the demonstrations' world and rewarded by the true skills (:mod:`npbrs.analysis.evaluate`),
+switches per trajectory, skills found, the Hamming distance and the wall time (compilation included).
+
+Runs can be split over processes (``--first``, ``--runs``); every finished run leaves ``record.json`` in its
+directory under ``--work`` and the table (``OUT/table_4_3.md``, ``.csv``) is written from all the records
+found there, beside the thesis's figures. ``--collect`` only writes the table. The figure
+(``OUT/figure_4_7.png``: the true skills and both chosen segmentations of the first trajectories of run
+``--figure-run``) is drawn when that run is finished.
+
+Smoke test: ``python scripts/table_4_3.py --runs 1 --trajectories 2 --length 30 --sweeps 2 --out /tmp/t --work /tmp/t/runs``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MPLBACKEND", "Agg")
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+
+import numpy as np  # noqa: E402
+
+__all__ = ["THESIS", "main"]
+
+REPO = Path(__file__).resolve().parent.parent
+
+#: Table 4.3 of the thesis (Ranchod 2017, section 4.4.1), averages over 10 runs
+THESIS = {
+    "Expert": {"reward": 20225, "switches": 3.75, "skills": 3},
+    "True model": {"reward": 17724, "switches": 14.20, "skills": 12},
+    "Learned model": {"reward": 16111, "switches": 12.13, "skills": 14.2},
+}
+ROWS = {"true": "True model", "learned": "Learned model"}
+_FIGURES = ("inferred_reward_per_trajectory", "expert_reward_per_trajectory", "reward_ratio",
+            "switches_per_trajectory", "true_switches_per_trajectory", "skills_found", "hamming", "wall_s",
+            "sweeps")
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description="Reproduce thesis Table 4.3 and Figure 4.7 (boat domain).")
+    parser.add_argument("--runs", type=int, default=10, help="runs to do in this process; thesis: 10")
+    parser.add_argument("--first", type=int, default=0, help="seed of the first run")
+    parser.add_argument("--trajectories", type=int, default=8, help="demonstrations per run; thesis: 8")
+    parser.add_argument("--length", type=int, default=500, help="steps per demonstration; thesis: 500")
+    parser.add_argument("--switch-prob", type=float, default=0.008, help="skill switch chance per step")
+    parser.add_argument("--sweeps", type=int, default=100, help="sweeps per chain")
+    parser.add_argument("--chains", type=int, default=1, help="chains per run")
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
+    parser.add_argument("--num-modes", type=int, default=20, help="truncation K of the beta process")
+    parser.add_argument("--dynamics", default="true,learned", help="comma-separated: true, learned")
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="table and figure directory")
+    parser.add_argument("--work", type=Path, default=Path("runs") / "table_4_3", help="run directories")
+    parser.add_argument("--figure-run", type=int, default=0, help="the run whose segmentations Figure 4.7 shows")
+    parser.add_argument("--collect", action="store_true", help="only write the table from finished runs")
+    args = parser.parse_args(argv)
+    args.dynamics = [d.strip() for d in args.dynamics.split(",") if d.strip()]
+    if not args.dynamics or set(args.dynamics) - set(ROWS):
+        parser.error(f"--dynamics: choose from {', '.join(ROWS)}")
+    return args
+
+
+def run_one(args, r: int) -> None:
+    """Simulate run r's demonstrations and run NPBRS with every requested model; write record.json files."""
+    from npbrs.domains import get_domain
+    from npbrs.domains.continuous import simulate_switching
+    from npbrs.inference.run import RunConfig, run
+    from npbrs.io import save_demonstrations
+
+    run_dir = args.work / f"r{r}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    demos_path = run_dir / "demos.nc"
+    save_demonstrations(simulate_switching(get_domain("boat"), args.trajectories, args.length,
+                                           args.switch_prob, seed=r), demos_path)
+    for dynamics in args.dynamics:
+        t0 = time.time()
+        cfg = RunConfig(demos=str(demos_path), emission="rhirl", dynamics=dynamics, chains=args.chains,
+                        sweeps=args.sweeps, time_limit=args.time_limit, seed=r, num_modes=args.num_modes)
+        summary = run(cfg, run_dir / dynamics, overwrite=True, progress=False)
+        record = {"run": r, "dynamics": dynamics, **{k: summary.get(k) for k in _FIGURES},
+                  "load_average": os.getloadavg()[0]}
+        (run_dir / dynamics / "record.json").write_text(json.dumps(record, indent=2))
+        print(f"[table_4_3] run {r} {ROWS[dynamics]}: ratio {record['reward_ratio']:.3f}, skills "
+              f"{record['skills_found']}, switches {record['switches_per_trajectory']:.2f}, Hamming "
+              f"{record['hamming']:.3f}, {record['sweeps']} sweeps, {time.time() - t0:.0f} s, load "
+              f"{record['load_average']:.1f}", file=sys.stderr, flush=True)
+
+
+def _stat(values, digits: int) -> str:
+    values = np.array([v for v in values if v is not None], dtype=float)
+    if values.size == 0:
+        return "—"
+    if values.size == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
+
+
+def collect(args) -> list[dict]:
+    """Every record.json under --work."""
+    return [json.loads(p.read_text()) for p in sorted(args.work.glob("r*/*/record.json"))]
+
+
+def write_table(args, records: list[dict]) -> Path:
+    """The Markdown table (means ± sd over runs, beside the thesis) and the per-run CSV."""
+    args.out.mkdir(parents=True, exist_ok=True)
+    header = ("| | reward / trajectory | ratio to expert | switches / trajectory | skills | Hamming | runs | "
+              "thesis reward | thesis ratio | thesis switches | thesis skills |")
+    lines = ["# Table 4.3: the boat domain (rhirl emission)", "", header, "|" + "---|" * 11]
+    by_run = {}
+    for rec in records:
+        by_run.setdefault(rec["run"], rec)
+    expert = [rec["expert_reward_per_trajectory"] for rec in by_run.values()]
+    true_sw = [rec["true_switches_per_trajectory"] for rec in by_run.values()]
+    ref = THESIS["Expert"]
+    lines.append(f"| Expert | {_stat(expert, 1)} | 1 | {_stat(true_sw, 2)} | 3 | 0 | {len(by_run)} | "
+                 f"{ref['reward']} | 1 | {ref['switches']} | {ref['skills']} |")
+    for dynamics, row in ROWS.items():
+        recs = [rec for rec in records if rec["dynamics"] == dynamics]
+        if not recs:
+            continue
+        ref = THESIS[row]
+        lines.append(
+            f"| {row} | {_stat([r['inferred_reward_per_trajectory'] for r in recs], 1)} | "
+            f"{_stat([r['reward_ratio'] for r in recs], 3)} | {_stat([r['switches_per_trajectory'] for r in recs], 2)} | "
+            f"{_stat([r['skills_found'] for r in recs], 1)} | {_stat([r['hamming'] for r in recs], 3)} | {len(recs)} | "
+            f"{ref['reward']} | {ref['reward'] / THESIS['Expert']['reward']:.3f} | {ref['switches']} | {ref['skills']} |")
+    walls = [r["wall_s"] for r in records]
+    sweeps = [r["sweeps"] for r in records]
+    loads = [r.get("load_average") for r in records]
+    lines += ["", f"Per run: {_stat(sweeps, 0)} sweeps of one chain, {_stat(walls, 0)} s wall time (compile "
+              f"included), load average {_stat(loads, 1)} on 2 cores. The domain is a reimplementation, so "
+              "absolute rewards differ from the thesis's; the ratio to the expert's reward is the comparable "
+              "figure. Hamming: after one-to-one alignment of inferred to true skills, unmatched steps count "
+              "as errors."]
+    md = args.out / "table_4_3.md"
+    md.write_text("\n".join(lines) + "\n")
+    with open(args.out / "table_4_3.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES, "load_average"])
+        writer.writeheader()
+        for rec in records:
+            writer.writerow({k: rec.get(k) for k in writer.fieldnames})
+    return md
+
+
+def write_figure(args) -> Path | None:
+    """Figure 4.7 from the run ``--figure-run`` (both models finished), else None."""
+    import xarray as xr
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import figure_3_4
+
+    from npbrs.analysis.metrics import majority_labels
+
+    run_dir = args.work / f"r{args.figure_run}"
+    done = [d for d in ROWS if (run_dir / d / "record.json").exists()]
+    if not done:
+        return None
+    demos = xr.load_dataset(run_dir / "demos.nc")
+    truth = demos["true_skill"].values.astype(np.int64)
+    result = {}
+    for dynamics in done:
+        seg = xr.load_dataset(run_dir / dynamics / "segmentation.nc", engine="h5netcdf")
+        z, mask = seg["z"].values.astype(np.int64), seg["mask"].values.astype(bool)
+        result[dynamics] = (z, majority_labels(z, truth, mask))
+        figure_3_4.METHODS[dynamics] = f"NPBRS, {ROWS[dynamics].lower()}"
+    path = args.out / "figure_4_7.png"
+    figure_3_4.plot_segmentations(demos, result, 4, "Figure 4.7: boat domain, rhirl emission", path)
+    return path
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if not args.collect:
+        for r in range(args.first, args.first + args.runs):
+            run_one(args, r)
+    records = collect(args)
+    if records:
+        print(f"wrote {write_table(args, records)}", file=sys.stderr)
+    figure = write_figure(args)
+    if figure is not None:
+        print(f"wrote {figure}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
