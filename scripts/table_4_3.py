@@ -85,8 +85,11 @@ def run_one(args, r: int) -> None:
     run_dir = args.work / f"r{r}"
     run_dir.mkdir(parents=True, exist_ok=True)
     demos_path = run_dir / "demos.nc"
-    save_demonstrations(simulate_switching(get_domain("boat"), args.trajectories, args.length,
-                                           args.switch_prob, seed=r), demos_path)
+    demos = simulate_switching(get_domain("boat"), args.trajectories, args.length, args.switch_prob, seed=r)
+    if not demos_path.exists():  # another process doing the other model of the same run may have written it
+        tmp = run_dir / f"demos.{os.getpid()}.nc"
+        save_demonstrations(demos, tmp)
+        os.replace(tmp, demos_path)
     for dynamics in args.dynamics:
         t0 = time.time()
         cfg = RunConfig(demos=str(demos_path), emission="rhirl", dynamics=dynamics, chains=args.chains,

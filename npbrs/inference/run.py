@@ -219,7 +219,11 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
 
 # --- the jitted chunk ---------------------------------------------------------------------------------
 def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
-    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic)."""
+    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic).
+
+    The data enter the compiled computation as an argument, not as constants: XLA does not constant-fold
+    large arrays (minutes for the rhirl emission's lookahead trees), and the persistent compilation cache
+    then serves every data set of the same shapes."""
 
     def hastings(t):
         if not anneal:
@@ -227,7 +231,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         a, b = anneal
         return jnp.clip((t - a) / (b - a), 0.0, 1.0)
 
-    def record(st, info):
+    def record(st, info, data):
         return dict(
             log_joint=sampler.log_joint(st, data),
             seq_log_lik=sampler.sequence_log_likelihoods(st, data),
@@ -239,30 +243,31 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
             theta=sampler.emission.describe(st.theta),
         )
 
-    def one_chain(state, key, start, n):
+    def one_chain(state, key, start, n, data):
         # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
-        shapes = jax.eval_shape(lambda st, k: record(*sampler.sweep(k, st, data)), state, key)
+        shapes = jax.eval_shape(lambda st, k, d: record(*sampler.sweep(k, st, d), d), state, key, data)
         rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), shapes)
 
         def body(t, carry):
             st, rec = carry
             st, info = sampler.sweep(jax.random.fold_in(key, start + t), st, data, hastings(start + t))
-            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info))
+            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info, data))
             return st, rec
 
         return jax.lax.fori_loop(0, n, body, (state, rec0))
 
-    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None))
+    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
     if d == 1:
-        return jax.jit(batched)
-    parallel = jax.pmap(batched, in_axes=(0, 0, None, None), devices=jax.local_devices()[:d])
+        jitted = jax.jit(batched)
+        return lambda states, keys, start, n: jitted(states, keys, start, n, data)
+    parallel = jax.pmap(batched, in_axes=(0, 0, None, None, None), devices=jax.local_devices()[:d])
     split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
     merge = lambda x: x.reshape((chains,) + x.shape[2:])
 
     def call(states, keys, start, n):
-        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n)
+        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n, data)
         return jax.tree.map(merge, st), jax.tree.map(merge, rec)
 
     return call
