@@ -46,6 +46,7 @@ _REGISTRY = {
     "highway": ("npbrs.domains.highway", "HighwayDomain"),
     "quadcopter": ("npbrs.domains.quadcopter", "QuadcopterDomain"),
     "highway_continuous": ("npbrs.domains.highway_continuous", "ContinuousHighwayDomain"),
+    "boat": ("npbrs.domains.boat", "BoatDomain"),  # continuous (npbrs.domains.continuous)
 }
 #: names accepted by :func:`get_domain`
 DOMAIN_NAMES = tuple(_REGISTRY)

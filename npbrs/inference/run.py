@@ -40,7 +40,7 @@ from npbrs.model.bp_hmm import HyperPrior
 
 __all__ = ["RunConfig", "run", "resume", "load_config"]
 
-EMISSIONS = ("ar", "irl", "subgoal", "single")
+EMISSIONS = ("ar", "irl", "subgoal", "single", "rhirl")
 
 
 @dataclass
@@ -48,7 +48,8 @@ class RunConfig:
     """Every option of ``npbrs run``, with its default.
 
     demos : path of the demonstrations netCDF file
-    emission : ar (AR Gaussian), irl (maximum-entropy IRL), subgoal, single (one reward for all data)
+    emission : ar (AR Gaussian), irl (maximum-entropy IRL), subgoal, single (one reward for all data),
+        rhirl (receding-horizon IRL, continuous domains)
     mdp : tabular MDP netCDF for irl/subgoal/single (default: the simulated domain's own model)
     dynamics : true (the domain's model) or learned (a model learned from the demonstrations)
     chains : number of chains, run in parallel over the CPU cores
@@ -64,6 +65,8 @@ class RunConfig:
     chunk : sweeps per jitted call (progress and time-limit granularity)
     checkpoint_every : seconds between checkpoints (0: after every chunk)
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
+    dynamics_options : keyword arguments of the learned model of continuous domains (num_successors,
+        n_estimators, max_samples; see npbrs.domains.continuous.learned_lookahead)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     """
 
@@ -86,6 +89,7 @@ class RunConfig:
     chunk: int = 25
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
+    dynamics_options: dict = field(default_factory=dict)
     init: str = "agglomerative"
 
     def validate(self) -> "RunConfig":
@@ -154,6 +158,14 @@ def _build_emission(cfg: RunConfig, ds: xr.Dataset):
 
             ds = continuous_view(ds, mdp=load_mdp(cfg.mdp) if cfg.mdp else None)
         return ARGaussian.from_dataset(ds, order=cfg.ar_order, **cfg.emission_options), ds
+    if cfg.emission == "rhirl":
+        from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
+
+        model = _lookahead_model(cfg, ds)
+        try:
+            return RecedingHorizonIRL(model, **cfg.emission_options), ds
+        except TypeError as exc:
+            raise ConfigError(f"rhirl emission_options: {exc}") from None
     if "state_index" not in ds:
         raise InputError(f"{cfg.demos}: the {cfg.emission} emission needs discrete demonstrations "
                          "('state_index' and 'action'); use --emission ar for continuous 'state' data")
@@ -169,6 +181,30 @@ def _build_emission(cfg: RunConfig, ds: xr.Dataset):
     from npbrs.model.emissions.subgoal import Subgoal
 
     return Subgoal(mdp, **cfg.emission_options), ds
+
+
+def _lookahead_model(cfg: RunConfig, ds):
+    """The rhirl emission's lookahead model: the simulated continuous domain's own model (``--dynamics
+    true``) or one learned from the demonstrations (``learned``, :func:`npbrs.domains.continuous.learned_lookahead`)."""
+    from npbrs.domains import domain_from_dataset
+    from npbrs.domains.continuous import is_continuous_domain
+
+    if "state" not in ds or "action" not in ds:
+        raise InputError(f"{cfg.demos}: the rhirl emission needs continuous demonstrations ('state' and 'action')")
+    if "domain" not in ds.attrs:
+        raise InputError(f"{cfg.demos}: the rhirl emission needs a lookahead model, and the file names no "
+                         "simulated continuous domain (attribute 'domain')")
+    domain = domain_from_dataset(ds)
+    if not is_continuous_domain(domain):
+        raise InputError(f"{cfg.demos}: domain {domain.name!r} is discrete; use --emission irl")
+    if cfg.dynamics == "learned":
+        from npbrs.domains.continuous import learned_lookahead
+
+        try:
+            return learned_lookahead(domain, ds, **{"seed": cfg.seed, **cfg.dynamics_options})
+        except TypeError as exc:
+            raise ConfigError(f"dynamics_options: {exc}") from None
+    return domain
 
 
 def _resolve_mdp(cfg: RunConfig, ds):
@@ -197,7 +233,11 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
 
 # --- the jitted chunk ---------------------------------------------------------------------------------
 def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
-    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic)."""
+    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic).
+
+    The data enter the compiled computation as an argument, not as constants: XLA does not constant-fold
+    large arrays (minutes for the rhirl emission's lookahead trees), and the persistent compilation cache
+    then serves every data set of the same shapes."""
 
     def hastings(t):
         if not anneal:
@@ -205,7 +245,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         a, b = anneal
         return jnp.clip((t - a) / (b - a), 0.0, 1.0)
 
-    def record(st, info):
+    def record(st, info, data):
         return dict(
             log_joint=sampler.log_joint(st, data),
             seq_log_lik=sampler.sequence_log_likelihoods(st, data),
@@ -217,30 +257,31 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
             theta=sampler.emission.describe(st.theta),
         )
 
-    def one_chain(state, key, start, n):
+    def one_chain(state, key, start, n, data):
         # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
-        shapes = jax.eval_shape(lambda st, k: record(*sampler.sweep(k, st, data)), state, key)
+        shapes = jax.eval_shape(lambda st, k, d: record(*sampler.sweep(k, st, d), d), state, key, data)
         rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), shapes)
 
         def body(t, carry):
             st, rec = carry
             st, info = sampler.sweep(jax.random.fold_in(key, start + t), st, data, hastings(start + t))
-            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info))
+            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info, data))
             return st, rec
 
         return jax.lax.fori_loop(0, n, body, (state, rec0))
 
-    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None))
+    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
     if d == 1:
-        return jax.jit(batched)
-    parallel = jax.pmap(batched, in_axes=(0, 0, None, None), devices=jax.local_devices()[:d])
+        jitted = jax.jit(batched)
+        return lambda states, keys, start, n: jitted(states, keys, start, n, data)
+    parallel = jax.pmap(batched, in_axes=(0, 0, None, None, None), devices=jax.local_devices()[:d])
     split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
     merge = lambda x: x.reshape((chains,) + x.shape[2:])
 
     def call(states, keys, start, n):
-        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n)
+        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n, data)
         return jax.tree.map(merge, st), jax.tree.map(merge, rec)
 
     return call
@@ -557,7 +598,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
     """Figures of simulated domains (reward of the replayed inferred skills, see npbrs.analysis.evaluate)."""
-    if "domain" not in ds.attrs or "state_index" not in ds:
+    if "domain" not in ds.attrs or ("state_index" not in ds and cfg.emission != "rhirl"):
         return
     from npbrs.analysis.evaluate import evaluate_segmentation
 
