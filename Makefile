@@ -10,7 +10,7 @@ $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "npbrs needs Python >= 3.12 (jax >= 0.11 and arviz >= 1.0 require it); none was found on PATH or under ~/.pyenv. Install one and retry." >&2; exit 1; fi
 	$(PYTHON312) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,arm]'
 	@touch $@
 
 setup: $(VENV)/.installed
@@ -23,6 +23,10 @@ test: $(VENV)/.installed
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
 	  echo "note: chromium not installed; the browser check of the report will be skipped"; }
+	@# the arm pictures render offscreen with MUJOCO_GL=egl on Mesa; installed here when missing
+	@ldconfig -p 2>/dev/null | grep -q libEGL_mesa || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null) || \
+	  echo "note: Mesa EGL not installed; the arm rendering tests will be skipped"; }
 	$(PY) -m pytest -q -n 2 --dist loadfile tests
 
 test-slow: $(VENV)/.installed

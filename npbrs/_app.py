@@ -32,19 +32,28 @@ def import_cmd(
 
 @app.command()
 def simulate(
-    domain: str = typer.Argument(..., help="highway or quadcopter"),
+    domain: str = typer.Argument(..., help="highway, quadcopter, arm or drinks"),
     trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
     seed: int = typer.Option(0, "--seed"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
-    """Simulate experts switching between the true skills of a domain."""
-    from npbrs.domains import get_domain
+    """Simulate experts switching between the true skills of a domain.
+
+    The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
+    used) and --length is the most steps a demonstration keeps."""
+    from npbrs.domains import CONTINUOUS_DOMAIN_NAMES, get_domain
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
+    if domain in CONTINUOUS_DOMAIN_NAMES:
+        ds = dom.simulate(trajectories, seed, max_length=length)
+        save_demonstrations(ds, out)
+        typer.echo(f"wrote {out}: {trajectories} demonstrations of {domain}, "
+                   f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
+        return
     ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")

@@ -32,6 +32,7 @@ from npbrs.domains.tabular import TabularMDP
 from npbrs.errors import ConfigError, InputError
 
 __all__ = [
+    "CONTINUOUS_DOMAIN_NAMES",
     "DOMAIN_NAMES",
     "DomainEnv",
     "FactoredDomain",
@@ -45,8 +46,15 @@ _REGISTRY = {
     "highway": ("npbrs.domains.highway", "HighwayDomain"),
     "quadcopter": ("npbrs.domains.quadcopter", "QuadcopterDomain"),
 }
-#: names accepted by :func:`get_domain`
+#: names of the tabular (factored) domains
 DOMAIN_NAMES = tuple(_REGISTRY)
+# continuous domains (a lookahead model over continuous states; see npbrs.domains.arm)
+_CONTINUOUS_REGISTRY = {
+    "arm": ("npbrs.domains.arm", "ArmDomain"),
+    "drinks": ("npbrs.domains.drinks", "DrinksDomain"),
+}
+#: names of the continuous domains, also accepted by :func:`get_domain`
+CONTINUOUS_DOMAIN_NAMES = tuple(_CONTINUOUS_REGISTRY)
 
 
 class Rollout(NamedTuple):
@@ -355,9 +363,11 @@ class DomainEnv:
 def get_domain(name: str, params: Mapping[str, Any] | Any = None) -> FactoredDomain:
     """The domain called ``name`` with the given parameters (a mapping of field names, an instance of the
     domain's parameters dataclass, or None for the defaults); ConfigError for an unknown name or field."""
-    if name not in _REGISTRY:
-        raise ConfigError(f"unknown domain {name!r}; known domains: {', '.join(DOMAIN_NAMES)}")
-    module_name, class_name = _REGISTRY[name]
+    registry = {**_REGISTRY, **_CONTINUOUS_REGISTRY}
+    if name not in registry:
+        raise ConfigError(f"unknown domain {name!r}; known domains: "
+                          f"{', '.join(DOMAIN_NAMES + CONTINUOUS_DOMAIN_NAMES)}")
+    module_name, class_name = registry[name]
     cls = getattr(importlib.import_module(module_name), class_name)
     if params is None or isinstance(params, cls.params_type):
         return cls(params)

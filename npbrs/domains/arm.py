@@ -1,0 +1,550 @@
+"""The robot arm domain (thesis 4.4.1): a 7-DOF arm with a gripper reaching, grasping and carrying objects.
+
+State and actions (thesis 4.4.1): the state is the 7 joint angles and the gripper; there are 16 actions,
+``+5 deg`` and ``-5 deg`` on each joint (action ``2 j`` raises joint j, ``2 j + 1`` lowers it) and ``open``
+and ``close`` (14, 15), which move the gripper one of ``gripper_levels - 1`` steps between open and closed.
+A move past a joint's range or the gripper's travel leaves the state as it is. Every reachable state
+therefore lies on a lattice::
+
+    q = home + step * k,  k in Z^7 within the ranges,   closed = g / (gripper_levels - 1),  g in {0, ..}
+
+and a continuous state ``s = (q_1, .., q_7, closed)`` (radians and the closed fraction, 0 = open) is stored
+in the demonstrations beside its lattice coordinates ``(k, g)``. The arm is the Barrett WAM of
+:mod:`npbrs.domains.arm_model` (the thesis used Baxter's right arm in simulation and a WAM on the robot; the
+same WAM here for both).
+
+Reward features (thesis: Gaussians with artificially large widths, plus the gripper): for each named
+location c_j (Cartesian, metres) ``near_j = exp(-|x(q) - c_j|^2 / (2 sigma^2))`` with x(q) the tool point
+by forward kinematics in Pinocchio, then ``closed``; domains that pour add ``tilt = (1 + u(q) . e_z) / 2``,
+with u(q) the tool's approach axis (0 pointing straight down, 1 straight up). Forward kinematics runs once
+per distinct arm configuration, in batches: :class:`KinematicsCache` keys every lattice point by one
+integer and keeps the tool point and axis of every configuration seen, so that planners (and any emission
+building lookahead trees) gather features from arrays and never call Pinocchio or MuJoCo in their loops.
+
+Skills are reward weights over those features; a skill's policy is a depth-``depth`` exhaustive lookahead
+(the thesis's sparse sampling planner; the lattice dynamics are deterministic, so sampling one successor
+is exact) on the reward of the state reached::
+
+    Q_h(s, a) = r(s') + discount * V_{h-1}(s'),  V_h(s) = max_a Q_h(s, a),  V_0 = 0,  r(s) = w . phi(s)
+
+acting greedily (ties to the lowest action). A skill *terminates* at s when no state within ``depth`` steps
+has a reward above r(s) + ``progress_tol`` (a local optimum of its reward: the goal location reached, the
+gripper fully open), when it would revisit a state of the same run, or after ``max_segment`` steps. The
+chapter 4 demonstrations chain skills in the thesis's task (pick up A, bring it to C and back, then the same
+for B), switching "at goal locations", i.e. when the active skill terminates.
+
+True skills (chapter 4): A, B, C move to the locations A, B, C (C also rewards a closed gripper, the object
+must not be dropped on the way), D opens the gripper, E closes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+import xarray as xr
+
+from npbrs.domains.arm_model import WAM, ArmKinematics
+from npbrs.errors import ConfigError, InputError
+
+__all__ = [
+    "ArmDomain",
+    "ArmParams",
+    "KinematicsCache",
+    "LatticeArm",
+    "SkillRun",
+]
+
+NUM_JOINTS = 7
+OPEN, CLOSE = 14, 15
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _locations(value, where: str) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+    try:
+        items = tuple((str(name), tuple(float(c) for c in xyz)) for name, xyz in value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} locations must be (name, (x, y, z)) pairs, got {value!r}") from None
+    if not items or any(len(xyz) != 3 or not all(math.isfinite(c) for c in xyz) for _, xyz in items):
+        raise ConfigError(f"{where} locations must be (name, (x, y, z)) pairs of finite numbers, got {value!r}")
+    if len({name for name, _ in items}) != len(items):
+        raise ConfigError(f"{where} location names must be distinct, got {[n for n, _ in items]}")
+    return items
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmParams:
+    """Every choice of the arm domain that the thesis leaves open, with its default.
+
+    Attributes
+    ----------
+    step_deg : float
+        The joint increment of one action (thesis: 5 degrees).
+    gripper_levels : int
+        Gripper positions from open to closed (>= 2); the thesis's "open and close by a small amount".
+    home : 7 floats
+        The lattice origin (radians): the tool above the table, pointing down.
+    locations : (name, (x, y, z)) pairs
+        The object locations A, B and the target C (metres; world frame, base at the origin).
+    sigma : float
+        Width of the location Gaussians (metres; "artificially large").
+    depth, discount : int, float
+        The experts' lookahead depth and discount.
+    progress_tol : float
+        A skill terminates when no state within ``depth`` steps improves its reward by more than this.
+    max_segment : int
+        The longest a skill runs in a demonstration.
+    init_spread : int
+        Demonstrations start at home + k, k uniform in [-init_spread, init_spread]^7 lattice steps, gripper open.
+    plan : skill names
+        The chapter 4 task as a sequence of skills.
+    """
+
+    step_deg: float = 5.0
+    gripper_levels: int = 5
+    home: tuple[float, ...] = (0.0, 0.6, 0.0, 1.9, 0.0, 0.6, 0.0)
+    locations: tuple = (("A", (0.55, 0.35, 0.55)), ("B", (0.55, -0.35, 0.55)), ("C", (0.85, 0.0, 0.6)))
+    sigma: float = 0.3
+    depth: int = 2
+    discount: float = 0.9
+    progress_tol: float = 1e-3
+    max_segment: int = 80
+    init_spread: int = 3
+    plan: tuple[str, ...] = ("A", "E", "C", "A", "D", "B", "E", "C", "B", "D")
+
+    def __post_init__(self):
+        _check_common(self, "arm")
+        object.__setattr__(self, "plan", tuple(str(p) for p in self.plan))
+
+
+def _check_common(params, where: str) -> None:
+    for name in ("step_deg", "sigma", "discount", "progress_tol"):
+        value = getattr(params, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where} {name} must be a finite number, got {value!r}")
+        object.__setattr__(params, name, float(value))
+    if not 0 < params.step_deg <= 45:
+        raise ConfigError(f"{where} step_deg must be in (0, 45], got {params.step_deg}")
+    if params.sigma <= 0:
+        raise ConfigError(f"{where} sigma must be positive, got {params.sigma}")
+    if not 0 <= params.discount <= 1:
+        raise ConfigError(f"{where} discount must be in [0, 1], got {params.discount}")
+    for name, low in (("gripper_levels", 2), ("depth", 1), ("max_segment", 1), ("init_spread", 0)):
+        value = getattr(params, name)
+        if not _is_int(value) or value < low:
+            raise ConfigError(f"{where} {name} must be an integer >= {low}, got {value!r}")
+    if params.depth > 4:
+        raise ConfigError(f"{where} depth must be <= 4 (16^depth leaves per state), got {params.depth}")
+    try:
+        home = tuple(float(v) for v in params.home)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{where} home must be 7 joint angles, got {params.home!r}") from None
+    if len(home) != NUM_JOINTS or not all(math.isfinite(v) for v in home):
+        raise ConfigError(f"{where} home must be 7 finite joint angles, got {params.home!r}")
+    object.__setattr__(params, "home", home)
+    object.__setattr__(params, "locations", _locations(params.locations, where))
+
+
+class KinematicsCache:
+    """Forward kinematics of arm configurations, computed by Pinocchio once per distinct configuration.
+
+    Configurations are lattice points k (7 integers) packed into one int64 key; the cache holds sorted keys
+    and, per key, the tool point (3) and the tool's approach axis (3). :meth:`lookup` computes the missing
+    keys of a batch in one pass and gathers the rest (``np.searchsorted``).
+    """
+
+    def __init__(self, kin: ArmKinematics, home: np.ndarray, step: float, k_low: np.ndarray, k_high: np.ndarray):
+        import pinocchio as pin
+
+        from npbrs.domains.arm_model import pinocchio_model
+
+        self._pin = pin
+        self._model, self._data, self._frame = pinocchio_model(kin)
+        self._nq = self._model.nq
+        self.home, self.step = home, step
+        self.k_low = k_low
+        self.radix = (k_high - k_low + 1).astype(np.int64)
+        self._keys = np.zeros(0, dtype=np.int64)
+        self._values = np.zeros((0, 6))
+        #: number of Pinocchio forward-kinematics calls made so far
+        self.fk_calls = 0
+
+    def keys(self, k: np.ndarray) -> np.ndarray:
+        """Pack lattice points (..., 7) into int64 keys (...)."""
+        shifted = (np.asarray(k, dtype=np.int64) - self.k_low)
+        key = np.zeros(shifted.shape[:-1], dtype=np.int64)
+        for j in range(NUM_JOINTS):
+            key = key * self.radix[j] + shifted[..., j]
+        return key
+
+    def _unpack(self, key: np.ndarray) -> np.ndarray:
+        k = np.empty((*key.shape, NUM_JOINTS), dtype=np.int64)
+        rest = key.copy()
+        for j in range(NUM_JOINTS - 1, -1, -1):
+            k[..., j] = rest % self.radix[j]
+            rest //= self.radix[j]
+        return k + self.k_low
+
+    def _compute(self, keys: np.ndarray) -> np.ndarray:
+        pin = self._pin
+        q_all = self.home + self.step * self._unpack(keys)
+        out = np.empty((len(keys), 6))
+        q = np.zeros(self._nq)
+        for n in range(len(keys)):
+            q[:NUM_JOINTS] = q_all[n]
+            pin.forwardKinematics(self._model, self._data, q)
+            placement = pin.updateFramePlacement(self._model, self._data, self._frame)
+            out[n, :3] = placement.translation
+            out[n, 3:] = placement.rotation[:, 2]
+        self.fk_calls += len(keys)
+        return out
+
+    def lookup(self, k: np.ndarray) -> np.ndarray:
+        """Tool point and approach axis (..., 6) of lattice points k (..., 7)."""
+        key = self.keys(k)
+        flat = key.ravel()
+        unique = np.unique(flat)
+        pos = np.searchsorted(self._keys, unique)
+        known = (pos < len(self._keys)) & (self._keys[np.minimum(pos, len(self._keys) - 1)] == unique) \
+            if len(self._keys) else np.zeros(len(unique), dtype=bool)
+        missing = unique[~known]
+        if len(missing):
+            keys = np.concatenate([self._keys, missing])
+            values = np.concatenate([self._values, self._compute(missing)])
+            order = np.argsort(keys, kind="stable")
+            self._keys, self._values = keys[order], values[order]
+        return self._values[np.searchsorted(self._keys, flat)].reshape(*key.shape, 6)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+
+class SkillRun:
+    """The path of one skill run to termination: lattice states (T + 1, 8), actions (T,), and why it
+    stopped ("goal", "cycle" or "limit")."""
+
+    def __init__(self, lattice: np.ndarray, actions: np.ndarray, reason: str):
+        self.lattice, self.actions, self.reason = lattice, actions, reason
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+class LatticeArm:
+    """The arm on its action lattice, with cached features and a lookahead planner (module docstring).
+
+    This is the lookahead model a planner-based emission or a learned model works with: ``num_actions``,
+    ``num_features``, ``features(states)``, ``successors(states, actions)``, ``reset(rng)`` and
+    ``step(state, action)`` take and return continuous states (..., 8); the ``*_lattice`` methods the
+    integer lattice coordinates (..., 8) = (k_1..k_7, g).
+    """
+
+    name: ClassVar[str] = "arm"
+    action_names: ClassVar[tuple[str, ...]] = (
+        *(f"joint{j + 1}{sign}" for j in range(NUM_JOINTS) for sign in ("+", "-")), "open", "close")
+    #: whether the features include the tool's tilt
+    with_tilt: ClassVar[bool] = False
+
+    def __init__(self, params, kin: ArmKinematics = WAM, *, skill_names: tuple[str, ...],
+                 true_weights: np.ndarray):
+        self.params = params
+        self.kin = kin
+        self.step_rad = math.radians(params.step_deg)
+        self.home = np.asarray(params.home)
+        lower, upper = np.asarray(kin.lower), np.asarray(kin.upper)
+        if np.any(self.home < lower) or np.any(self.home > upper):
+            raise ConfigError(f"{self.name} home {params.home} lies outside the joint ranges")
+        self.k_low = np.ceil((lower - self.home) / self.step_rad - 1e-9).astype(np.int64)
+        self.k_high = np.floor((upper - self.home) / self.step_rad + 1e-9).astype(np.int64)
+        self.location_names = tuple(name for name, _ in params.locations)
+        self.locations = np.array([xyz for _, xyz in params.locations])
+        self.feature_names = (*(f"near_{n}" for n in self.location_names), "closed",
+                              *(("tilt",) if self.with_tilt else ()))
+        self.skill_names = tuple(skill_names)
+        self.true_weights = np.asarray(true_weights, dtype=np.float64)
+        if self.true_weights.shape != (len(self.skill_names), len(self.feature_names)):
+            raise ConfigError(f"{self.name} true weights must be (skills, features) = "
+                              f"{(len(self.skill_names), len(self.feature_names))}")
+        self.cache = KinematicsCache(kin, self.home, self.step_rad, self.k_low, self.k_high)
+        moves = np.zeros((16, NUM_JOINTS + 1), dtype=np.int64)
+        for j in range(NUM_JOINTS):
+            moves[2 * j, j], moves[2 * j + 1, j] = 1, -1
+        moves[OPEN, NUM_JOINTS], moves[CLOSE, NUM_JOINTS] = -1, 1
+        self.moves = moves
+        self.low = np.append(self.k_low, 0)
+        self.high = np.append(self.k_high, params.gripper_levels - 1)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"
+
+    # --- sizes --------------------------------------------------------------------------------------
+    num_actions: ClassVar[int] = 16
+    state_dim: ClassVar[int] = NUM_JOINTS + 1
+
+    @property
+    def num_features(self) -> int:
+        return len(self.feature_names)
+
+    @property
+    def num_skills(self) -> int:
+        return len(self.skill_names)
+
+    def params_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self.params), sort_keys=True)
+
+    # --- lattice <-> continuous states ---------------------------------------------------------------
+    def to_state(self, lattice) -> np.ndarray:
+        """Continuous states (..., 8) of lattice points (..., 8)."""
+        lattice = np.asarray(lattice)
+        q = self.home + self.step_rad * lattice[..., :NUM_JOINTS]
+        closed = lattice[..., NUM_JOINTS:] / (self.params.gripper_levels - 1)
+        return np.concatenate([q, closed], axis=-1)
+
+    def to_lattice(self, states, *, tol: float | None = None) -> np.ndarray:
+        """The nearest lattice points (..., 8) of continuous states (..., 8), clipped to the ranges.
+
+        With ``tol`` a state farther than ``tol`` (in lattice units) from its lattice point is an InputError
+        (demonstrations must lie on the lattice); without it, states are rounded (a learned model's
+        predictions)."""
+        states = np.asarray(states, dtype=np.float64)
+        if states.shape[-1:] != (self.state_dim,):
+            raise InputError(f"{self.name} states must have {self.state_dim} values (7 joint angles and the "
+                             f"gripper), got shape {states.shape}")
+        if not np.all(np.isfinite(states)):
+            raise InputError(f"{self.name} states must be finite")
+        units = np.concatenate([(states[..., :NUM_JOINTS] - self.home) / self.step_rad,
+                                states[..., NUM_JOINTS:] * (self.params.gripper_levels - 1)], axis=-1)
+        lattice = np.rint(units)
+        if tol is not None:
+            off = np.abs(units - lattice).max(axis=-1) > tol
+            if off.any():
+                where = tuple(int(i) for i in np.argwhere(off)[0])
+                raise InputError(f"{self.name} state at index {where} is not on the action lattice "
+                                 f"({self.params.step_deg} degree steps from home, "
+                                 f"{self.params.gripper_levels} gripper levels)")
+        return np.clip(lattice.astype(np.int64), self.low, self.high)
+
+    # --- dynamics and features --------------------------------------------------------------------------
+    def successors_lattice(self, lattice, actions) -> np.ndarray:
+        """The lattice point each action leads to (deterministic), shape broadcast (..., 8)."""
+        actions = np.asarray(actions)
+        if actions.size and (not np.issubdtype(actions.dtype, np.integer) or actions.min() < 0
+                             or actions.max() >= self.num_actions):
+            raise InputError(f"{self.name} actions must be integers in [0, {self.num_actions})")
+        nxt = np.asarray(lattice, dtype=np.int64) + self.moves[actions]
+        return np.clip(nxt, self.low, self.high)
+
+    def tool(self, lattice) -> np.ndarray:
+        """Tool point (..., 3) of lattice points (..., 8) (cached forward kinematics)."""
+        return self.cache.lookup(np.asarray(lattice)[..., :NUM_JOINTS])[..., :3]
+
+    def features_lattice(self, lattice) -> np.ndarray:
+        """phi (..., F) of lattice points (..., 8): the location Gaussians, closed, and tilt if any."""
+        lattice = np.asarray(lattice, dtype=np.int64)
+        kin = self.cache.lookup(lattice[..., :NUM_JOINTS])
+        diff = kin[..., None, :3] - self.locations
+        near = np.exp(-0.5 * np.sum(diff * diff, axis=-1) / self.params.sigma ** 2)
+        closed = lattice[..., NUM_JOINTS:] / (self.params.gripper_levels - 1)
+        parts = [near, closed]
+        if self.with_tilt:
+            parts.append(0.5 * (1.0 + kin[..., 5:6]))
+        return np.concatenate(parts, axis=-1)
+
+    def features(self, states) -> np.ndarray:
+        """phi (..., F) of continuous states (..., 8) (rounded to the lattice, see :meth:`to_lattice`)."""
+        return self.features_lattice(self.to_lattice(states))
+
+    def successors(self, states, actions) -> np.ndarray:
+        """Next continuous states (..., 8) of states (..., 8) and actions (...)."""
+        return self.to_state(self.successors_lattice(self.to_lattice(states), actions))
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """An initial continuous state: home + uniform offsets within ``init_spread`` steps, gripper open."""
+        spread = self.params.init_spread
+        k = rng.integers(-spread, spread + 1, size=NUM_JOINTS)
+        return self.to_state(np.append(np.clip(k, self.k_low, self.k_high), 0))
+
+    def step(self, state, action: int) -> np.ndarray:
+        """The next continuous state of one state (8,) and action."""
+        return self.successors(state, np.asarray(action))
+
+    # --- planning -----------------------------------------------------------------------------------------
+    def lookahead(self, lattice, weights, depth: int | None = None, discount: float | None = None):
+        """Depth-h values of every action and the best reward within reach.
+
+        Parameters
+        ----------
+        lattice : int array (N, 8)
+        weights : float array (F,) or (N, F)
+            Reward weights (one skill for all states, or one per state).
+        depth, discount : defaults from the parameters
+
+        Returns
+        -------
+        q : float array (N, A)
+            Q_h(s, a) (module docstring).
+        best : float array (N,)
+            The largest reward r(s') over all states within h steps of s (s itself included).
+        """
+        depth = self.params.depth if depth is None else int(depth)
+        discount = self.params.discount if discount is None else float(discount)
+        lattice = np.asarray(lattice, dtype=np.int64)
+        weights = np.asarray(weights, dtype=np.float64)
+        num = lattice.shape[0]
+        w = np.broadcast_to(weights, (num, self.num_features))
+        levels = [lattice[:, None, :]]  # level l: (N, A^l, 8)
+        for _ in range(depth):
+            prev = levels[-1]
+            nxt = self.successors_lattice(prev[:, :, None, :], np.arange(self.num_actions)[None, None, :])
+            levels.append(nxt.reshape(num, -1, self.state_dim))
+        rewards = [np.einsum("nmf,nf->nm", self.features_lattice(level), w) for level in levels]
+        value = np.zeros_like(rewards[-1])
+        for level in range(depth, 0, -1):
+            q = rewards[level] + discount * value  # (N, A^level)
+            value = q.reshape(num, -1, self.num_actions).max(axis=-1) if level > 1 else q
+        best = np.max(np.concatenate(rewards, axis=1), axis=1)
+        return value, best
+
+    def greedy(self, q: np.ndarray) -> np.ndarray:
+        """argmax over the last axis, ties within 1e-9 (relative) going to the lowest action."""
+        tie = 1e-9 * np.maximum(1.0, np.abs(q).max(axis=-1, keepdims=True))
+        return np.argmax(q >= q.max(axis=-1, keepdims=True) - tie, axis=-1)
+
+    def run_skill(self, lattice, weights, max_steps: int | None = None, depth: int | None = None) -> SkillRun:
+        """Act greedily with a skill's planner from one lattice point (8,) until it terminates."""
+        max_steps = self.params.max_segment if max_steps is None else int(max_steps)
+        current = np.asarray(lattice, dtype=np.int64)
+        path, actions, seen = [current], [], {current.tobytes()}
+        weights = np.asarray(weights, dtype=np.float64)
+        reason = "limit"
+        for _ in range(max_steps):
+            q, best = self.lookahead(current[None], weights, depth=depth)
+            here = float(self.features_lattice(current) @ weights)
+            if best[0] <= here + self.params.progress_tol:
+                reason = "goal"
+                break
+            action = int(self.greedy(q)[0])
+            nxt = self.successors_lattice(current, action)
+            if nxt.tobytes() in seen:
+                reason = "cycle"
+                break
+            seen.add(nxt.tobytes())
+            actions.append(action)
+            path.append(nxt)
+            current = nxt
+        return SkillRun(np.array(path), np.array(actions, dtype=np.int64), reason)
+
+    def skill_index(self, skill) -> int:
+        if isinstance(skill, str) and skill in self.skill_names:
+            return self.skill_names.index(skill)
+        if _is_int(skill) and 0 <= skill < self.num_skills:
+            return int(skill)
+        raise ConfigError(f"unknown {self.name} skill {skill!r}; known skills: {', '.join(self.skill_names)}")
+
+    def rewards_lattice(self, lattice, skills) -> np.ndarray:
+        """True rewards r_{skills}(s) of lattice points (..., 8) under true skills (...)."""
+        return np.einsum("...f,...f->...", self.features_lattice(lattice), self.true_weights[np.asarray(skills)])
+
+    # --- demonstrations -----------------------------------------------------------------------------------
+    def _dataset(self, lattice_paths, action_paths, skill_paths, attrs) -> xr.Dataset:
+        from npbrs.io import make_demonstrations
+
+        lengths = [len(a) for a in action_paths]
+        states = [self.to_state(p[:-1]) for p in lattice_paths]
+        ds = make_demonstrations(state=states, action=action_paths, true_skill=skill_paths, lengths=lengths,
+                                 attrs=attrs)
+        n, t = ds.sizes["trajectory"], ds.sizes["time"]
+        lattice = np.full((n, t + 1, self.state_dim), 0, dtype=np.int64)
+        reward = np.zeros((n, t))
+        for i, (path, skills) in enumerate(zip(lattice_paths, skill_paths)):
+            lattice[i, : len(path)] = path
+            lattice[i, len(path):] = path[-1]
+            reward[i, : len(skills)] = self.rewards_lattice(path[1:], skills)
+        ds["lattice"] = (("trajectory", "step", "lattice_dim"), lattice)
+        ds["reward"] = (("trajectory", "time"), reward)
+        ds = ds.assign_coords(state_dim=list(self.state_names))
+        return ds
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return (*(f"q{j + 1}" for j in range(NUM_JOINTS)), "closed")
+
+    def base_attrs(self) -> dict[str, Any]:
+        return {"domain": self.name, "domain_params": self.params_json(), "num_actions": self.num_actions,
+                "skill_names": ",".join(self.skill_names), "action_names": ",".join(self.action_names),
+                "feature_names": ",".join(self.feature_names)}
+
+    def lattice_from_dataset(self, dataset) -> np.ndarray:
+        """The lattice paths (N, T + 1, 8) of a demonstrations Dataset (``lattice`` or rounded ``state``)."""
+        if "lattice" in dataset:
+            lattice = np.asarray(dataset["lattice"].values, dtype=np.int64)
+            if lattice.ndim != 3 or lattice.shape[2] != self.state_dim:
+                raise InputError(f"variable 'lattice' must be (trajectory, step, {self.state_dim})")
+            return np.clip(lattice, self.low, self.high)
+        states = np.asarray(dataset["state"].values)
+        return self.to_lattice(states, tol=1e-6)
+
+
+class ArmDomain(LatticeArm):
+    """The chapter 4 arm task (module docstring) for given :class:`ArmParams` (None: the defaults)."""
+
+    name = "arm"
+    params_type = ArmParams
+    skill_names_default = ("A", "B", "C", "D", "E")
+
+    def __init__(self, params: ArmParams | None = None):
+        params = ArmParams() if params is None else params
+        names = [n for n, _ in params.locations]
+        if names != ["A", "B", "C"]:
+            raise ConfigError(f"the arm task needs the locations A, B, C, got {names}")
+        weights = np.zeros((5, 4))
+        weights[0, 0] = weights[1, 1] = weights[2, 2] = 1.0
+        weights[2, 3] = 0.5  # C: keep the object held on the way
+        weights[3, 3], weights[4, 3] = -1.0, 1.0  # D opens, E closes
+        super().__init__(params, skill_names=self.skill_names_default, true_weights=weights)
+        for skill in params.plan:
+            self.skill_index(skill)
+
+    def demonstrate(self, rng: np.random.Generator):
+        """One demonstration of the task: the plan's skills in turn, each until it terminates.
+
+        Returns ``(lattice (T + 1, 8), actions (T,), skills (T,))``."""
+        current = self.to_lattice(self.reset(rng))
+        paths, actions, skills = [current[None]], [], []
+        for skill in self.params.plan:
+            k = self.skill_index(skill)
+            run = self.run_skill(current, self.true_weights[k])
+            paths.append(run.lattice[1:])
+            actions.append(run.actions)
+            skills.append(np.full(len(run), k, dtype=np.int64))
+            current = run.lattice[-1]
+        return np.concatenate(paths), np.concatenate(actions), np.concatenate(skills)
+
+    def simulate(self, num_trajectories: int, seed: int, max_length: int | None = None) -> xr.Dataset:
+        """``num_trajectories`` demonstrations of the task (each as long as the planner takes, cut at
+        ``max_length`` steps), as a Dataset: ``state`` (trajectory, time, 8), ``action``, ``true_skill``,
+        ``reward`` (the true skill's reward of the state reached), ``length``, and ``lattice`` (trajectory,
+        step, 8), the lattice path including the final state."""
+        if not _is_int(num_trajectories) or num_trajectories < 1:
+            raise ConfigError(f"num_trajectories must be a positive integer, got {num_trajectories!r}")
+        if not _is_int(seed) or seed < 0:
+            raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+        if max_length is not None and (not _is_int(max_length) or max_length < 1):
+            raise ConfigError(f"max_length must be a positive integer, got {max_length!r}")
+        rngs = np.random.default_rng(int(seed)).spawn(int(num_trajectories))
+        lattice, actions, skills = [], [], []
+        for rng in rngs:
+            path, acts, sk = self.demonstrate(rng)
+            if max_length is not None:
+                path, acts, sk = path[: max_length + 1], acts[:max_length], sk[:max_length]
+            lattice.append(path)
+            actions.append(acts)
+            skills.append(sk)
+        attrs = {**self.base_attrs(), "seed": int(seed)}
+        return self._dataset(lattice, actions, skills, attrs)
