@@ -27,9 +27,11 @@ is exact) on the reward of the state reached::
 
     Q_h(s, a) = r(s') + discount * V_{h-1}(s'),  V_h(s) = max_a Q_h(s, a),  V_0 = 0,  r(s) = w . phi(s)
 
-acting greedily (ties to the lowest action). A skill *terminates* at s when no state within ``depth`` steps
-has a reward above r(s) + ``progress_tol`` (a local optimum of its reward: the goal location reached, the
-gripper fully open), when it would revisit a state of the same run, or after ``max_segment`` steps. The
+acting greedily (ties to the lowest action). A skill *terminates* at s when no plan beats staying put,
+``max_a Q_h(s, a) <= r(s) (1 + discount + .. + discount^(h-1)) + progress_tol`` (its goal reached: the
+location, the gripper fully open; comparing with the best state in reach instead would let a planner
+procrastinate forever with moves that change nothing, such as turning the wrist about the tool axis),
+when it would revisit a state of the same run, or after ``max_segment`` steps. The
 chapter 4 demonstrations chain skills in the thesis's task (pick up A, bring it to C and back, then the same
 for B), switching "at goal locations", i.e. when the active skill terminates.
 
@@ -97,7 +99,7 @@ class ArmParams:
     depth, discount : int, float
         The experts' lookahead depth and discount.
     progress_tol : float
-        A skill terminates when no state within ``depth`` steps improves its reward by more than this.
+        A skill terminates when no plan beats staying put by more than this (module docstring).
     max_segment : int
         The longest a skill runs in a demonstration.
     init_spread : int
@@ -411,6 +413,14 @@ class LatticeArm:
         best = np.max(np.concatenate(rewards, axis=1), axis=1)
         return value, best
 
+    def done(self, q: np.ndarray, here: np.ndarray, depth: int | None = None,
+             discount: float | None = None) -> np.ndarray:
+        """Whether a skill terminates (module docstring) given its Q (N, A) and rewards r(s) (N,)."""
+        depth = self.params.depth if depth is None else int(depth)
+        discount = self.params.discount if discount is None else float(discount)
+        stay = np.asarray(here) * sum(discount ** level for level in range(depth))
+        return q.max(axis=-1) <= stay + self.params.progress_tol
+
     def greedy(self, q: np.ndarray) -> np.ndarray:
         """argmax over the last axis, ties within 1e-9 (relative) going to the lowest action."""
         tie = 1e-9 * np.maximum(1.0, np.abs(q).max(axis=-1, keepdims=True))
@@ -424,9 +434,9 @@ class LatticeArm:
         weights = np.asarray(weights, dtype=np.float64)
         reason = "limit"
         for _ in range(max_steps):
-            q, best = self.lookahead(current[None], weights, depth=depth)
-            here = float(self.features_lattice(current) @ weights)
-            if best[0] <= here + self.params.progress_tol:
+            q, _ = self.lookahead(current[None], weights, depth=depth)
+            here = self.features_lattice(current[None]) @ weights
+            if self.done(q, here, depth)[0]:
                 reason = "goal"
                 break
             action = int(self.greedy(q)[0])
@@ -510,6 +520,23 @@ class ArmDomain(LatticeArm):
         super().__init__(params, skill_names=self.skill_names_default, true_weights=weights)
         for skill in params.plan:
             self.skill_index(skill)
+
+    def scene(self):
+        """What the renderer shows: the objects at A and B (grasped at their middle), a marker below C,
+        and the table under them: ``(objects, table)`` (see :func:`npbrs.domains.arm_model.mjcf`)."""
+        from npbrs.domains.arm_model import SceneObject
+
+        half = 0.06
+        top = float(min(self.locations[:2, 2])) - half
+        objects = (
+            SceneObject("object_A", (*self.locations[0, :2], self.locations[0, 2] - half), "cylinder",
+                        (0.035, half), (0.85, 0.25, 0.2, 1.0)),
+            SceneObject("object_B", (*self.locations[1, :2], self.locations[1, 2] - half), "cylinder",
+                        (0.035, half), (0.2, 0.45, 0.85, 1.0)),
+            SceneObject("target_C", (*self.locations[2, :2], top), "marker", (0.07,), (0.2, 0.7, 0.3, 1.0),
+                        movable=False),
+        )
+        return objects, (0.75, 0.0, 0.4, 0.6, top)
 
     def demonstrate(self, rng: np.random.Generator):
         """One demonstration of the task: the plan's skills in turn, each until it terminates.

@@ -20,8 +20,8 @@ height ``base_height``; a gripper of two sliding fingers sits on the last frame,
 Both descriptions are generated here from that one table, independently: :func:`urdf` (each joint's origin
 the previous row's fixed transform, ``xyz = (a, 0, d)``, ``rpy = (alpha, 0, 0)``), which Pinocchio loads for
 forward kinematics, and :func:`mjcf` (nested bodies with positions and quaternions, capsule geometry, masses
-and position actuators), which MuJoCo loads to simulate and render, with an optional scene of objects around
-the arm. Nothing is downloaded: the arm exists only as these generated strings. The tests check that the
+position actuators and gravity compensation), which MuJoCo loads to simulate and render, with an optional
+scene of objects around the arm. Nothing is downloaded: the arm exists only as these generated strings. The tests check that the
 two agree on the tool point and every link frame to 1e-9 over random configurations.
 """
 
@@ -167,8 +167,18 @@ def _quat_x(angle: float) -> tuple[float, float, float, float]:
     return (math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0)
 
 
+def _look_at(eye, target) -> np.ndarray:
+    """MuJoCo camera ``xyaxes`` for a camera at ``eye`` looking at ``target`` with the world z up."""
+    forward = np.asarray(target, dtype=float) - np.asarray(eye, dtype=float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    return np.concatenate([right, np.cross(right, forward)])
+
+
 def mjcf(kin: ArmKinematics = WAM, objects: tuple[SceneObject, ...] = (), *, name: str = "arm",
-         floor: bool = True, table: tuple[float, ...] | None = None) -> str:
+         floor: bool = True, table: tuple[float, ...] | None = None,
+         camera: tuple = ((1.75, -1.05, 1.3), (0.6, 0.0, 0.55))) -> str:
     """The arm as MJCF, optionally in a scene.
 
     Bodies ``link1``..``link7`` nest with ``pos = (a, 0, d)`` and ``quat = Rx(alpha)`` of the previous DH
@@ -176,7 +186,7 @@ def mjcf(kin: ArmKinematics = WAM, objects: tuple[SceneObject, ...] = (), *, nam
     position actuators ``act1``..``act7`` and ``act_fingers`` (one actuator drives both fingers through an
     equality constraint) let :func:`mujoco.mj_step` track commanded angles. The tool point is the site
     ``tool``. ``objects`` become bodies (mocap bodies when movable), ``table`` = (x, y, half x, half y, top z)
-    a box under them; a fixed camera ``front`` looks at the workspace.
+    a box under them; the camera ``front`` sits at ``camera[0]`` looking at ``camera[1]``.
     """
     parts = [f'<mujoco model="{name}">', '  <compiler angle="radian" autolimits="true"/>',
              '  <option timestep="0.002" gravity="0 0 -9.81"/>',
@@ -184,11 +194,13 @@ def mjcf(kin: ArmKinematics = WAM, objects: tuple[SceneObject, ...] = (), *, nam
              '  <default><joint damping="2" armature="0.05"/><geom contype="0" conaffinity="0"/>'
              '<position kp="300" forcelimited="false"/></default>',
              '  <asset><texture name="grid" type="2d" builtin="checker" rgb1=".85 .85 .85" rgb2=".7 .7 .7" '
-             'width="256" height="256"/><material name="grid" texture="grid" texrepeat="8 8"/></asset>',
+             'width="256" height="256"/><material name="grid" texture="grid" texrepeat="8 8"/>'
+             '<texture name="sky" type="skybox" builtin="gradient" rgb1=".6 .75 .9" rgb2=".95 .95 1" '
+             'width="64" height="64"/></asset>',
              "  <worldbody>",
              '    <light name="key" pos="0.5 -1.5 3" dir="-0.2 0.5 -1" directional="true" diffuse=".7 .7 .7"/>',
              '    <light name="fill" pos="-1 1 2.5" dir="0.3 -0.3 -1" directional="true" diffuse=".3 .3 .3"/>',
-             '    <camera name="front" pos="2.3 -1.6 1.9" xyaxes="0.57 0.82 0 -0.38 0.27 0.88"/>']
+             f'    <camera name="front" pos="{_fmt(camera[0])}" xyaxes="{_fmt(_look_at(*camera))}"/>']
     if floor:
         parts.append('    <geom name="floor" type="plane" size="3 3 0.1" material="grid"/>')
     parts.append(f'    <geom name="pedestal" type="cylinder" pos="0 0 {kin.base_height / 2!r}" '
@@ -221,7 +233,7 @@ def mjcf(kin: ArmKinematics = WAM, objects: tuple[SceneObject, ...] = (), *, nam
         else:
             pos, quat = (kin.a[i - 1], 0.0, kin.d[i - 1]), _quat_x(kin.alpha[i - 1])
         pad = indent + "  " * depth
-        parts.append(f'{pad}<body name="link{i + 1}" pos="{_fmt(pos)}" quat="{_fmt(quat)}">')
+        parts.append(f'{pad}<body name="link{i + 1}" pos="{_fmt(pos)}" quat="{_fmt(quat)}" gravcomp="1">')
         parts.append(f'{pad}  <joint name="{JOINT_NAMES[i]}" type="hinge" axis="0 0 1" '
                      f'range="{kin.lower[i]!r} {kin.upper[i]!r}"/>')
         parts.append(f'{pad}  <inertial pos="0 0 0" mass="{kin.link_mass[i]!r}" diaginertia="0.02 0.02 0.02"/>')
@@ -235,11 +247,12 @@ def mjcf(kin: ArmKinematics = WAM, objects: tuple[SceneObject, ...] = (), *, nam
             parts.append(f'{pad}  <geom type="sphere" size="{radius!r}" rgba=".82 .82 .86 1"/>')
         depth += 1
     pad = indent + "  " * depth
-    parts.append(f'{pad}<body name="hand" pos="{_fmt((kin.a[6], 0.0, kin.d[6]))}" quat="{_fmt(_quat_x(kin.alpha[6]))}">')
+    parts.append(f'{pad}<body name="hand" pos="{_fmt((kin.a[6], 0.0, kin.d[6]))}" '
+                 f'quat="{_fmt(_quat_x(kin.alpha[6]))}" gravcomp="1">')
     parts.append(f'{pad}  <inertial pos="0 0 0.03" mass="0.5" diaginertia="0.002 0.002 0.002"/>')
     parts.append(f'{pad}  <geom type="box" pos="0 0 0.03" size="0.03 0.06 0.03" rgba=".25 .25 .3 1"/>')
     for sign, finger in zip((1.0, -1.0), FINGER_NAMES):
-        parts.append(f'{pad}  <body name="{finger}" pos="0 {sign * 0.01!r} 0.06">')
+        parts.append(f'{pad}  <body name="{finger}" pos="0 {sign * 0.01!r} 0.06" gravcomp="1">')
         parts.append(f'{pad}    <joint name="{finger}" type="slide" axis="0 {sign!r} 0" range="0 {kin.finger_travel!r}"/>')
         parts.append(f'{pad}    <inertial pos="0 0 0.03" mass="0.05" diaginertia="1e-4 1e-4 1e-4"/>')
         parts.append(f'{pad}    <geom type="box" pos="0 0 0.035" size="0.008 0.008 0.035" rgba=".2 .2 .2 1"/>')
