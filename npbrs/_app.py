@@ -32,7 +32,7 @@ def import_cmd(
 
 @app.command()
 def simulate(
-    domain: str = typer.Argument(..., help="highway, quadcopter, arm or drinks"),
+    domain: str = typer.Argument(..., help="highway, quadcopter, boat, arm or drinks"),
     trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
@@ -43,18 +43,25 @@ def simulate(
 
     The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
     used) and --length is the most steps a demonstration keeps."""
-    from npbrs.domains import CONTINUOUS_DOMAIN_NAMES, get_domain
+    from npbrs.domains import TASK_DOMAIN_NAMES, get_domain
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
-    if domain in CONTINUOUS_DOMAIN_NAMES:
+    if domain in TASK_DOMAIN_NAMES:
         ds = dom.simulate(trajectories, seed, max_length=length)
         save_demonstrations(ds, out)
         typer.echo(f"wrote {out}: {trajectories} demonstrations of {domain}, "
                    f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
         return
-    ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
+    from npbrs.domains.continuous import is_continuous_domain
+
+    if is_continuous_domain(dom):
+        from npbrs.domains.continuous import simulate_switching as simulate_continuous
+
+        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed)
+    else:
+        ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
 
@@ -63,7 +70,8 @@ def simulate(
 def run(
     demos: Optional[Path] = typer.Argument(None, help="demonstrations netCDF file"),
     config: Optional[Path] = typer.Option(None, "--config", help="TOML file of options (flags override it)"),
-    emission: Optional[str] = typer.Option(None, "--emission", help="ar | irl | subgoal | single  [default: ar]"),
+    emission: Optional[str] = typer.Option(None, "--emission",
+                                           help="ar | irl | subgoal | single | rhirl  [default: ar]"),
     mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
     dynamics: Optional[str] = typer.Option(None, "--dynamics", help="true | learned  [default: true]"),
     chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: 2]"),

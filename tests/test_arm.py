@@ -126,7 +126,7 @@ def test_lookahead_matches_brute_force_search(arm):
 
 
 def test_planning_never_calls_pinocchio_once_the_cache_is_warm(arm, monkeypatch):
-    start = arm.to_lattice(arm.reset(np.random.default_rng(4)))
+    start = arm.to_lattice(arm.reset(np.random.default_rng(4))[0])
     first = arm.run_skill(start, arm.true_weights[0])
     monkeypatch.setattr(arm.cache, "_compute", lambda keys: pytest.fail("forward kinematics in the planner"))
     again = arm.run_skill(start, arm.true_weights[0])
@@ -179,3 +179,24 @@ def test_bad_parameters_are_config_errors():
         ArmDomain(ArmParams(plan=("A", "Z")))
     with pytest.raises(InputError, match="7 joint angles and the gripper"):
         ArmDomain().features(np.zeros((2, 7)))
+
+
+def test_the_arm_is_a_continuous_domain_and_its_experts_replay_exactly(arm, demos):
+    from npbrs.domains.continuous import is_continuous_domain, lookahead_tree, planner_actions
+    from npbrs.domains.replay import replay_continuous_experts
+
+    assert is_continuous_domain(arm)
+    states = demos["state"].values[0, :5]
+    tree = lookahead_tree(arm, states, 2)
+    lattice = arm.to_lattice(states, tol=1e-6)
+    level2 = arm.successors_lattice(arm.successors_lattice(lattice[:, None, :], np.arange(16))[:, :, None, :],
+                                    np.arange(16)).reshape(5, 256, 8)
+    np.testing.assert_allclose(tree.features[1], arm.features_lattice(level2), rtol=1e-12)
+    w = arm.true_weights[2]
+    q, _ = arm.lookahead(lattice, w)
+    assert np.array_equal(planner_actions(arm, states, w, arm.expert_horizon, arm.expert_discount),
+                          arm.greedy(q))
+    replay = replay_continuous_experts(demos, domain=arm)
+    mask = np.arange(demos.sizes["time"]) < demos["length"].values[:, None]
+    assert np.array_equal(replay.action[mask], demos["action"].values[mask])
+    np.testing.assert_allclose(replay.reward, demos["reward"].values.sum(axis=1), rtol=1e-12)

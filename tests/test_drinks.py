@@ -46,7 +46,7 @@ def test_teleoperation_slips_are_corrected(drinks):
 
 
 def test_tracker_needs_the_container_over_the_pot(drinks):
-    start = drinks.to_lattice(drinks.reset(np.random.default_rng(0)))
+    start = drinks.to_lattice(drinks.reset(np.random.default_rng(0))[0])
     grasp = drinks.run_skill(start, drinks.true_weights[drinks.skill_index("C")])
     closed = drinks.successors_lattice(grasp.lattice[-1], 15)
     tilt_only = np.eye(drinks.num_features)[drinks.feature_names.index("tilt")]

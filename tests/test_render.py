@@ -7,7 +7,7 @@ pytest.importorskip("mujoco", reason="the arm extra (mujoco) is not installed")
 pytest.importorskip("imageio_ffmpeg", reason="the arm extra (imageio-ffmpeg) is not installed")
 
 from npbrs.domains.arm import ArmDomain  # noqa: E402
-from npbrs.domains.render import ArmRenderer, rendering_available, skill_strip, write_mp4  # noqa: E402
+from npbrs.domains.render import ArmRenderer, read_mp4, rendering_available, skill_strip, write_mp4  # noqa: E402
 
 pytestmark = pytest.mark.skipif(rendering_available() is not None, reason=str(rendering_available()))
 
@@ -38,8 +38,6 @@ def test_frames_follow_the_arm_and_carry_the_object(arm):
 
 
 def test_mp4_and_strip_are_written(arm, tmp_path):
-    import imageio_ffmpeg
-
     path, _, skills = arm.demonstrate(np.random.default_rng(1))
     renderer = ArmRenderer(arm, width=64, height=48)
     try:
@@ -48,13 +46,9 @@ def test_mp4_and_strip_are_written(arm, tmp_path):
     finally:
         renderer.close()
     assert count == 1 + 5 * 2
-    reader = imageio_ffmpeg.read_frames(str(tmp_path / "demo.mp4"))
-    try:
-        meta = next(reader)
-        decoded = sum(1 for _ in reader)
-    finally:
-        reader.close()
-    assert tuple(meta["size"]) == (64, 48) and decoded == count
+    decoded = read_mp4(tmp_path / "demo.mp4")
+    assert decoded.shape == (count, 48, 64, 3)
+    assert np.abs(decoded[-1].astype(int) - decoded[0].astype(int)).mean() > 1  # the arm moved
     segments = skill_strip(arm, path[:30], skills[:29], tmp_path / "strip.png", columns=3)
     assert [s for s, _, _ in segments] == [skills[0], *skills[1:29][np.diff(skills[:29]) != 0]]
     assert (tmp_path / "strip.png").stat().st_size > 1000

@@ -241,10 +241,10 @@ class SkillRun:
 class LatticeArm:
     """The arm on its action lattice, with cached features and a lookahead planner (module docstring).
 
-    This is the lookahead model a planner-based emission or a learned model works with: ``num_actions``,
-    ``num_features``, ``features(states)``, ``successors(states, actions)``, ``reset(rng)`` and
-    ``step(state, action)`` take and return continuous states (..., 8); the ``*_lattice`` methods the
-    integer lattice coordinates (..., 8) = (k_1..k_7, g).
+    It follows the continuous-domain protocol of :mod:`npbrs.domains.continuous` (``num_actions``,
+    ``num_successors``, ``num_features``, ``features``, ``successors``, ``reset``, ``step``, the experts'
+    horizon and discount) on continuous states (..., 8); the ``*_lattice`` methods take the integer lattice
+    coordinates (..., 8) = (k_1..k_7, g).
     """
 
     name: ClassVar[str] = "arm"
@@ -362,19 +362,39 @@ class LatticeArm:
         """phi (..., F) of continuous states (..., 8) (rounded to the lattice, see :meth:`to_lattice`)."""
         return self.features_lattice(self.to_lattice(states))
 
-    def successors(self, states, actions) -> np.ndarray:
-        """Next continuous states (..., 8) of states (..., 8) and actions (...)."""
-        return self.to_state(self.successors_lattice(self.to_lattice(states), actions))
+    def successors(self, states, actions, rng: np.random.Generator | None = None):
+        """The lookahead model's successors: states (m, 8) under each of the actions (A',) give
+        ``(next_states (m, A', 1, 8), prob (m, A', 1))``, one branch of probability 1 (deterministic;
+        ``rng`` is not used)."""
+        lattice = self.to_lattice(states)
+        actions = np.asarray(actions)
+        nxt = self.successors_lattice(lattice[:, None, :], actions[None, :])
+        return self.to_state(nxt)[:, :, None, :], np.ones((lattice.shape[0], actions.shape[0], 1))
 
-    def reset(self, rng: np.random.Generator) -> np.ndarray:
-        """An initial continuous state: home + uniform offsets within ``init_spread`` steps, gripper open."""
+    def reset(self, rng: np.random.Generator, num: int = 1) -> np.ndarray:
+        """``num`` initial continuous states (num, 8): home + uniform offsets within ``init_spread`` steps,
+        gripper open."""
         spread = self.params.init_spread
-        k = rng.integers(-spread, spread + 1, size=NUM_JOINTS)
-        return self.to_state(np.append(np.clip(k, self.k_low, self.k_high), 0))
+        k = rng.integers(-spread, spread + 1, size=(int(num), NUM_JOINTS))
+        lattice = np.concatenate([np.clip(k, self.k_low, self.k_high), np.zeros((int(num), 1), np.int64)], axis=1)
+        return self.to_state(lattice)
 
-    def step(self, state, action: int) -> np.ndarray:
-        """The next continuous state of one state (8,) and action."""
-        return self.successors(state, np.asarray(action))
+    def step(self, states, actions, rng: np.random.Generator | None = None) -> np.ndarray:
+        """One step of the (deterministic) dynamics: states (m, 8) and actions (m,) give states (m, 8)."""
+        return self.to_state(self.successors_lattice(self.to_lattice(states), np.asarray(actions)))
+
+    #: branches per (state, action) of the lookahead model
+    num_successors: ClassVar[int] = 1
+
+    @property
+    def expert_horizon(self) -> int:
+        """The experts' lookahead depth (``params.depth``)."""
+        return self.params.depth
+
+    @property
+    def expert_discount(self) -> float:
+        """The experts' discount (``params.discount``)."""
+        return self.params.discount
 
     # --- planning -----------------------------------------------------------------------------------------
     def lookahead(self, lattice, weights, depth: int | None = None, discount: float | None = None):
@@ -542,7 +562,7 @@ class ArmDomain(LatticeArm):
         """One demonstration of the task: the plan's skills in turn, each until it terminates.
 
         Returns ``(lattice (T + 1, 8), actions (T,), skills (T,))``."""
-        current = self.to_lattice(self.reset(rng))
+        current = self.to_lattice(self.reset(rng)[0])
         paths, actions, skills = [current[None]], [], []
         for skill in self.params.plan:
             k = self.skill_index(skill)

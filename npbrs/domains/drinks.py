@@ -214,7 +214,7 @@ class DrinksDomain(LatticeArm):
         if drink not in DRINKS:
             raise ConfigError(f"unknown drink {drink!r}; drinks: {', '.join(DRINKS)}")
         p = self.params
-        current = self.to_lattice(self.reset(rng))
+        current = self.to_lattice(self.reset(rng)[0])
         path, actions, labels = [current], [], []
 
         def press(action, label):

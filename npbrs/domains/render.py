@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 
 from npbrs.errors import ConfigError  # noqa: E402
 
-__all__ = ["ArmRenderer", "rendering_available", "skill_strip", "write_mp4"]
+__all__ = ["ArmRenderer", "read_mp4", "rendering_available", "skill_strip", "write_mp4"]
 
 #: colours of skills in strips (matplotlib's tab10)
 SKILL_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
@@ -180,26 +180,51 @@ class ArmRenderer:
                     yield t, self.frame()
 
 
-def write_mp4(frames, path, fps: int = 20) -> int:
-    """Write frames (an iterable of (H, W, 3) uint8 arrays) to an H.264 mp4; returns the frame count."""
+def _ffmpeg() -> str:
     import imageio_ffmpeg
 
-    writer = None
+    return imageio_ffmpeg.get_ffmpeg_exe()
+
+
+def write_mp4(frames, path, fps: int = 20) -> int:
+    """Write frames (an iterable of (H, W, 3) uint8 arrays, H and W even) to an H.264 mp4 with the ffmpeg of
+    imageio-ffmpeg; returns the frame count. (ffmpeg is started with a plain ``subprocess.Popen``, which
+    does not fork the Python process, so it is safe beside JAX's threads.)"""
+    import subprocess
+
+    process = None
     count = 0
     try:
         for frame in frames:
-            if writer is None:
+            if process is None:
                 height, width = frame.shape[:2]
-                writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, codec="libx264",
-                                                     pix_fmt_out="yuv420p", macro_block_size=8,
-                                                     ffmpeg_log_level="error")
-                writer.send(None)
-            writer.send(np.ascontiguousarray(frame))
+                process = subprocess.Popen(
+                    [_ffmpeg(), "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
+                     "-s", f"{width}x{height}", "-r", str(int(fps)), "-i", "-", "-an", "-c:v", "libx264",
+                     "-pix_fmt", "yuv420p", str(path)],
+                    stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+            process.stdin.write(np.ascontiguousarray(frame, dtype=np.uint8).tobytes())
             count += 1
     finally:
-        if writer is not None:
-            writer.close()
+        if process is not None:
+            _, err = process.communicate()
+            if process.returncode != 0:
+                raise ConfigError(f"ffmpeg could not write {path}: {err.decode(errors='replace').strip()}")
     return count
+
+
+def read_mp4(path) -> np.ndarray:
+    """The frames of a video (F, H, W, 3) uint8, decoded by ffmpeg (to check what :func:`write_mp4` wrote)."""
+    import re
+    import subprocess
+
+    done = subprocess.run([_ffmpeg(), "-i", str(path), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
+                          capture_output=True, check=False)
+    match = re.search(rb"Stream .*Video: .*?, (\d+)x(\d+)", done.stderr)
+    if done.returncode != 0 or match is None:
+        raise ConfigError(f"ffmpeg could not read {path}: {done.stderr.decode(errors='replace')[-300:]}")
+    width, height = int(match.group(1)), int(match.group(2))
+    return np.frombuffer(done.stdout, dtype=np.uint8).reshape(-1, height, width, 3)
 
 
 def skill_strip(domain, lattice: np.ndarray, skills: np.ndarray, path, *, names=None, columns: int = 4,
