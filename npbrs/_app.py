@@ -160,6 +160,25 @@ def demo(
     typer.echo(f"the demo's report is {path}: open it in a browser")
 
 
+skills_app = typer.Typer(no_args_is_help=True, help="The inferred skill library of a run.")
+app.add_typer(skills_app, name="skills")
+
+
+@skills_app.command("export")
+def skills_export(
+    run_dir: Path = typer.Argument(..., help="run directory written by `npbrs run` (a reward emission)"),
+    out: Path = typer.Option(..., "--out", help="directory to write skills.json into"),
+):
+    """Write every skill of the run's chosen segmentation (reward weights, features, planner settings) to
+    DIR/skills.json (format: npbrs.analysis.skills)."""
+    from npbrs.analysis.skills import export_skills, load_library
+
+    path = export_skills(run_dir, out)
+    library = load_library(path)
+    labels = ", ".join(f"{s['name']}={s.get('label') or '-'}" for s in library["skills"])
+    typer.echo(f"wrote {path}: {len(library['skills'])} skills of the {library['domain']} domain ({labels})")
+
+
 def _print_summary(out, summary):
     keys = ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming", "reward_ratio")
     parts = [f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"

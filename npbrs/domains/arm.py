@@ -446,7 +446,8 @@ class LatticeArm:
         tie = 1e-9 * np.maximum(1.0, np.abs(q).max(axis=-1, keepdims=True))
         return np.argmax(q >= q.max(axis=-1, keepdims=True) - tie, axis=-1)
 
-    def run_skill(self, lattice, weights, max_steps: int | None = None, depth: int | None = None) -> SkillRun:
+    def run_skill(self, lattice, weights, max_steps: int | None = None, depth: int | None = None,
+                  discount: float | None = None) -> SkillRun:
         """Act greedily with a skill's planner from one lattice point (8,) until it terminates."""
         max_steps = self.params.max_segment if max_steps is None else int(max_steps)
         current = np.asarray(lattice, dtype=np.int64)
@@ -454,9 +455,9 @@ class LatticeArm:
         weights = np.asarray(weights, dtype=np.float64)
         reason = "limit"
         for _ in range(max_steps):
-            q, _ = self.lookahead(current[None], weights, depth=depth)
+            q, _ = self.lookahead(current[None], weights, depth=depth, discount=discount)
             here = self.features_lattice(current[None]) @ weights
-            if self.done(q, here, depth)[0]:
+            if self.done(q, here, depth, discount)[0]:
                 reason = "goal"
                 break
             action = int(self.greedy(q)[0])

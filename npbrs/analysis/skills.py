@@ -1,0 +1,366 @@
+"""The skill library: inferred skills written out, read back, and run as options in their domain.
+
+``npbrs skills export RUN --out DIR`` writes ``DIR/skills.json``, one file in this format (version 1)::
+
+    {
+      "format": "npbrs-skills", "version": 1,
+      "domain": "drinks",                      # the domain the skills act in (npbrs.domains.get_domain)
+      "domain_params": {...},                  # its parameters, as in the demonstrations' attributes
+      "features": ["near_coffee", ...],        # phi: the reward features, in weight order
+      "planner": {                             # what turns a reward into a policy
+        "kind": "lookahead",                   #   depth-h exhaustive lookahead on r(s') = w . phi(s')
+        "depth": 2, "discount": 0.9,           #   Q_h(s,a) = r(s') + discount V_{h-1}(s'), V_0 = 0
+        "backup": "max",                       #   V_h(s) = max_a Q_h(s, a); act greedily, ties to the
+        "tau": 1.0,                            #   lowest action (tau: the inverse temperature of the
+        "progress_tol": 0.001,                 #   run's Boltzmann likelihood, for stochastic use)
+        "max_steps": 80                        #   an option stops when no plan beats staying put by more
+      },                                       #   than progress_tol, on a repeated state, or after max_steps
+      "skills": [
+        {"name": "s0", "mode": 3, "weights": [...], "steps": 412, "share": 0.21,
+         "label": "C"}                         # the true or annotated skill holding > 50% of its steps, or null
+      ],
+      "source": {"run": "...", "emission": "rhirl", "demos": "..."}
+    }
+
+``steps`` and ``share`` count the steps of the run's chosen segmentation assigned to the skill. Skills are
+the modes used by that segmentation, in order of first use. :func:`library_from_weights` builds the same
+library from any weights (e.g. the annotated skills' intents), :func:`load_library` reads the file back
+(validating it), and :class:`SkillOption` runs a skill as an option: initiable anywhere, its policy the
+planner above, terminating as above.
+
+:func:`commands_to_make` counts the commands a person needs to make a drink (thesis Table 5.1): a
+breadth-first search over command sequences, one command being either a whole option run to termination
+or one primitive gripper action (open, close), for the fewest commands that reach each subgoal of the
+recipe in turn (hold the ingredient, pour it). Without skills every primitive action is a command, so the
+primitive actions the options executed are the "without skills" count of the same path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from npbrs.errors import ConfigError, InputError
+
+__all__ = [
+    "FORMAT",
+    "SkillLibrary",
+    "SkillOption",
+    "commands_to_make",
+    "export_skills",
+    "library_from_weights",
+    "load_library",
+]
+
+FORMAT = "npbrs-skills"
+VERSION = 1
+
+
+class SkillLibrary(dict):
+    """A skill library as read from ``skills.json`` (a dict with the fields of the module docstring) with
+    its domain rebuilt (``.domain``) and the weights as an array (``.weights``, (K, F))."""
+
+    @property
+    def domain(self):
+        from npbrs.domains import get_domain
+
+        if "_domain" not in self.__dict__:
+            self.__dict__["_domain"] = get_domain(self["domain"], self["domain_params"])
+        return self.__dict__["_domain"]
+
+    @property
+    def weights(self) -> np.ndarray:
+        return np.array([s["weights"] for s in self["skills"]], dtype=np.float64)
+
+    @property
+    def names(self) -> list[str]:
+        return [s["name"] for s in self["skills"]]
+
+    def option(self, index: int) -> "SkillOption":
+        return SkillOption(self.domain, self.weights[index], name=self.names[index], **_planner_args(self))
+
+
+def _planner_args(library) -> dict:
+    p = library["planner"]
+    return {"depth": int(p["depth"]), "discount": float(p["discount"]), "max_steps": int(p["max_steps"])}
+
+
+class SkillOption:
+    """A skill as an option of a lattice arm domain (module docstring).
+
+    Parameters
+    ----------
+    domain : npbrs.domains.arm.LatticeArm
+    weights : float (F,)
+    depth, discount, max_steps : the planner's settings
+    """
+
+    def __init__(self, domain, weights, *, name: str = "", depth: int = 2, discount: float = 0.9,
+                 max_steps: int = 80):
+        self.domain, self.name = domain, name
+        self.weights = np.asarray(weights, dtype=np.float64)
+        if self.weights.shape != (domain.num_features,):
+            raise ConfigError(f"skill {name!r} has {self.weights.size} weights; the {domain.name} domain has "
+                              f"{domain.num_features} features")
+        self.depth, self.discount, self.max_steps = int(depth), float(discount), int(max_steps)
+        self._memo: dict[bytes, object] = {}
+
+    def run(self, lattice):
+        """The option's run from a lattice point (8,) to termination (a :class:`~npbrs.domains.arm.SkillRun`,
+        memoised: the planner is deterministic)."""
+        lattice = np.asarray(lattice, dtype=np.int64)
+        key = lattice.tobytes()
+        if key not in self._memo:
+            self._memo[key] = self.domain.run_skill(lattice, self.weights, max_steps=self.max_steps,
+                                                    depth=self.depth, discount=self.discount)
+        return self._memo[key]
+
+    def policy(self, lattice) -> np.ndarray:
+        """Greedy actions (N,) at lattice points (N, 8)."""
+        q, _ = self.domain.lookahead(lattice, self.weights, self.depth, self.discount)
+        return self.domain.greedy(q)
+
+    def terminates(self, lattice) -> np.ndarray:
+        """Whether the option stops at lattice points (N, 8) (no plan beats staying put)."""
+        lattice = np.asarray(lattice)
+        q, _ = self.domain.lookahead(lattice, self.weights, self.depth, self.discount)
+        here = self.domain.features_lattice(lattice) @ self.weights
+        return self.domain.done(q, here, self.depth, self.discount)
+
+
+def _check_library(raw, source: str) -> SkillLibrary:
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise InputError(f"{source}: not an npbrs skill library (expected \"format\": \"{FORMAT}\")")
+    if raw.get("version") != VERSION:
+        raise InputError(f"{source}: skill library version {raw.get('version')!r} is not supported "
+                         f"(this npbrs reads version {VERSION})")
+    for key in ("domain", "domain_params", "features", "planner", "skills"):
+        if key not in raw:
+            raise InputError(f"{source}: the skill library has no {key!r}")
+    num_features = len(raw["features"])
+    if not raw["skills"]:
+        raise InputError(f"{source}: the skill library holds no skills")
+    for i, skill in enumerate(raw["skills"]):
+        w = skill.get("weights")
+        if not isinstance(w, list) or len(w) != num_features or not all(
+                isinstance(x, (int, float)) and math.isfinite(x) for x in w):
+            raise InputError(f"{source}: skill {i} must have {num_features} finite weights (one per feature)")
+    for key in ("depth", "discount", "max_steps"):
+        if key not in raw["planner"]:
+            raise InputError(f"{source}: the planner settings have no {key!r}")
+    library = SkillLibrary(raw)
+    try:
+        domain = library.domain
+    except ConfigError as err:
+        raise InputError(f"{source}: {err}") from None
+    if list(domain.feature_names) != list(raw["features"]):
+        raise InputError(f"{source}: the features {raw['features']} are not the {raw['domain']} domain's "
+                         f"{list(domain.feature_names)}")
+    return library
+
+
+def load_library(path) -> SkillLibrary:
+    """Read and validate ``skills.json`` (a file, or a directory holding one)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "skills.json"
+    if not path.exists():
+        raise InputError(f"{path}: no such skill library")
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not JSON ({err})") from None
+    return _check_library(raw, str(path))
+
+
+def library_from_weights(domain, weights, names, *, depth=None, discount=None, tau: float = 1.0,
+                         steps=None, labels=None, source=None) -> SkillLibrary:
+    """A library of the given skills (weights (K, F)) in ``domain``, planner settings from the domain's
+    parameters unless given."""
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.ndim != 2 or weights.shape[1] != domain.num_features:
+        raise ConfigError(f"weights must be (skills, {domain.num_features}), got {weights.shape}")
+    total = None if steps is None else max(int(np.sum(steps)), 1)
+    skills = []
+    for k, name in enumerate(names):
+        entry = {"name": str(name), "weights": [float(x) for x in weights[k]]}
+        if steps is not None:
+            entry["steps"] = int(steps[k])
+            entry["share"] = round(int(steps[k]) / total, 4)
+        if labels is not None:
+            entry["label"] = labels[k]
+        skills.append(entry)
+    p = domain.params
+    raw = {
+        "format": FORMAT, "version": VERSION, "domain": domain.name,
+        "domain_params": json.loads(domain.params_json()), "features": list(domain.feature_names),
+        "planner": {"kind": "lookahead", "depth": int(p.depth if depth is None else depth),
+                    "discount": float(p.discount if discount is None else discount), "backup": "max",
+                    "tau": float(tau), "progress_tol": float(p.progress_tol), "max_steps": int(p.max_segment)},
+        "skills": skills,
+    }
+    if source is not None:
+        raw["source"] = source
+    return _check_library(raw, "skill library")
+
+
+def export_skills(run_dir, out) -> Path:
+    """Write the skills of a run's chosen segmentation as ``out/skills.json`` (module docstring); returns
+    the file's path. The run must be of a reward emission with weights ``w`` over a domain's features."""
+    import xarray as xr
+
+    from npbrs.analysis.metrics import majority_labels
+    from npbrs.domains import domain_from_dataset
+    from npbrs.io import load_demonstrations
+
+    run_dir = Path(run_dir)
+    for name in ("config.json", "segmentation.nc"):
+        if not (run_dir / name).exists():
+            raise InputError(f"{run_dir}: not a finished run directory (no {name})")
+    config = json.loads((run_dir / "config.json").read_text())
+    with xr.open_dataset(run_dir / "segmentation.nc", engine="h5netcdf") as opened:
+        seg = opened.load()
+    if "theta_w" not in seg:
+        raise InputError(f"{run_dir}: the {config.get('emission')!r} emission has no reward weights 'w' to "
+                         "export (skill libraries hold reward skills: rhirl)")
+    demos_path = Path(config["demos"])
+    if not demos_path.is_absolute() and not demos_path.exists():
+        demos_path = run_dir / demos_path
+    ds = load_demonstrations(demos_path)
+    domain = domain_from_dataset(ds)
+    z, mask = np.asarray(seg["z"].values), np.asarray(seg["mask"].values, dtype=bool)
+    w = np.asarray(seg["theta_w"].values, dtype=np.float64)
+    if w.shape[1] != domain.num_features:
+        raise InputError(f"{run_dir}: the skills have {w.shape[1]} weights; the {domain.name} domain has "
+                         f"{domain.num_features} features")
+    order = []
+    for i in range(z.shape[0]):
+        for k in z[i][mask[i]]:
+            if int(k) not in order:
+                order.append(int(k))
+    steps = [int(np.sum((z == k) & mask)) for k in order]
+    labels = [None] * len(order)
+    if "true_skill" in ds:
+        offset = int(seg.attrs.get("time_offset", 0))
+        truth = np.asarray(ds["true_skill"].values)[:, offset:offset + z.shape[1]]
+        found = majority_labels(z, truth, mask)
+        labels = [None if found.get(k) is None else domain.skill_names[found[k]] for k in order]
+    options = config.get("emission_options", {}) or {}
+    library = library_from_weights(
+        domain, w[order], [f"s{n}" for n in range(len(order))],
+        depth=options.get("horizon", 3), discount=options.get("discount", 0.95), tau=options.get("tau", 1.0),
+        steps=steps, labels=labels,
+        source={"run": str(run_dir.resolve()), "emission": config.get("emission"), "demos": str(demos_path)})
+    for entry, k in zip(library["skills"], order):
+        entry["mode"] = k
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / "skills.json"
+    tmp = out / ".skills.json.tmp"
+    tmp.write_text(json.dumps(dict(library), indent=2))
+    os.replace(tmp, target)
+    return target
+
+
+# --- command counts (Table 5.1) --------------------------------------------------------------------------
+def _subgoals(recipe):
+    goals = []
+    for ingredient in recipe:
+        goals.append(("hold", ingredient))
+        goals.append(("pour", ingredient))
+    return goals
+
+
+def _reached(goal, tracker) -> bool:
+    kind, ingredient = goal
+    return tracker.held == ingredient if kind == "hold" else ingredient in tracker.poured
+
+
+def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, max_depth: int = 4,
+                     primitives: tuple[int, ...] = (14, 15), start=None) -> dict:
+    """The fewest commands that make ``drink`` with a library's options and primitive gripper actions.
+
+    Parameters
+    ----------
+    library : SkillLibrary or None
+        None: primitive gripper actions only (then nothing can be reached beyond the start).
+    drink : str
+        A recipe of :data:`npbrs.domains.drinks.DRINKS`.
+    domain : DrinksDomain, optional
+        Default: the library's.
+    max_depth : int
+        The most commands searched per subgoal.
+    primitives : action indices
+        The primitive actions available as single commands.
+    start : int array (8,), optional
+        The starting lattice point (default: home with the hand open).
+
+    Returns
+    -------
+    dict
+        ``made`` (bool), ``commands`` (the sequence of command names), ``with_skills`` (their number),
+        ``primitive_actions`` (the primitive actions they executed: the command count without skills of the
+        same path), ``subgoal_commands`` (commands per subgoal).
+    """
+    from npbrs.domains.drinks import DRINKS, DrinkTracker
+
+    if drink not in DRINKS:
+        raise ConfigError(f"unknown drink {drink!r}; drinks: {', '.join(DRINKS)}")
+    domain = library.domain if domain is None else domain
+    options = [] if library is None else [library.option(k) for k in range(len(library["skills"]))]
+    commands = [(opt.name, opt) for opt in options] + [(domain.action_names[a], a) for a in primitives]
+    current = np.zeros(domain.state_dim, dtype=np.int64) if start is None else np.asarray(start)
+    tracker = DrinkTracker(domain)
+    sequence, executed, per_goal = [], 0, []
+    for goal in _subgoals(DRINKS[drink]):
+        if _reached(goal, tracker):
+            per_goal.append(0)
+            continue
+        found = _search(domain, commands, current, tracker, goal, max_depth)
+        if found is None:
+            return {"drink": drink, "made": False, "commands": sequence, "with_skills": len(sequence),
+                    "primitive_actions": executed, "subgoal_commands": per_goal, "failed_at": list(goal)}
+        names, current, tracker, steps = found
+        sequence += names
+        executed += steps
+        per_goal.append(len(names))
+    return {"drink": drink, "made": True, "commands": sequence, "with_skills": len(sequence),
+            "primitive_actions": executed, "subgoal_commands": per_goal}
+
+
+def _apply(domain, command, lattice, tracker):
+    """Run one command: (new lattice point, new tracker, primitive actions executed)."""
+    if isinstance(command, SkillOption):
+        run = command.run(lattice)
+        path = run.lattice
+    else:
+        path = np.stack([lattice, domain.successors_lattice(lattice, command)])
+    tracker = tracker.copy()
+    tracker.run(path)
+    return path[-1], tracker, len(path) - 1
+
+
+def _search(domain, commands, lattice, tracker, goal, max_depth):
+    """Breadth-first search for the shortest command sequence reaching ``goal``."""
+    frontier = deque([(lattice, tracker, [], 0)])
+    seen = {(lattice.tobytes(), tracker.key())}
+    while frontier:
+        state, track, names, steps = frontier.popleft()
+        if len(names) >= max_depth:
+            continue
+        for name, command in commands:
+            nxt, new_track, executed = _apply(domain, command, state, track)
+            if executed == 0:
+                continue
+            if _reached(goal, new_track):
+                return names + [name], nxt, new_track, steps + executed
+            key = (nxt.tobytes(), new_track.key())
+            if key not in seen:
+                seen.add(key)
+                frontier.append((nxt, new_track, names + [name], steps + executed))
+    return None
