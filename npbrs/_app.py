@@ -33,7 +33,8 @@ def import_cmd(
 @app.command()
 def simulate(
     domain: str = typer.Argument(..., help="highway, quadcopter, boat, arm or drinks"),
-    trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
+    trajectories: Optional[int] = typer.Option(
+        None, "--trajectories", help="number of demonstrations  [default: 16; arm 8; drinks: its 8 recipes' demos]"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
     seed: int = typer.Option(0, "--seed"),
@@ -51,9 +52,10 @@ def simulate(
     if domain in TASK_DOMAIN_NAMES:
         ds = dom.simulate(trajectories, seed, max_length=length)
         save_demonstrations(ds, out)
-        typer.echo(f"wrote {out}: {trajectories} demonstrations of {domain}, "
+        typer.echo(f"wrote {out}: {ds.sizes['trajectory']} demonstrations of {domain}, "
                    f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
         return
+    trajectories = 16 if trajectories is None else trajectories
     from npbrs.domains.continuous import is_continuous_domain
 
     if is_continuous_domain(dom):

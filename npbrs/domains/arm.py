@@ -574,11 +574,14 @@ class ArmDomain(LatticeArm):
             current = run.lattice[-1]
         return np.concatenate(paths), np.concatenate(actions), np.concatenate(skills)
 
-    def simulate(self, num_trajectories: int, seed: int, max_length: int | None = None) -> xr.Dataset:
-        """``num_trajectories`` demonstrations of the task (each as long as the planner takes, cut at
+    def simulate(self, num_trajectories: int | None = None, seed: int = 0,
+                 max_length: int | None = None) -> xr.Dataset:
+        """``num_trajectories`` (default 8, as many as the thesis's boat domain; it does not say how many
+        arm demonstrations it used) demonstrations of the task (each as long as the planner takes, cut at
         ``max_length`` steps), as a Dataset: ``state`` (trajectory, time, 8), ``action``, ``true_skill``,
         ``reward`` (the true skill's reward of the state reached), ``length``, and ``lattice`` (trajectory,
         step, 8), the lattice path including the final state."""
+        num_trajectories = 8 if num_trajectories is None else num_trajectories
         if not _is_int(num_trajectories) or num_trajectories < 1:
             raise ConfigError(f"num_trajectories must be a positive integer, got {num_trajectories!r}")
         if not _is_int(seed) or seed < 0:

@@ -1,0 +1,96 @@
+"""Thesis Table 5.1: the commands needed to make each drink with and without skills.
+
+With skills: the fewest commands (a whole option run, or one primitive open/close of the hand) that make the
+drink, found by breadth-first search over command sequences per subgoal (hold each ingredient, pour it;
+:func:`npbrs.analysis.skills.commands_to_make`). Without skills: the primitive actions those commands
+executed (every primitive action is one command), and, beside it, the mean length of the teleoperated
+demonstrations of the drink (the keyboard demonstrations, with their slips).
+
+The skills are an exported library (``--skills DIR``, written by ``npbrs skills export RUN --out DIR``, e.g.
+of an rhirl run on the drinks demonstrations), or with ``--annotated`` the annotated skills' intents (the
+rewards the demonstrations were made with): the second shows what the domain and search allow, the first
+what inference found. Writes ``OUT/table_5_1[_TAG].md`` and ``.csv``.
+
+Smoke test: ``python scripts/table_5_1.py --annotated --drinks "sugar water" --out /tmp/t51``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+__all__ = ["THESIS", "main"]
+
+#: the thesis's Table 5.1: drink -> (with skills, without skills)
+THESIS = {"sugar water": (5, 101), "coffee with sugar": (10, 203), "cocoa with sugar": (11, 209),
+          "mocha": (16, 336)}
+
+
+def main(argv=None) -> int:
+    from npbrs.analysis.skills import commands_to_make, library_from_weights, load_library
+    from npbrs.domains.drinks import DRINKS, DrinksDomain
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--skills", type=Path, help="an exported skill library (directory or skills.json)")
+    source.add_argument("--annotated", action="store_true", help="the annotated skills' intents")
+    parser.add_argument("--drinks", nargs="+", default=list(DRINKS), choices=list(DRINKS))
+    parser.add_argument("--max-depth", type=int, default=4, help="most commands searched per subgoal")
+    parser.add_argument("--tag", default=None)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
+    args = parser.parse_args(argv)
+
+    if args.annotated:
+        domain = DrinksDomain()
+        library = library_from_weights(domain, domain.true_weights, list(domain.skill_names))
+        tag = args.tag or "annotated"
+    else:
+        library = load_library(args.skills)
+        domain = library.domain
+        tag = args.tag or "inferred"
+    demos = domain.simulate(seed=0)
+    lengths = {d: [int(n) for n, dd in zip(demos["length"].values, demos["drink"].values) if dd == d]
+               for d in DRINKS}
+    rows = []
+    for drink in args.drinks:
+        start = time.perf_counter()
+        result = commands_to_make(library, drink, domain=domain, max_depth=args.max_depth)
+        teleop = lengths.get(drink) or []
+        rows.append({
+            "drink": drink, "made": result["made"],
+            "with_skills": result["with_skills"] if result["made"] else None,
+            "without_skills": result["primitive_actions"] if result["made"] else None,
+            "teleoperated_mean": round(sum(teleop) / len(teleop), 1) if teleop else None,
+            "thesis_with": THESIS[drink][0], "thesis_without": THESIS[drink][1],
+            "commands": " ".join(result["commands"]), "seconds": round(time.perf_counter() - start, 1),
+        })
+        print(rows[-1], flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = args.out / f"table_5_1_{tag}"
+    with open(f"{stem}.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    names = ", ".join(f"{s['name']}" + (f" ({s['label']})" if s.get("label") else "") for s in library["skills"])
+    lines = [f"# Table 5.1: commands to make each drink ({tag} skills)", "",
+             f"Skills: {names}. Commands: whole option runs or one open/close of the hand; search depth "
+             f"{args.max_depth} per subgoal.", "",
+             "| drink | with skills | without skills (primitives of that path) | teleoperated demos (mean length) "
+             "| thesis with | thesis without | commands |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['drink']} | {r['with_skills'] if r['made'] else 'not made'} | "
+                     f"{r['without_skills'] if r['made'] else '-'} | {r['teleoperated_mean'] or '-'} | "
+                     f"{r['thesis_with']} | {r['thesis_without']} | {r['commands']} |")
+    Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {stem}.md and {stem}.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
