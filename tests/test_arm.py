@@ -200,3 +200,24 @@ def test_the_arm_is_a_continuous_domain_and_its_experts_replay_exactly(arm, demo
     mask = np.arange(demos.sizes["time"]) < demos["length"].values[:, None]
     assert np.array_equal(replay.action[mask], demos["action"].values[mask])
     np.testing.assert_allclose(replay.reward, demos["reward"].values.sum(axis=1), rtol=1e-12)
+
+
+def test_learned_model_predicts_the_moves_it_saw_and_memoises(arm, demos, monkeypatch):
+    from npbrs.domains.continuous import is_continuous_domain
+
+    model = arm.learned_model(demos, seed=0)
+    assert not is_continuous_domain(model) and model.num_successors == 1
+    lattice = arm.lattice_from_dataset(demos)
+    mask = np.arange(demos.sizes["time"]) < demos["length"].values[:, None]
+    seen = np.unique(demos["action"].values[mask])
+    visited = lattice[:, :-1][mask]
+    rep, acts = np.repeat(visited, len(seen), axis=0), np.tile(seen, len(visited))
+    predicted = model.successors_lattice(rep, acts)
+    assert np.mean(np.all(predicted == arm.successors_lattice(rep, acts), axis=1)) > 0.98
+    unseen = np.setdiff1d(np.arange(16), seen)
+    if len(unseen):  # never demonstrated: nothing to learn from, predicted to change nothing
+        assert np.array_equal(model.successors_lattice(visited[:3], np.full(3, unseen[0])), visited[:3])
+    monkeypatch.setattr(model, "_predict", lambda *a: pytest.fail("the forests were asked again"))
+    again, prob = model.successors(arm.to_state(visited[:4]), seen)
+    assert again.shape == (4, len(seen), 1, 8) and np.all(prob == 1)
+    assert np.array_equal(arm.to_lattice(again[:, :, 0]), predicted.reshape(len(visited), len(seen), 8)[:4])

@@ -502,6 +502,12 @@ class LatticeArm:
         ds = ds.assign_coords(state_dim=list(self.state_names))
         return ds
 
+    def learned_model(self, dataset, seed: int = 0):
+        """The lookahead model learned from demonstrations (:class:`npbrs.domains.arm_learned.LearnedArmModel`)."""
+        from npbrs.domains.arm_learned import LearnedArmModel
+
+        return LearnedArmModel(self, dataset, seed=seed)
+
     @property
     def state_names(self) -> tuple[str, ...]:
         return (*(f"q{j + 1}" for j in range(NUM_JOINTS)), "closed")
