@@ -65,3 +65,15 @@ def test_drinks_dataset_rebuilds_its_domain_and_rejects_bad_parameters(drinks, d
         DrinksParams(locations=(("pot", (0.8, 0, 0.6)),))
     with pytest.raises(ConfigError, match="at most 0.5"):
         DrinksParams(hesitation_prob=0.9)
+
+
+def test_simulate_command_writes_the_drinks_demonstrations(tmp_path, capsys):
+    from npbrs.cli import main
+    from npbrs.io import load_demonstrations
+
+    assert main(["simulate", "drinks", "--trajectories", "2", "--seed", "1", "--out", str(tmp_path / "d.nc")]) == 0
+    ds = load_demonstrations(tmp_path / "d.nc")
+    assert ds.sizes["trajectory"] == 2 and ds.attrs["domain"] == "drinks"
+    assert "2 demonstrations of drinks" in capsys.readouterr().out
+    assert main(["simulate", "teapot", "--out", str(tmp_path / "x.nc")]) == 2
+    assert "unknown domain 'teapot'" in capsys.readouterr().err

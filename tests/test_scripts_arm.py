@@ -1,0 +1,44 @@
+"""Smoke tests of the arm and drinks scripts with tiny arguments (slow: make test-slow)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pinocchio", reason="the arm extra (pin) is not installed")
+
+SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_table_5_1_smoke(tmp_path):
+    assert _load("table_5_1").main(["--annotated", "--drinks", "sugar water", "--out", str(tmp_path)]) == 0
+    assert "sugar water" in (tmp_path / "table_5_1_annotated.md").read_text()
+
+
+@pytest.mark.slow
+def test_arm_pictures_smoke(tmp_path):
+    from npbrs.domains.render import rendering_available
+
+    if rendering_available() is not None:
+        pytest.skip(rendering_available())
+    assert _load("arm_pictures").main(["--domain", "arm", "--max-steps", "4", "--width", "64", "--height", "48",
+                                      "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "arm_demo.mp4").stat().st_size > 0 and (tmp_path / "arm_skills.png").exists()
+
+
+@pytest.mark.slow
+def test_table_4_4_smoke(tmp_path):
+    assert _load("table_4_4").main(["--runs", "1", "--trajectories", "2", "--sweeps", "2", "--work",
+                                    str(tmp_path / "work"), "--out", str(tmp_path)]) == 0
+    rows = (tmp_path / "table_4_4.csv").read_text().splitlines()
+    assert len(rows) == 3 and (tmp_path / "figure_4_9.png").exists()
+    assert json.loads((tmp_path / "work" / "r0" / "true" / "summary.json").read_text())["emission"] == "rhirl"
