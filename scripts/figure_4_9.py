@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 import os
 import sys
 from pathlib import Path
@@ -49,7 +50,7 @@ def plot_arm_segmentations(demos, rows, show: int, title: str, path: Path) -> No
         ax.set_title(f"demo {i}{drink}", fontsize=7, loc="left")
         ax.tick_params(axis="x", labelsize=7)
     axes[-1, 0].set_xlabel("time step")
-    fig.suptitle(title, fontsize=9)
+    fig.suptitle(textwrap.fill(title, 160), fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -48,10 +48,11 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--trajectories", type=int, default=8)
     parser.add_argument("--sweeps", type=int, default=100)
-    parser.add_argument("--chains", type=int, default=1)
+    parser.add_argument("--chains", type=int, default=2)
     parser.add_argument("--time-limit", type=float, default=None, help="seconds per run")
     parser.add_argument("--dynamics", nargs="+", default=["true", "learned"], choices=["true", "learned"])
     parser.add_argument("--horizon", type=int, default=2)
+    parser.add_argument("--chunk", type=int, default=10, help="sweeps per jitted call")
     parser.add_argument("--work", type=Path, default=Path("runs/table_4_4"))
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
     args = parser.parse_args(argv)
@@ -65,7 +66,7 @@ def main(argv=None) -> int:
         save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
         for dynamics in args.dynamics:
             cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
-                            sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=5,
+                            sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
                             emission_options={"horizon": args.horizon, "discount": arm.params.discount})
             start = time.perf_counter()
             summary = run(cfg, work / dynamics, overwrite=True, progress=False)
