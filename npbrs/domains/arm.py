@@ -502,11 +502,11 @@ class LatticeArm:
         ds = ds.assign_coords(state_dim=list(self.state_names))
         return ds
 
-    def learned_model(self, dataset, seed: int = 0):
+    def learned_model(self, dataset, *, seed: int = 0, n_estimators: int = 10, max_samples: float = 0.55):
         """The lookahead model learned from demonstrations (:class:`npbrs.domains.arm_learned.LearnedArmModel`)."""
         from npbrs.domains.arm_learned import LearnedArmModel
 
-        return LearnedArmModel(self, dataset, seed=seed)
+        return LearnedArmModel(self, dataset, seed=seed, n_estimators=n_estimators, max_samples=max_samples)
 
     @property
     def state_names(self) -> tuple[str, ...]:

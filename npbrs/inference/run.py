@@ -183,8 +183,11 @@ def _lookahead_model(cfg: RunConfig, ds):
     domain = domain_from_dataset(ds)
     if not is_continuous_domain(domain):
         raise InputError(f"{cfg.demos}: domain {domain.name!r} is discrete; use --emission irl")
-    if cfg.dynamics == "learned" and hasattr(domain, "learned_model"):
-        return domain.learned_model(ds, seed=cfg.seed)  # the domain's own learned model (the arm domains)
+    if cfg.dynamics == "learned" and hasattr(domain, "learned_model"):  # the domain's own (the arm domains)
+        try:
+            return domain.learned_model(ds, **{"seed": cfg.seed, **cfg.dynamics_options})
+        except TypeError as exc:
+            raise ConfigError(f"dynamics_options: {exc}") from None
     if cfg.dynamics == "learned":
         from npbrs.domains.continuous import learned_lookahead
 
