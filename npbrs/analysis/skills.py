@@ -55,6 +55,7 @@ __all__ = [
     "export_skills",
     "library_from_weights",
     "load_library",
+    "run_demonstrations",
 ]
 
 FORMAT = "npbrs-skills"
@@ -209,6 +210,18 @@ def library_from_weights(domain, weights, names, *, depth=None, discount=None, t
     return _check_library(raw, "skill library")
 
 
+def run_demonstrations(run_dir, config: dict) -> Path:
+    """The demonstrations file of a run: its config's ``demos`` as given, or, when relative and missing
+    there, next to the run directory or inside it (runs started from another directory)."""
+    given = Path(config.get("demos", ""))
+    run_dir = Path(run_dir)
+    for candidate in (given, run_dir.parent / given, run_dir / given):
+        if candidate.is_file():
+            return candidate
+    raise InputError(f"{run_dir}: its demonstrations {str(given)!r} are not found (as given, beside the run "
+                     "directory or in it)")
+
+
 def export_skills(run_dir, out) -> Path:
     """Write the skills of a run's chosen segmentation as ``out/skills.json`` (module docstring); returns
     the file's path. The run must be of a reward emission with weights ``w`` over a domain's features."""
@@ -228,9 +241,7 @@ def export_skills(run_dir, out) -> Path:
     if "theta_w" not in seg:
         raise InputError(f"{run_dir}: the {config.get('emission')!r} emission has no reward weights 'w' to "
                          "export (skill libraries hold reward skills: rhirl)")
-    demos_path = Path(config["demos"])
-    if not demos_path.is_absolute() and not demos_path.exists():
-        demos_path = run_dir / demos_path
+    demos_path = run_demonstrations(run_dir, config)
     ds = load_demonstrations(demos_path)
     domain = domain_from_dataset(ds)
     z, mask = np.asarray(seg["z"].values), np.asarray(seg["mask"].values, dtype=bool)
