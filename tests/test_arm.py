@@ -108,18 +108,24 @@ def test_lookahead_matches_brute_force_search(arm):
     gamma = 0.8
     q, best = arm.lookahead(lattice, w, depth=3, discount=gamma)
 
-    def reward(s):
-        return float(arm.features_lattice(s) @ w)
+    memo = {}
+
+    def step(s, a):  # (successor, its reward), memoised: the brute force revisits lattice points
+        key = (s.tobytes(), a)
+        if key not in memo:
+            nxt = arm.successors_lattice(s, a)
+            memo[key] = nxt, float(arm.features_lattice(nxt) @ w)
+        return memo[key]
 
     for n, s in enumerate(lattice):
         brute = np.full(16, -np.inf)
-        top = reward(s)
+        top = float(arm.features_lattice(s) @ w)
         for path in itertools.product(range(16), repeat=3):
-            states, total = [s], 0.0
+            state, total = s, 0.0
             for level, a in enumerate(path):
-                states.append(arm.successors_lattice(states[-1], a))
-                total += gamma ** level * reward(states[-1])
-                top = max(top, reward(states[-1]))
+                state, r = step(state, a)
+                total += gamma ** level * r
+                top = max(top, r)
             brute[path[0]] = max(brute[path[0]], total)
         np.testing.assert_allclose(q[n], brute, rtol=1e-12)
         assert best[n] == pytest.approx(top, rel=1e-12)
