@@ -32,19 +32,30 @@ def import_cmd(
 
 @app.command()
 def simulate(
-    domain: str = typer.Argument(..., help="highway, quadcopter, highway_continuous or boat"),
-    trajectories: int = typer.Option(16, "--trajectories", help="number of demonstrations"),
+    domain: str = typer.Argument(..., help="highway, quadcopter, highway_continuous, boat, arm or drinks"),
+    trajectories: Optional[int] = typer.Option(
+        None, "--trajectories", help="number of demonstrations  [default: 16; arm 8; drinks: its 8 recipes' demos]"),
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
     seed: int = typer.Option(0, "--seed"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
-    """Simulate experts switching between the true skills of a domain."""
-    from npbrs.domains import get_domain
+    """Simulate experts switching between the true skills of a domain.
+
+    The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
+    used) and --length is the most steps a demonstration keeps."""
+    from npbrs.domains import TASK_DOMAIN_NAMES, get_domain
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
+    if domain in TASK_DOMAIN_NAMES:
+        ds = dom.simulate(trajectories, seed, max_length=length)
+        save_demonstrations(ds, out)
+        typer.echo(f"wrote {out}: {ds.sizes['trajectory']} demonstrations of {domain}, "
+                   f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
+        return
+    trajectories = 16 if trajectories is None else trajectories
     from npbrs.domains.continuous import is_continuous_domain
 
     if is_continuous_domain(dom):
@@ -149,6 +160,25 @@ def demo(
     overrides = {} if sweeps is None else {"sweeps": sweeps}
     path = run_demo(out, progress=not quiet, **overrides)
     typer.echo(f"the demo's report is {path}: open it in a browser")
+
+
+skills_app = typer.Typer(no_args_is_help=True, help="The inferred skill library of a run.")
+app.add_typer(skills_app, name="skills")
+
+
+@skills_app.command("export")
+def skills_export(
+    run_dir: Path = typer.Argument(..., help="run directory written by `npbrs run` (a reward emission)"),
+    out: Path = typer.Option(..., "--out", help="directory to write skills.json into"),
+):
+    """Write every skill of the run's chosen segmentation (reward weights, features, planner settings) to
+    DIR/skills.json (format: npbrs.analysis.skills)."""
+    from npbrs.analysis.skills import export_skills, load_library
+
+    path = export_skills(run_dir, out)
+    library = load_library(path)
+    labels = ", ".join(f"{s['name']}={s.get('label') or '-'}" for s in library["skills"])
+    typer.echo(f"wrote {path}: {len(library['skills'])} skills of the {library['domain']} domain ({labels})")
 
 
 def _print_summary(out, summary):
