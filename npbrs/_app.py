@@ -127,6 +127,40 @@ def compare(
         typer.echo("wrote " + ", ".join(str(p) for p in write_comparison(table, loo, out)))
 
 
+@app.command("sweep")
+def sweep_cmd(
+    demos: Path = typer.Argument(..., help="demonstrations netCDF file"),
+    out: Path = typer.Option(..., "--out", help="folder of the gathered run directories"),
+    variants: Optional[Path] = typer.Option(None, "--variants", help="TOML: [base] and [variants.NAME] options"),
+    emission: Optional[list[str]] = typer.Option(None, "--emission", help="a variant per emission (repeatable)"),
+    seeds: list[int] = typer.Option([0], "--seed", help="random seed (repeatable: one run per variant and seed)"),
+    mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
+    chains: Optional[int] = typer.Option(None, "--chains", help="chains per run (CPUs per task)"),
+    sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain"),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds per run, compile included"),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address  [default: local Ray]"),
+    num_cpus: Optional[int] = typer.Option(None, "--num-cpus", help="CPUs of the local Ray  [default: all]"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace the runs in an existing folder"),
+):
+    """Run variants x seeds on Ray (local, or a cluster with --address) and gather the run directories."""
+    from npbrs.inference.sweep import load_variants, sweep
+
+    if variants is not None and emission:
+        raise ConfigError("give either --variants FILE or --emission, not both")
+    if variants is not None:
+        base, table = load_variants(variants)
+    else:
+        base, table = {}, {e: {"emission": e} for e in (emission or ["ar"])}
+    overrides = {k: v for k, v in dict(chains=chains, sweeps=sweeps, time_limit=time_limit).items() if v is not None}
+    index = sweep(demos, out, table, seeds, base=base, mdp=mdp, address=address, overrides=overrides,
+                  overwrite=overwrite, num_cpus=num_cpus, echo=typer.echo)
+    failed = [k for k, v in index["runs"].items() if "error" in v]
+    typer.echo(f"wrote {out}/sweep.json: {len(index['runs']) - len(failed)} run(s) in {index['wall_s']:.1f} s; "
+               f"compare them with: npbrs compare {out}/*_s*")
+    if failed:
+        raise ConfigError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
+
+
 @app.command()
 def demo(
     out: Path = typer.Option(Path("npbrs-demo"), "--out", help="directory of the demo's files"),

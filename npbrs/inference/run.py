@@ -64,6 +64,8 @@ class RunConfig:
     checkpoint_every : seconds between checkpoints (0: after every chunk)
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
+    pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
+        lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
     """
 
     demos: str = ""
@@ -86,6 +88,7 @@ class RunConfig:
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
     init: str = "agglomerative"
+    pad_time: bool = True
 
     def validate(self) -> "RunConfig":
         if self.emission not in EMISSIONS:
@@ -293,9 +296,18 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
 
     from npbrs.io import load_demonstrations
 
+    from npbrs.inference.shapes import CompileCounter, bucket_length, pad_time
+
+    compiled_before = CompileCounter.snapshot()
     ds = load_demonstrations(cfg.demos)
     emission, ds = build_emission(cfg, ds)
-    data = emission.prepare(ds)
+    data_out = emission.prepare(ds)  # the data's own shapes, for the outputs
+    T_out = int(data_out.mask.shape[1])
+    if cfg.pad_time:
+        off = emission.time_offset
+        data = emission.prepare(pad_time(ds, bucket_length(T_out) + off))
+    else:
+        data = data_out
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
@@ -304,8 +316,8 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(init_keys)
     chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
-    truth = _truth(ds, emission, data)
-    mask = np.asarray(data.mask)
+    truth = _truth(ds, emission, data_out)
+    mask = np.asarray(data_out.mask)
 
     records: dict[str, np.ndarray] = {}
     z_draws = np.zeros((C, 0) + mask.shape, np.int32)
@@ -320,6 +332,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     bar.update(done, records)
     sweep_time = None  # measured on calls after the first, which includes compilation
     first_call = True
+    first_call_s = None
     stopped_by_time = False
     while done < cfg.sweeps:
         n = min(chunk, cfg.sweeps - done)
@@ -335,11 +348,13 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         rec = jax.tree.map(lambda x: np.asarray(x)[:, :n], rec)
         if not first_call:
             sweep_time = (time.time() - t0) / n
+        else:
+            first_call_s = (time.time() - t0, n)
         first_call = False
         t1 = time.time()
         # wall-clock seconds since the command started at the end of each sweep (interpolated in the chunk)
         rec["elapsed_s"] = np.broadcast_to(wall_before + (t0 - t_start) + (t1 - t0) * (np.arange(n) + 1) / n, (C, n))
-        z_chunk = rec.pop("z")
+        z_chunk = rec.pop("z")[..., :T_out]
         described = rec.pop("theta")
         theta_chunk = [np.asarray(described[name]) for name in names]
         if truth is not None:
@@ -358,12 +373,28 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     wall = wall_before + time.time() - t_start
     _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall)
     if z_draws.shape[1] == 0 or done % cfg.z_thin != 0:  # the final draw too (not in the checkpoint)
-        z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
+        z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None, :, :T_out]], 1)
         described = jax.vmap(emission.describe)(states.theta)
         theta_draws = [np.concatenate([a, np.asarray(described[n])[:, None]], 1) for a, n in zip(theta_draws, names)]
-    summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
-                             truth, done, wall, stopped_by_time)
+    summary = _write_outputs(out, cfg, ds, emission, data_out, sampler, states, records, z_draws, theta_draws,
+                             truth, done, wall, stopped_by_time,
+                             _compile_summary(compiled_before, first_call_s, sweep_time, data.mask.shape))
     return summary
+
+
+def _compile_summary(before, first_call, sweep_time, shape):
+    """What compilation cost this run: XLA backend seconds, persistent-cache hits and misses, the padded
+    (trajectory, time) shape, and the first jitted call's wall time less its sweeps at the later rate."""
+    from npbrs.inference.shapes import CompileCounter
+
+    info = CompileCounter.since(before)
+    info["padded_shape"] = [int(x) for x in shape]
+    if first_call is not None:
+        t, n = first_call
+        info["first_call_s"] = round(t, 3)
+        if sweep_time is not None:
+            info["compile_s"] = round(max(t - n * sweep_time, 0.0), 3)
+    return info
 
 
 def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
@@ -373,6 +404,7 @@ def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
         raw = json.loads((out / "config.json").read_text())
     except FileNotFoundError:
         raise ConfigError(f"{out}: not a run directory (no config.json)") from None
+    raw.setdefault("pad_time", False)  # runs written before shape buckets existed were not padded
     cfg = RunConfig(**raw)
     if sweeps is not None:
         cfg.sweeps = sweeps
@@ -400,7 +432,7 @@ def _hamming_draws(z_chunk, truth, mask):
 
 
 def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws, truth,
-                   done, wall, stopped_by_time):
+                   done, wall, stopped_by_time, compile_info=None):
     import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
@@ -467,6 +499,8 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
             for mv in ("flip", "birth", "death", "split", "merge", "hyper")
         },
     }
+    if compile_info is not None:
+        summary["compile"] = compile_info
     if truth is not None:
         summary["hamming"] = float(hamming_distance(z_best, truth, mask))
         summary["true_skills"] = int(count_skills(truth, mask))
