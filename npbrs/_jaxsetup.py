@@ -15,6 +15,9 @@ def configure_jax(enable_x64: bool = True, cache_dir: str | None = None) -> None
     import jax
 
     jax.config.update("jax_enable_x64", enable_x64)
+    # arrays a jitted function captures (data-dependent priors, MDP tables) reach XLA as arguments, never
+    # as literals, whatever their size: computations of one shape then share one compilation
+    jax.config.update("jax_embedded_constants_max_bytes", 0)
     path = Path(cache_dir or os.environ.get("NPBRS_CACHE_DIR") or Path.home() / ".cache" / "npbrs" / "jax")
     try:
         path.mkdir(parents=True, exist_ok=True)

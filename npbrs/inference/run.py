@@ -177,6 +177,21 @@ def _resolve_mdp(cfg: RunConfig, ds):
     return domain.mdp
 
 
+def prepare_data(cfg: RunConfig, ds: xr.Dataset):
+    """(emission, demonstrations it reads, data at their own shape, data padded to the shape bucket).
+
+    The sampler runs on the padded data (``cfg.pad_time``, :mod:`npbrs.inference.shapes`); outputs use the
+    unpadded shapes."""
+    from npbrs.inference.shapes import bucket_length, pad_time
+
+    emission, ds = build_emission(cfg, ds)
+    data_out = emission.prepare(ds)
+    if not cfg.pad_time:
+        return emission, ds, data_out, data_out
+    T = int(data_out.mask.shape[1])
+    return emission, ds, data_out, emission.prepare(pad_time(ds, bucket_length(T) + emission.time_offset))
+
+
 def sampler_config(cfg: RunConfig) -> SamplerConfig:
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
@@ -186,7 +201,10 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
 
 # --- the jitted chunk ---------------------------------------------------------------------------------
 def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
-    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic)."""
+    """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic).
+
+    The data enter the compiled computation as an argument (``f.jitted(states, keys, start, n, data)``), never
+    as literals, so every data set of one (bucketed) shape shares one compilation."""
 
     def hastings(t):
         if not anneal:
@@ -194,7 +212,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         a, b = anneal
         return jnp.clip((t - a) / (b - a), 0.0, 1.0)
 
-    def record(st, info):
+    def record(st, info, data):
         return dict(
             log_joint=sampler.log_joint(st, data),
             seq_log_lik=sampler.sequence_log_likelihoods(st, data),
@@ -206,32 +224,39 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
             theta=sampler.emission.describe(st.theta),
         )
 
-    def one_chain(state, key, start, n):
+    def one_chain(state, key, start, n, data):
         # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
-        shapes = jax.eval_shape(lambda st, k: record(*sampler.sweep(k, st, data)), state, key)
+        shapes = jax.eval_shape(lambda st, k, d: record(*sampler.sweep(k, st, d), d), state, key, data)
         rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), shapes)
 
         def body(t, carry):
             st, rec = carry
             st, info = sampler.sweep(jax.random.fold_in(key, start + t), st, data, hastings(start + t))
-            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info))
+            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info, data))
             return st, rec
 
         return jax.lax.fori_loop(0, n, body, (state, rec0))
 
-    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None))
+    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
     if d == 1:
-        return jax.jit(batched)
-    parallel = jax.pmap(batched, in_axes=(0, 0, None, None), devices=jax.local_devices()[:d])
+        jitted = jax.jit(batched)
+
+        def call(states, keys, start, n):
+            return jitted(states, keys, start, n, data)
+
+        call.jitted = jitted
+        return call
+    parallel = jax.pmap(batched, in_axes=(0, 0, None, None, None), devices=jax.local_devices()[:d])
     split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
     merge = lambda x: x.reshape((chains,) + x.shape[2:])
 
     def call(states, keys, start, n):
-        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n)
+        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n, data)
         return jax.tree.map(merge, st), jax.tree.map(merge, rec)
 
+    call.jitted = parallel
     return call
 
 
@@ -296,18 +321,12 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
 
     from npbrs.io import load_demonstrations
 
-    from npbrs.inference.shapes import CompileCounter, bucket_length, pad_time
+    from npbrs.inference.shapes import CompileCounter
 
     compiled_before = CompileCounter.snapshot()
     ds = load_demonstrations(cfg.demos)
-    emission, ds = build_emission(cfg, ds)
-    data_out = emission.prepare(ds)  # the data's own shapes, for the outputs
+    emission, ds, data_out, data = prepare_data(cfg, ds)
     T_out = int(data_out.mask.shape[1])
-    if cfg.pad_time:
-        off = emission.time_offset
-        data = emission.prepare(pad_time(ds, bucket_length(T_out) + off))
-    else:
-        data = data_out
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)

@@ -94,6 +94,7 @@ class ARGaussian(Emission):
         self.M0 = np.zeros((self.dim, self.P))
         if self.S0.shape != (self.dim, self.dim):
             raise InputError(f"S0 must have shape ({self.dim}, {self.dim}), got {self.S0.shape}")
+        self._S0_device = jnp.asarray(self.S0, jnp.result_type(float))
 
     @classmethod
     def from_dataset(cls, dataset, order: int = 1, scale: float = 0.5, **kwargs) -> "ARGaussian":
@@ -121,8 +122,10 @@ class ARGaussian(Emission):
 
     # --- prior ------------------------------------------------------------------------------------
     def _prior_natural(self, dtype):
-        return (jnp.asarray(self.M0, dtype), jnp.asarray(self.K0, dtype), jnp.asarray(self.nu, dtype),
-                jnp.asarray(self.S0, dtype))
+        # S0 is data-dependent: as a device array it reaches XLA as an argument, not as a literal, so data
+        # sets of one shape share one compiled sweep (and one persistent-cache entry)
+        S0 = self._S0_device if self._S0_device.dtype == dtype else jnp.asarray(self.S0, dtype)
+        return (jnp.asarray(self.M0, dtype), jnp.asarray(self.K0, dtype), jnp.asarray(self.nu, dtype), S0)
 
     def sample_prior(self, key, num_modes: int) -> ARParams:
         M, K, nu, S = self._prior_natural(jnp.result_type(float))
