@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+T_PROCESS = time.time()
 
 TARGETS = {"highway": {"hamming": 0.1, "reward_ratio": 0.97}, "quadcopter": {"hamming": 0.1, "reward_ratio": 0.97},
            "mocap6": {"hamming": 0.2}}
@@ -110,7 +111,11 @@ def worker_run(domain, chains, args) -> dict:
     row["hamming_chosen"] = summary.get("hamming")
     row["reward_ratio"] = summary.get("reward_ratio")
     row["n_skills"] = summary.get("n_skills")
-    row["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    row["peak_rss_mb"] = round(use.ru_maxrss / 1024, 1)
+    # CPU seconds of the whole process: on a loaded machine wall time overstates the cost, this does not
+    row["cpu_s"] = round(use.ru_utime + use.ru_stime, 1)
+    row["cpu_share"] = round(row["cpu_s"] / max(time.time() - T_PROCESS, 1e-9), 2)
     return row
 
 
@@ -262,7 +267,7 @@ def write(rows, move_rows, args, load_before):
     when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     cols = ["domain", "chains", "sweeps", "wall_s", "compile_s", "backend_compile_s", "sweeps_per_s",
             "chain_sweeps_per_s", "s_to_hamming_target", "sweeps_to_hamming_target", "min_hamming",
-            "hamming_chosen", "reward_ratio", "n_skills", "peak_rss_mb", "load_1min"]
+            "hamming_chosen", "reward_ratio", "n_skills", "peak_rss_mb", "cpu_s", "cpu_share", "load_1min"]
     with open(out / "benchmarks.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, cols, extrasaction="ignore")
         w.writeheader()
