@@ -102,27 +102,33 @@ def forward_filter(init, trans, log_lik, step_mask):
     return log_z, filtered
 
 
+def _inverse_cdf(p, u):
+    """Index of the first cumulative weight >= u * total, for u in (0, 1]: a draw from p / sum(p) that never
+    picks a zero-weight state (its cumulative weight equals its predecessor's, which is found first)."""
+    c = jnp.cumsum(p)
+    return jnp.sum(c < u * c[-1]).astype(jnp.int32)
+
+
 def backward_sample(key, trans, filtered, step_mask):
     r"""Draw z_{1:T} from p(z_{1:T} | y_{1:T}) given forward filter output.
 
     :math:`z_T \sim \hat\alpha_T`, :math:`z_t \mid z_{t+1} \propto \hat\alpha_t(z_t)\,\pi_{z_t z_{t+1}}`.
-    Draws use ``jax.random.categorical`` on log-probabilities, so a zero-probability state is never picked.
+    Draws by inverse CDF from one uniform in (0, 1] per step (all drawn before the scan, which is several
+    times faster than a categorical draw per step), so a zero-probability state is never picked.
     Unscored (padding) steps hold a valid state drawn from the last scored filter; callers mask them.
     """
     T = filtered.shape[0]
-    keys = jax.random.split(key, T)
+    u = 1.0 - jax.random.uniform(key, (T,), dtype=filtered.dtype)  # in (0, 1]
     next_mask = jnp.concatenate([step_mask[1:], jnp.array([False])])
 
     def step(z_next, inputs):
-        k, alpha, m, m_next = inputs
+        u_t, alpha, m, m_next = inputs
         cond = jnp.where(m_next, alpha * trans[:, z_next], alpha)
-        logits = jnp.where(cond > 0, jnp.log(jnp.where(cond > 0, cond, 1.0)), _NEG_INF)
-        z = jax.random.categorical(k, logits)
-        z = jnp.where(m, z, z_next)
+        z = jnp.where(m, _inverse_cdf(cond, u_t), z_next)
         return z, z
 
-    z_last = jax.random.categorical(keys[-1], jnp.log(jnp.maximum(filtered[-1], 0.0)))
-    _, zs = lax.scan(step, z_last, (keys, filtered, step_mask, next_mask), reverse=True)
+    z_last = _inverse_cdf(jnp.maximum(filtered[-1], 0.0), u[-1])
+    _, zs = lax.scan(step, z_last, (u, filtered, step_mask, next_mask), reverse=True)
     return zs.astype(jnp.int32)
 
 
