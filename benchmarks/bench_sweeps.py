@@ -13,7 +13,8 @@ peak memory are its own; the persistent compilation cache is bypassed by a priva
 ``--warm-cache`` uses the normal one). The time to a Hamming target is the wall time (command start,
 compilation included) of the first sweep whose draw (of any chain) is within it; the reward ratio is
 measured on the run's chosen segmentation at the end. Move costs come from jitting each move of the sweep
-alone on the run's starting state (best of ``--repeats`` calls after a compiling one).
+alone on the run's starting state (least CPU time of ``--repeats`` calls after a compiling one, and the CPU
+time of that compiling call less a call's: its compilation).
 
     python benchmarks/bench_sweeps.py [--domains highway mocap6] [--chains 1 2] [--time-limit 300]
 
@@ -120,16 +121,18 @@ def worker_run(domain, chains, args) -> dict:
 
 
 def _best(fn, *a, repeats=3):
+    """(least CPU seconds of a call, CPU seconds of compiling it): CPU time (process, all threads), which
+    on a shared machine does not count the waits for a core."""
     import jax
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     jax.block_until_ready(fn(*a))
-    first = time.perf_counter() - t0
+    first = time.process_time() - t0
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(fn(*a))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     best = min(times)
     return best, max(first - best, 0.0)
 
@@ -285,9 +288,9 @@ def write(rows, move_rows, args, load_before):
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(r.get(c)) for c in cols) + " |" for r in rows]
     if move_rows:
-        lines += ["", "Cost of each move of one chain's sweep (best of "
-                  f"{args.repeats} jitted calls on the starting state) and its compile time alone:", "",
-                  "| domain | move | ms | compile s |", "|---|---|---|---|"]
+        lines += ["", "Cost of each move of one chain's sweep (least CPU time of "
+                  f"{args.repeats} jitted calls on the starting state) and the CPU time of compiling it alone:", "",
+                  "| domain | move | CPU ms | compile CPU s |", "|---|---|---|---|"]
         lines += [f"| {r['domain']} | {r['move']} | {r['ms']:.2f} | {r['compile_s']:.2f} |" for r in move_rows]
     text = "\n".join(lines)
     (out / "benchmarks_runs.md").write_text(text + "\n")

@@ -13,6 +13,7 @@ Inputs: HMMs with K states and dense random transition rows (the npbrs sampler's
 sequence's features reachable), random log-likelihoods for N sequences of T steps, float64; the highway
 domain's MDP (1,080 states, 3 actions) and a random MDP of ``--states`` states, with R random state rewards.
 npbrs's times are of its jitted functions vmapped over sequences (HMM) or vectorised over rewards (VI).
+Times are the least CPU time (process time, all threads) of ``--repeats`` calls, on both sides.
 
     python benchmarks/peers.py [--dynamax-python /tmp/venv-bench/bin/python]
                                [--imitation-python /tmp/venv-imitation/bin/python]
@@ -36,14 +37,16 @@ HERE = Path(__file__).resolve().parent / "peers"
 
 
 def best(fn, *args, repeats):
+    """Least CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a shared machine
+    wall time counts the waits for a core, CPU time does not (the peers are timed the same way)."""
     import jax
 
     jax.block_until_ready(fn(*args))
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return min(times)
 
 
@@ -142,7 +145,7 @@ def main(argv=None):
     p.add_argument("--rewards", type=int, default=20)
     p.add_argument("--horizon", type=int, default=200)
     p.add_argument("--discount", type=float, default=0.95)
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--draws", type=int, default=2000)
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     args = p.parse_args(argv)
@@ -189,7 +192,7 @@ def write(rows, args, load_before):
         w.writerows(rows)
     lines = [f"Machine: {machine()}. Load average before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}. {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
-             f"Best of {args.repeats} calls after a compiling one.", "",
+             f"Least CPU time of {args.repeats} calls after a compiling one.", "",
              "| case | peer | npbrs ms | peer ms | peer / npbrs | max abs difference |", "|---|---|---|---|---|---|"]
     for r in rows:
         if "npbrs_filter_ms" in r:

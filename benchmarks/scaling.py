@@ -2,7 +2,8 @@
 number of skills the filters carry) and the MDP's states S, with the measured exponents beside the expected.
 
 One chain's jitted sweep (every move on: flips, birth/death, FFBS, split-merge, updates) of the AR(1)
-emission on synthetic switching data, timed as the best of ``--repeats`` calls on the starting state, for
+emission on synthetic switching data, timed as the least CPU time (process time, all threads; on a shared
+machine it does not count the waits for a core) of ``--repeats`` calls on the starting state, for
 N, T and K each varied around a centre point; and the irl emission's update (the part of a reward sweep
 that depends on S) on random MDPs of S states. Exponents are least-squares slopes in log-log.
 
@@ -61,14 +62,14 @@ def sweep_cost(N, T, K, repeats):
     F0, z0 = sampler.initial_segmentation(data)
     st = sampler.init(jax.random.key(0), data, F0, z0)
     fn = jax.jit(sampler.sweep)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     st, _ = jax.block_until_ready(fn(jax.random.key(1), st, data))
-    first = time.perf_counter() - t0
+    first = time.process_time() - t0
     times = []
     for r in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         st, _ = jax.block_until_ready(fn(jax.random.key(2 + r), st, data))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return min(times), first - min(times)
 
 
@@ -91,14 +92,14 @@ def irl_update_cost(S, repeats, N=16, T=500, K=20):
     theta = em.sample_prior(jax.random.key(0), K)
     z = jax.numpy.asarray(np.repeat(rng.integers(0, K, (N, T // 50 + 1)), 50, axis=1)[:, :T])
     fn = jax.jit(em.update)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     jax.block_until_ready(fn(jax.random.key(1), theta, data, z))
-    first = time.perf_counter() - t0
+    first = time.process_time() - t0
     times = []
     for r in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(fn(jax.random.key(2 + r), theta, data, z))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return min(times), first - min(times)
 
 
@@ -175,13 +176,13 @@ def write(rows, args, load_before):
         ax.loglog(x, y, "o-", label=f"measured: slope {slopes.get(axis, float('nan')):.2f}")
         e, text = EXPECTED[axis]
         ax.loglog(x, y[0] * (x / x[0]) ** e, "k--", lw=1, label=f"expected: {text}")
-        ax.set(xlabel=axis, ylabel="ms", title=rows[[r["axis"] for r in rows].index(axis)]["what"])
+        ax.set(xlabel=axis, ylabel="CPU ms", title=rows[[r["axis"] for r in rows].index(axis)]["what"])
         ax.legend(fontsize=7)
     fig.suptitle(f"cost against size (load average {load_before[0]:.1f} to {os.getloadavg()[0]:.1f} on "
                  f"{os.cpu_count()} cores)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "benchmarks_scaling.png", dpi=110)
-    lines = ["| axis | values | ms | measured exponent | expected |", "|---|---|---|---|---|"]
+    lines = ["| axis | values | CPU ms | measured exponent | expected |", "|---|---|---|---|---|"]
     for axis in ("N", "T", "K", "S"):
         pts = [r for r in rows if r["axis"] == axis]
         if pts:

@@ -2,7 +2,7 @@
 
 Reads IN.npz (init (K,), trans (K, K), log_lik (N, T, K), repeats, draws), writes OUT.npz: dynamax's
 marginal log-likelihoods, filtered probabilities, FFBS log normalisers, smoothed marginals of sequence 0 and
-the best wall time of a jitted, vmapped hmm_filter and hmm_posterior_sample over all N sequences.
+the least CPU time of a jitted, vmapped hmm_filter and hmm_posterior_sample over all N sequences.
 
     python peer_dynamax.py IN.npz OUT.npz
 """
@@ -19,12 +19,14 @@ from dynamax.hidden_markov_model import hmm_filter, hmm_posterior_sample, hmm_sm
 
 
 def best(fn, *args, repeats):
+    """Least CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a shared machine
+    wall time counts the waits for a core, CPU time does not."""
     jax.block_until_ready(fn(*args))
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return min(times)
 
 

@@ -2,7 +2,7 @@
 
 Reads IN.npz (dense transition matrix trans (S, A, S), state rewards (R, S), discount, horizon, repeats) and
 writes OUT.npz: imitation's finite-horizon maximum-causal-entropy backup (``mce_partition_fh``) for every
-reward, its first-step Q (R, S, A) and policy, and the best wall time of one reward's solve.
+reward, its first-step Q (R, S, A) and policy, and the least CPU time of one reward's solve.
 
     python peer_imitation.py IN.npz OUT.npz
 """
@@ -29,9 +29,9 @@ def main(inp, out):
         pi0.append(pi[0])
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         mce_partition_fh(env, reward=rewards[0], discount=discount)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     import imitation
 
     np.savez(out, q0=np.stack(q0), pi0=np.stack(pi0), solve_s=min(times), version=np.asarray(imitation.__version__))
