@@ -81,13 +81,16 @@ def forward_filter(init, trans, log_lik, step_mask):
     filtered : (T, K) p(z_t | y_{1:t}) (at unscored steps: the last scored step's filter)
     """
 
+    # the per-step scaling exp(ll - max ll) for all steps at once, outside the sequential scan
+    top = jnp.max(log_lik, axis=-1)
+    top = jnp.where(jnp.isfinite(top), top, 0.0)
+    lik = jnp.exp(log_lik - top[:, None])
+
     def step(carry, inputs):
         alpha_prev, log_z, first = carry
-        ll, m = inputs
+        lik_t, top, m = inputs
         pred = jnp.where(first, init, alpha_prev @ trans)
-        top = jnp.max(ll)
-        top = jnp.where(jnp.isfinite(top), top, 0.0)
-        a = pred * jnp.exp(ll - top)
+        a = pred * lik_t
         c = a.sum()
         alpha = a / jnp.where(c > 0, c, 1.0)
         log_c = jnp.where(c > 0, jnp.log(jnp.where(c > 0, c, 1.0)) + top, _NEG_INF)
@@ -98,7 +101,7 @@ def forward_filter(init, trans, log_lik, step_mask):
 
     K = init.shape[0]
     carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype), jnp.array(True))
-    (_, log_z, _), filtered = lax.scan(step, carry0, (log_lik, step_mask))
+    (_, log_z, _), filtered = lax.scan(step, carry0, (lik, top, step_mask))
     return log_z, filtered
 
 
