@@ -229,6 +229,7 @@ def main(argv=None):
     p.add_argument("--no-moves", action="store_true", help="skip the per-move costs")
     p.add_argument("--work", default=str(Path(tempfile.gettempdir()) / "npbrs-bench"))
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    p.add_argument("--tag", default="", help="suffix of the output files (benchmarks_runs_TAG.md, ...)")
     p.add_argument("--worker", nargs=2, metavar=("DOMAIN", "CHAINS"), help=argparse.SUPPRESS)
     p.add_argument("--moves-worker", metavar="DOMAIN", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -271,12 +272,13 @@ def write(rows, move_rows, args, load_before):
     cols = ["domain", "chains", "sweeps", "wall_s", "compile_s", "backend_compile_s", "sweeps_per_s",
             "chain_sweeps_per_s", "s_to_hamming_target", "sweeps_to_hamming_target", "min_hamming",
             "hamming_chosen", "reward_ratio", "n_skills", "peak_rss_mb", "cpu_s", "cpu_share", "load_1min"]
-    with open(out / "benchmarks.csv", "w", newline="") as fh:
+    tag = f"_{args.tag}" if args.tag else ""
+    with open(out / f"benchmarks{tag}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, cols, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
     if move_rows:
-        with open(out / "benchmarks_moves.csv", "w", newline="") as fh:
+        with open(out / f"benchmarks_moves{tag}.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, ["domain", "move", "ms", "compile_s"])
             w.writeheader()
             w.writerows(move_rows)
@@ -293,9 +295,9 @@ def write(rows, move_rows, args, load_before):
                   "| domain | move | CPU ms | compile CPU s |", "|---|---|---|---|"]
         lines += [f"| {r['domain']} | {r['move']} | {r['ms']:.2f} | {r['compile_s']:.2f} |" for r in move_rows]
     text = "\n".join(lines)
-    (out / "benchmarks_runs.md").write_text(text + "\n")
+    (out / f"benchmarks_runs{tag}.md").write_text(text + "\n")
     print(text)
-    _plot(rows, move_rows, out / "benchmarks.png")
+    _plot(rows, move_rows, out / f"benchmarks{tag}.png")
 
 
 def _plot(rows, move_rows, path):

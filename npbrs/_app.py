@@ -131,15 +131,15 @@ def compare(
 def sweep_cmd(
     demos: Path = typer.Argument(..., help="demonstrations netCDF file"),
     out: Path = typer.Option(..., "--out", help="folder of the gathered run directories"),
-    variants: Optional[Path] = typer.Option(None, "--variants", help="TOML: [base] and [variants.NAME] options"),
+    variants: Optional[Path] = typer.Option(None, "--variants", help="TOML file: a base table and a variants.NAME table per variant"),
     emission: Optional[list[str]] = typer.Option(None, "--emission", help="a variant per emission (repeatable)"),
     seeds: list[int] = typer.Option([0], "--seed", help="random seed (repeatable: one run per variant and seed)"),
     mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
     chains: Optional[int] = typer.Option(None, "--chains", help="chains per run (CPUs per task)"),
     sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain"),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds per run, compile included"),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address  [default: local Ray]"),
-    num_cpus: Optional[int] = typer.Option(None, "--num-cpus", help="CPUs of the local Ray  [default: all]"),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray)"),
+    num_cpus: Optional[int] = typer.Option(None, "--num-cpus", help="CPUs of the local Ray (default: all)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace the runs in an existing folder"),
 ):
     """Run variants x seeds on Ray (local, or a cluster with --address) and gather the run directories."""
