@@ -71,15 +71,25 @@ def _lowered_chunk(demos, **kw):
     return chunk.jitted.lower(states, jax.random.split(jax.random.key(1), 1), 0, 2, data).as_text()
 
 
-def test_one_compiled_sweep_for_a_bucket_of_lengths(tmp_path):
-    """The persistent cache's key is the lowered computation, so identical HLO means one compilation;
-    the data (and the AR prior fitted to them) must reach it as arguments, not as literals."""
-    a = _lowered_chunk(_demos(tmp_path / "a.nc", 40, 0))
-    b = _lowered_chunk(_demos(tmp_path / "b.nc", 44, 1))
+def _check_one_compilation(tmp_path, **moves):
+    a = _lowered_chunk(_demos(tmp_path / "a.nc", 40, 0), **moves)
+    b = _lowered_chunk(_demos(tmp_path / "b.nc", 44, 1), **moves)
     assert a == b
     # negative controls: without padding the shapes differ; a length in another bucket differs too
-    assert _lowered_chunk(_demos(tmp_path / "c.nc", 44, 1), pad_time=False) != a
-    assert _lowered_chunk(_demos(tmp_path / "d.nc", 60, 0)) != a
+    assert _lowered_chunk(_demos(tmp_path / "c.nc", 44, 1), pad_time=False, **moves) != a
+    assert _lowered_chunk(_demos(tmp_path / "d.nc", 60, 0), **moves) != a
+
+
+def test_one_compiled_sweep_for_a_bucket_of_lengths(tmp_path):
+    """The persistent cache's key is the lowered computation, so identical HLO means one compilation;
+    the data (and the AR prior fitted to them) must reach it as arguments, not as literals. (Flips,
+    FFBS and the updates; every move in the slow variant below.)"""
+    _check_one_compilation(tmp_path, birth_death=False, split_merge=False)
+
+
+@pytest.mark.slow
+def test_one_compiled_sweep_with_every_move(tmp_path):
+    _check_one_compilation(tmp_path)
 
 
 @pytest.fixture
