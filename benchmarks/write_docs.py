@@ -66,7 +66,7 @@ def main(argv=None):
     parts.append(section("Whole runs: throughput, time to the targets, moves, memory", res / "benchmarks_runs.md",
                          "Targets: Hamming <= 0.1 and reward ratio >= 0.97 on the highway (16 x 500, irl), "
                          "Hamming <= 0.2 on mocap6 (ar). Plot: [benchmarks.png](benchmarks.png); "
-                         "CSV: [benchmarks.csv](benchmarks.csv), [benchmarks_moves.csv](benchmarks_moves.csv).\n\n"))
+                         "CSV: [benchmarks.csv](benchmarks.csv) (the move costs go to benchmarks_moves.csv in a complete run).\n\n"))
     parts.append(section("Side by side with dynamax and imitation", res / "benchmarks_peers.md",
                          "CSV: [benchmarks_peers.csv](benchmarks_peers.csv). `peer / npbrs` above 1 means npbrs is "
                          "faster.\n\n"))
