@@ -23,6 +23,7 @@ import json
 import os
 import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -465,15 +466,10 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
         posterior["hamming"] = records["hamming"]
     stats = {k[5:]: records[k] for k in records if k.startswith("info_")}
     stats["elapsed_s"] = records["elapsed_s"]
-    dt = az.from_dict(
-        {
-            "posterior": posterior,
-            "sample_stats": stats,
-            "log_likelihood": {"sequence": records["seq_log_lik"]},
-            "observed_data": {"length": np.asarray(ds["length"].values)},
-        },
-        dims={"sequence": ["trajectory"], "length": ["trajectory"]},
-    )
+    with warnings.catch_warnings():
+        # a run ended by its time limit may hold fewer draws than chains, which is no naming mistake
+        warnings.filterwarnings("ignore", message="Found chain dimension to be longer than draw dimension")
+        dt = _draws_tree(az, posterior, stats, records, ds)
     dt.attrs["emission"] = cfg.emission
     tmp = out / "draws.nc.tmp"
     dt.to_netcdf(str(tmp))
@@ -541,6 +537,18 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask)
     _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
     return summary
+
+
+def _draws_tree(az, posterior, stats, records, ds):
+    return az.from_dict(
+        {
+            "posterior": posterior,
+            "sample_stats": stats,
+            "log_likelihood": {"sequence": records["seq_log_lik"]},
+            "observed_data": {"length": np.asarray(ds["length"].values)},
+        },
+        dims={"sequence": ["trajectory"], "length": ["trajectory"]},
+    )
 
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
