@@ -23,6 +23,7 @@ import json
 import os
 import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,8 @@ class RunConfig:
     dynamics_options : keyword arguments of the learned model of continuous domains (num_successors,
         n_estimators, max_samples; see npbrs.domains.continuous.learned_lookahead)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
+    pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
+        lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
     """
 
     demos: str = ""
@@ -91,6 +94,7 @@ class RunConfig:
     emission_options: dict = field(default_factory=dict)
     dynamics_options: dict = field(default_factory=dict)
     init: str = "agglomerative"
+    pad_time: bool = True
 
     def validate(self) -> "RunConfig":
         guards.check_config_types(self)
@@ -229,6 +233,21 @@ def _resolve_mdp(cfg: RunConfig, ds):
     return domain.mdp
 
 
+def prepare_data(cfg: RunConfig, ds: xr.Dataset):
+    """(emission, demonstrations it reads, data at their own shape, data padded to the shape bucket).
+
+    The sampler runs on the padded data (``cfg.pad_time``, :mod:`npbrs.inference.shapes`); outputs use the
+    unpadded shapes."""
+    from npbrs.inference.shapes import bucket_length, pad_time
+
+    emission, ds = build_emission(cfg, ds)
+    data_out = emission.prepare(ds)
+    if not cfg.pad_time:
+        return emission, ds, data_out, data_out
+    T = int(data_out.mask.shape[1])
+    return emission, ds, data_out, emission.prepare(pad_time(ds, bucket_length(T) + emission.time_offset))
+
+
 def sampler_config(cfg: RunConfig) -> SamplerConfig:
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
@@ -240,9 +259,8 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
 def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic).
 
-    The data enter the compiled computation as an argument, not as constants: XLA does not constant-fold
-    large arrays (minutes for the rhirl emission's lookahead trees), and the persistent compilation cache
-    then serves every data set of the same shapes."""
+    The data enter the compiled computation as an argument (``f.jitted(states, keys, start, n, data)``), never
+    as literals, so every data set of one (bucketed) shape shares one compilation."""
 
     def hastings(t):
         if not anneal:
@@ -280,7 +298,12 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
     if d == 1:
         jitted = jax.jit(batched)
-        return lambda states, keys, start, n: jitted(states, keys, start, n, data)
+
+        def call(states, keys, start, n):
+            return jitted(states, keys, start, n, data)
+
+        call.jitted = jitted
+        return call
     parallel = jax.pmap(batched, in_axes=(0, 0, None, None, None), devices=jax.local_devices()[:d])
     split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
     merge = lambda x: x.reshape((chains,) + x.shape[2:])
@@ -289,6 +312,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         st, rec = parallel(jax.tree.map(split, states), split(keys), start, n, data)
         return jax.tree.map(merge, st), jax.tree.map(merge, rec)
 
+    call.jitted = parallel
     return call
 
 
@@ -378,9 +402,12 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
             (out / stale).unlink(missing_ok=True)
         _atomic_write(out / "config.json", lambda fh: fh.write(json.dumps(dataclasses.asdict(cfg), indent=2).encode()))
 
+    from npbrs.inference.shapes import CompileCounter
+
+    compiled_before = CompileCounter.snapshot()
     with guards.naming(cfg.demos):  # messages about the data name the demonstrations file
-        emission, ds = build_emission(cfg, ds)
-        data = emission.prepare(ds)
+        emission, ds, data_out, data = prepare_data(cfg, ds)
+    T_out = int(data_out.mask.shape[1])
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
@@ -389,8 +416,8 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(init_keys)
     chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
-    truth = _truth(ds, emission, data)
-    mask = np.asarray(data.mask)
+    truth = _truth(ds, emission, data_out)
+    mask = np.asarray(data_out.mask)
 
     records: dict[str, np.ndarray] = {}
     z_draws = np.zeros((C, 0) + mask.shape, np.int32)
@@ -405,6 +432,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     bar.update(done, records)
     sweep_time = None  # measured on calls after the first, which includes compilation
     first_call = True
+    first_call_s = None
     stopped_by_time = False
     while done < cfg.sweeps:
         n = min(chunk, cfg.sweeps - done)
@@ -421,11 +449,13 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         rec = jax.tree.map(lambda x: np.asarray(x)[:, :n], rec)
         if not first_call:
             sweep_time = (time.time() - t0) / n
+        else:
+            first_call_s = (time.time() - t0, n)
         first_call = False
         t1 = time.time()
         # wall-clock seconds since the command started at the end of each sweep (interpolated in the chunk)
         rec["elapsed_s"] = np.broadcast_to(wall_before + (t0 - t_start) + (t1 - t0) * (np.arange(n) + 1) / n, (C, n))
-        z_chunk = rec.pop("z")
+        z_chunk = rec.pop("z")[..., :T_out]
         described = rec.pop("theta")
         theta_chunk = [np.asarray(described[name]) for name in names]
         if truth is not None:
@@ -448,7 +478,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     wall = wall_before + time.time() - t_start
     _save_checkpoint(ckpt_path, states, done, records, z_draws, theta_draws, wall)
     if z_draws.shape[1] == 0 or done % cfg.z_thin != 0:  # the final draw too (not in the checkpoint)
-        z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None]], 1)
+        z_draws = np.concatenate([z_draws, np.asarray(states.z)[:, None, :, :T_out]], 1)
         described = jax.vmap(emission.describe)(states.theta)
         theta_draws = [np.concatenate([a, np.asarray(described[n])[:, None]], 1) for a, n in zip(theta_draws, names)]
     failed_at = guards.first_failures(records)
@@ -464,8 +494,9 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         records, z_draws = {k: pick(v) for k, v in records.items()}, pick(z_draws)
         theta_draws = [pick(a) for a in theta_draws]
         cfg = dataclasses.replace(cfg, chains=int(healthy.size))
-    summary = _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws,
-                             truth, done, wall, stopped_by_time)
+    summary = _write_outputs(out, cfg, ds, emission, data_out, sampler, states, records, z_draws, theta_draws,
+                             truth, done, wall, stopped_by_time,
+                             _compile_summary(compiled_before, first_call_s, sweep_time, data.mask.shape))
     if failures:
         summary["failed_chains"] = failures
         summary["healthy_chains"] = [int(c) for c in healthy]
@@ -475,6 +506,21 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         summary["warning"] = f"{summary['warning']}; {note}" if "warning" in summary else note
         _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
     return summary
+
+
+def _compile_summary(before, first_call, sweep_time, shape):
+    """What compilation cost this run: XLA backend seconds, persistent-cache hits and misses, the padded
+    (trajectory, time) shape, and the first jitted call's wall time less its sweeps at the later rate."""
+    from npbrs.inference.shapes import CompileCounter
+
+    info = CompileCounter.since(before)
+    info["padded_shape"] = [int(x) for x in shape]
+    if first_call is not None:
+        t, n = first_call
+        info["first_call_s"] = round(t, 3)
+        if sweep_time is not None:
+            info["compile_s"] = round(max(t - n * sweep_time, 0.0), 3)
+    return info
 
 
 def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
@@ -490,6 +536,7 @@ def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
     if not isinstance(raw, dict) or set(raw) - known:
         raise ConfigError(f"{out / 'config.json'}: not a run configuration (unknown keys "
                           f"{sorted(set(raw) - known) if isinstance(raw, dict) else raw!r})")
+    raw.setdefault("pad_time", False)  # runs written before shape buckets existed were not padded
     cfg = RunConfig(**raw)
     if sweeps is not None:
         cfg.sweeps = sweeps
@@ -517,7 +564,7 @@ def _hamming_draws(z_chunk, truth, mask):
 
 
 def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws, truth,
-                   done, wall, stopped_by_time):
+                   done, wall, stopped_by_time, compile_info=None):
     import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
@@ -531,15 +578,10 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
         posterior["hamming"] = records["hamming"]
     stats = {k[5:]: records[k] for k in records if k.startswith("info_")}
     stats["elapsed_s"] = records["elapsed_s"]
-    dt = az.from_dict(
-        {
-            "posterior": posterior,
-            "sample_stats": stats,
-            "log_likelihood": {"sequence": records["seq_log_lik"]},
-            "observed_data": {"length": np.asarray(ds["length"].values)},
-        },
-        dims={"sequence": ["trajectory"], "length": ["trajectory"]},
-    )
+    with warnings.catch_warnings():
+        # a run ended by its time limit may hold fewer draws than chains, which is no naming mistake
+        warnings.filterwarnings("ignore", message="Found chain dimension to be longer than draw dimension")
+        dt = _draws_tree(az, posterior, stats, records, ds)
     dt.attrs["emission"] = cfg.emission
     _write_netcdf(dt, out / "draws.nc")
 
@@ -580,6 +622,8 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
             for mv in ("flip", "birth", "death", "split", "merge", "hyper")
         },
     }
+    if compile_info is not None:
+        summary["compile"] = compile_info
     if truth is not None:
         summary["hamming"] = float(hamming_distance(z_best, truth, mask))
         summary["true_skills"] = int(count_skills(truth, mask))
@@ -599,6 +643,18 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask)
     _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
     return summary
+
+
+def _draws_tree(az, posterior, stats, records, ds):
+    return az.from_dict(
+        {
+            "posterior": posterior,
+            "sample_stats": stats,
+            "log_likelihood": {"sequence": records["seq_log_lik"]},
+            "observed_data": {"length": np.asarray(ds["length"].values)},
+        },
+        dims={"sequence": ["trajectory"], "length": ["trajectory"]},
+    )
 
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
