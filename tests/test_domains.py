@@ -288,8 +288,8 @@ def _without_attr(dataset, name):
 
 def test_registry():
     assert set(DOMAIN_NAMES) == {"highway", "quadcopter", "highway_continuous"}
-    with pytest.raises(ConfigError, match="highway, quadcopter"):
-        get_domain("boat")
+    with pytest.raises(ConfigError, match="highway, quadcopter, highway_continuous, boat, arm, drinks"):
+        get_domain("boats")
     with pytest.raises(ConfigError, match="num_lanes"):
         get_domain("highway", {"lanes": 4})
     small = get_domain("highway", {"num_lanes": 2, "closing_prob": [1.0, 0.5]})

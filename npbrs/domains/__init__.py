@@ -34,6 +34,7 @@ from npbrs.errors import ConfigError, InputError
 
 __all__ = [
     "TASK_DOMAIN_NAMES",
+    "CONTINUOUS_DOMAIN_NAMES",
     "DOMAIN_NAMES",
     "DomainEnv",
     "FactoredDomain",
@@ -47,10 +48,15 @@ _REGISTRY = {
     "highway": ("npbrs.domains.highway", "HighwayDomain"),
     "quadcopter": ("npbrs.domains.quadcopter", "QuadcopterDomain"),
     "highway_continuous": ("npbrs.domains.highway_continuous", "ContinuousHighwayDomain"),
-    "boat": ("npbrs.domains.boat", "BoatDomain"),  # continuous (npbrs.domains.continuous)
 }
 #: names of the tabular (factored) domains
 DOMAIN_NAMES = tuple(_REGISTRY)
+# continuous domains with a lookahead model (npbrs.domains.continuous)
+_CONTINUOUS_REGISTRY = {
+    "boat": ("npbrs.domains.boat", "BoatDomain"),
+}
+#: names of the continuous domains, also accepted by :func:`get_domain`
+CONTINUOUS_DOMAIN_NAMES = tuple(_CONTINUOUS_REGISTRY)
 # continuous domains whose demonstrations follow a task (the skills switch at goals; see npbrs.domains.arm)
 _TASK_REGISTRY = {
     "arm": ("npbrs.domains.arm", "ArmDomain"),
@@ -366,10 +372,9 @@ class DomainEnv:
 def get_domain(name: str, params: Mapping[str, Any] | Any = None) -> FactoredDomain:
     """The domain called ``name`` with the given parameters (a mapping of field names, an instance of the
     domain's parameters dataclass, or None for the defaults); ConfigError for an unknown name or field."""
-    registry = {**_REGISTRY, **_TASK_REGISTRY}
+    registry = {**_REGISTRY, **_CONTINUOUS_REGISTRY, **_TASK_REGISTRY}
     if name not in registry:
-        raise ConfigError(f"unknown domain {name!r}; known domains: "
-                          f"{', '.join(DOMAIN_NAMES + TASK_DOMAIN_NAMES)}")
+        raise ConfigError(f"unknown domain {name!r}; known domains: {', '.join(registry)}")
     module_name, class_name = registry[name]
     cls = getattr(importlib.import_module(module_name), class_name)
     if params is None or isinstance(params, cls.params_type):
