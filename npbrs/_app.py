@@ -76,7 +76,7 @@ def run(
                                            help="ar | irl | subgoal | single | rhirl  [default: ar]"),
     mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
     dynamics: Optional[str] = typer.Option(None, "--dynamics", help="true | learned  [default: true]"),
-    chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: 2]"),
+    chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: one per CPU core]"),
     sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain  [default: 200]"),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds, compile included"),
     seed: Optional[int] = typer.Option(None, "--seed", help="random seed  [default: 0]"),

@@ -53,7 +53,7 @@ class RunConfig:
         rhirl (receding-horizon IRL, continuous domains)
     mdp : tabular MDP netCDF for irl/subgoal/single (default: the simulated domain's own model)
     dynamics : true (the domain's model) or learned (a model learned from the demonstrations)
-    chains : number of chains, run in parallel over the CPU cores
+    chains : number of chains, run in parallel over the CPU cores (default: one per core)
     sweeps : sweeps per chain
     time_limit : seconds from the command's start (compile included) after which the run ends cleanly
     seed : random seed
@@ -77,7 +77,7 @@ class RunConfig:
     emission: str = "ar"
     mdp: str | None = None
     dynamics: str = "true"
-    chains: int = 2
+    chains: int = field(default_factory=lambda: os.cpu_count() or 1)
     sweeps: int = 200
     time_limit: float | None = None
     seed: int = 0
