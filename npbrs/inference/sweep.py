@@ -193,7 +193,7 @@ def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num
         demos_ref = ray.put(demos_bytes)
         mdp_ref = ray.put(mdp_bytes)
         for run_name, variant, options in jobs:
-            chains = int(options.get("chains", RunConfig.chains))
+            chains = int(options.get("chains", RunConfig().chains))
             env = {"JAX_PLATFORMS": "cpu",
                    "XLA_FLAGS": f"--xla_force_host_platform_device_count={chains}"}
             if os.environ.get("NPBRS_CACHE_DIR"):
