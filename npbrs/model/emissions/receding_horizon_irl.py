@@ -54,6 +54,7 @@ from jax import lax
 from npbrs.domains.continuous import LookaheadModel, lookahead_tree
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
+from npbrs.model.emissions.maxent_irl import _log_normal
 from npbrs.model.planning import LOOKAHEAD_BACKUPS, finite_horizon_q
 
 __all__ = ["RecedingHorizonIRL", "RHIRLData", "RHIRLParams"]
@@ -94,11 +95,6 @@ class RHIRLData(NamedTuple):
     prob: tuple
     action: jnp.ndarray
     mask: jnp.ndarray
-
-
-def _log_normal(x, mean, scale):
-    z = (x - mean) / scale
-    return jnp.sum(-0.5 * z * z - jnp.log(scale) - 0.5 * math.log(2.0 * math.pi), axis=-1)
 
 
 class RecedingHorizonIRL(Emission):
