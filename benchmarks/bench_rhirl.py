@@ -18,16 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def best_time(fn, *args, repeats=5):
-    """Shortest wall time of ``repeats`` calls after one warm-up (compile) call."""
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - start)
-    return min(times)
+from bench_planning import best_time  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def main(argv=None) -> None:
