@@ -3,10 +3,15 @@
 For each run r: ``npbrs simulate arm --trajectories N --seed r`` (the chapter 4 task: pick up A and B in turn,
 bring each to C and back, the planner experts switching at goal locations), then ``npbrs run`` with the
 rhirl emission given the true model and the model learned from the same demonstrations (forests on the
-lattice, :mod:`npbrs.domains.arm_learned`). Reported per trajectory, averaged over runs: the reward of the
+lattice, :mod:`npbrs.domains.arm_learned`). Reported per trajectory, mean ± sd over runs: the reward of the
 inferred skills replayed from each demonstration's start following the inferred segmentation, scored by the
 true skills' rewards (:func:`npbrs.analysis.evaluate.evaluate_segmentation`), beside the experts'; skill
-switches; skills found; Hamming distance. Writes ``OUT/table_4_4.md``/``.csv`` and ``OUT/figure_4_9.png``.
+switches; skills found; Hamming distance.
+
+Every finished run leaves ``WORK/r<r>/<dynamics>/record.json``; the table (``OUT/table_4_4.md``/``.csv``)
+is rewritten from all records under ``--work`` after every run, so runs can be split across processes
+(``--first``) and an interrupted experiment keeps what it finished; ``--collect`` only rewrites the table
+and ``OUT/figure_4_9.png`` (from run ``--figure-run``).
 
 Smoke test: ``python scripts/table_4_4.py --runs 1 --trajectories 2 --sweeps 2 --out /tmp/t44``.
 """
@@ -28,92 +33,149 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
                                + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from table_3_1 import _stat  # noqa: E402
+
 __all__ = ["THESIS", "main"]
 
-#: the thesis's Table 4.4: (expert, true model, learned model)
+#: the thesis's Table 4.4 (Ranchod 2017, 4.4.1), averages over 10 runs: (expert, true model, learned model)
 THESIS = {"reward": (82616, 62314, 22112), "switches": (9, 9.12, 8.6), "skills": (5, 15.4, 10.8)}
+ROWS = {"true": "True model", "learned": "Learned model"}
+_FIELDS = ("run", "dynamics", "sweeps", "seconds", "stopped_by_time_limit", "expert_reward", "reward",
+           "reward_ratio", "switches", "expert_switches", "skills", "hamming", "load_average")
+
+
+def parse_args(argv) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=10, help="runs to do in this process; thesis: 10")
+    parser.add_argument("--first", type=int, default=0, help="seed of the first run")
+    parser.add_argument("--trajectories", type=int, default=8, help="demonstrations per run; thesis: 8")
+    parser.add_argument("--sweeps", type=int, default=100, help="sweeps per chain")
+    parser.add_argument("--chains", type=int, default=2)
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
+    parser.add_argument("--dynamics", nargs="+", default=["true", "learned"], choices=list(ROWS))
+    parser.add_argument("--horizon", type=int, default=2, help="lookahead depth of the rhirl emission")
+    parser.add_argument("--chunk", type=int, default=10, help="sweeps per jitted call")
+    parser.add_argument("--work", type=Path, default=Path("runs/table_4_4"))
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
+    parser.add_argument("--figure-run", type=int, default=None, help="the run Figure 4.9 shows (default: --first)")
+    parser.add_argument("--collect", action="store_true", help="only write the table and figure from finished runs")
+    args = parser.parse_args(argv)
+    if args.figure_run is None:
+        args.figure_run = args.first
+    return args
+
+
+def run_one(args, arm, r: int) -> None:
+    """Simulate run r's demonstrations and run NPBRS on them with each model; writes record.json."""
+    from npbrs.inference.run import RunConfig, run
+    from npbrs.io import save_demonstrations
+
+    work = args.work / f"r{r}"
+    work.mkdir(parents=True, exist_ok=True)
+    demos = work / "demos.nc"
+    save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
+    for dynamics in args.dynamics:
+        cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
+                        sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
+                        emission_options={"horizon": args.horizon, "discount": arm.params.discount})
+        start = time.perf_counter()
+        summary = run(cfg, work / dynamics, overwrite=True, progress=False)
+        record = {"run": r, "dynamics": dynamics, "sweeps": summary["sweeps"],
+                  "seconds": round(time.perf_counter() - start, 1),
+                  "stopped_by_time_limit": summary.get("stopped_by_time_limit"),
+                  "expert_reward": summary.get("expert_reward_per_trajectory"),
+                  "reward": summary.get("inferred_reward_per_trajectory"),
+                  "reward_ratio": summary.get("reward_ratio"),
+                  "switches": summary.get("switches_per_trajectory"),
+                  "expert_switches": summary.get("true_switches_per_trajectory"),
+                  "skills": summary.get("skills_found", summary.get("n_skills")),
+                  "hamming": summary.get("hamming"), "load_average": os.getloadavg()[0]}
+        (work / dynamics / "record.json").write_text(json.dumps(record, indent=2))
+        print(json.dumps(record), flush=True)
+
+
+def collect(args) -> list[dict]:
+    """Every record.json under --work, by run and model."""
+    records = [json.loads(p.read_text()) for p in args.work.glob("r*/*/record.json")]
+    return sorted(records, key=lambda rec: (rec["run"], list(ROWS).index(rec["dynamics"])))
+
+
+def write_table(args, records: list[dict]) -> Path:
+    """The Markdown table (mean ± sd over runs beside the thesis) and the per-run CSV."""
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "table_4_4.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(_FIELDS))
+        writer.writeheader()
+        for rec in records:
+            writer.writerow({k: rec.get(k) for k in _FIELDS})
+    present = [d for d in ROWS if any(rec["dynamics"] == d for rec in records)]
+    by = {d: [rec for rec in records if rec["dynamics"] == d] for d in present}
+    first = {rec["run"]: rec for rec in records}.values()  # one record per run for the expert's figures
+
+    def col(key, dynamics):
+        digits = {"reward_ratio": 3, "hamming": 3, "skills": 1}.get(key, 2)
+        return _stat([rec[key] for rec in by[dynamics]], digits)
+
+    runs = len({rec["run"] for rec in records})
+    lines = ["# Table 4.4: NPBRS (rhirl) on the robot arm", "",
+             f"{runs} run(s) x {args.trajectories} demonstrations, at most {args.sweeps} sweeps of {args.chains} "
+             f"chain(s)" + (f" or {args.time_limit:g} s" if args.time_limit else "")
+             + f", lookahead depth {args.horizon}; per trajectory, mean ± sd over runs.", "",
+             "| | Expert | " + " | ".join(f"{ROWS[d]}" for d in present) + " | thesis expert | thesis true "
+             "| thesis learned |", "|---|---|" + "---|" * len(present) + "---|---|---|"]
+    lines.append(f"| Reward | {_stat([rec['expert_reward'] for rec in first], 2)} | "
+                 + " | ".join(col("reward", d) for d in present) + " | 82616 | 62314 | 22112 |")
+    lines.append("| Reward ratio | 1 | " + " | ".join(col("reward_ratio", d) for d in present)
+                 + " | 1 | 0.754 | 0.268 |")
+    lines.append(f"| Skill switches | {_stat([rec['expert_switches'] for rec in first], 2)} | "
+                 + " | ".join(col("switches", d) for d in present) + " | 9 | 9.12 | 8.6 |")
+    lines.append("| Skills | 5 | " + " | ".join(col("skills", d) for d in present) + " | 5 | 15.4 | 10.8 |")
+    lines.append("| Hamming | 0 | " + " | ".join(col("hamming", d) for d in present) + " | | | |")
+    lines.append("| Runs | " + str(runs) + " | " + " | ".join(str(len(by[d])) for d in present) + " | 10 | 10 | 10 |")
+    lines.append("")
+    lines.append(f"Per run: {_stat([rec['sweeps'] for rec in records], 1)} sweeps, "
+                 f"{_stat([rec['seconds'] for rec in records], 0)} s wall time (compile included), load average "
+                 f"{_stat([rec.get('load_average') for rec in records], 1)} on {os.cpu_count()} cores; "
+                 f"{sum(bool(rec.get('stopped_by_time_limit')) for rec in records)} of {len(records)} stopped by "
+                 "the time limit. Per run and model: [table_4_4.csv](table_4_4.csv).")
+    md = args.out / "table_4_4.md"
+    md.write_text("\n".join(lines) + "\n")
+    return md
+
+
+def write_figure(args) -> None:
+    import figure_4_9
+
+    source = args.work / f"r{args.figure_run}"
+    done = [d for d in ROWS if (source / d / "record.json").exists()]
+    if not done:
+        return
+    figure_4_9.main(["--demos", str(source / "demos.nc"), "--show", "3", "--out", str(args.out),
+                     *[f"--run={ROWS[d]}={source / d}" for d in done]])
 
 
 def main(argv=None) -> int:
+    args = parse_args(argv)
     import numpyro  # noqa: F401  (before arviz)
 
     from npbrs._jaxsetup import configure_jax
 
     configure_jax()
-    from npbrs.domains.arm import ArmDomain
-    from npbrs.inference.run import RunConfig, run
-    from npbrs.io import save_demonstrations
+    if not args.collect:
+        from npbrs.domains.arm import ArmDomain
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=2)
-    parser.add_argument("--trajectories", type=int, default=8)
-    parser.add_argument("--sweeps", type=int, default=100)
-    parser.add_argument("--chains", type=int, default=2)
-    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run")
-    parser.add_argument("--dynamics", nargs="+", default=["true", "learned"], choices=["true", "learned"])
-    parser.add_argument("--horizon", type=int, default=2)
-    parser.add_argument("--chunk", type=int, default=10, help="sweeps per jitted call")
-    parser.add_argument("--work", type=Path, default=Path("runs/table_4_4"))
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
-    args = parser.parse_args(argv)
-
-    arm = ArmDomain()
-    rows = []
-    for r in range(args.runs):
-        work = args.work / f"r{r}"
-        work.mkdir(parents=True, exist_ok=True)
-        demos = work / "demos.nc"
-        save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
-        for dynamics in args.dynamics:
-            cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
-                            sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
-                            emission_options={"horizon": args.horizon, "discount": arm.params.discount})
-            start = time.perf_counter()
-            summary = run(cfg, work / dynamics, overwrite=True, progress=False)
-            row = {"run": r, "dynamics": dynamics, "sweeps": summary["sweeps"],
-                   "seconds": round(time.perf_counter() - start, 1),
-                   "expert_reward": summary.get("expert_reward_per_trajectory"),
-                   "reward": summary.get("inferred_reward_per_trajectory"),
-                   "reward_ratio": summary.get("reward_ratio"),
-                   "switches": summary.get("switches_per_trajectory"),
-                   "expert_switches": summary.get("true_switches_per_trajectory"),
-                   "skills": summary.get("skills_found", summary.get("n_skills")),
-                   "hamming": summary.get("hamming")}
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "table_4_4.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-
-    def mean(key, dynamics):
-        values = [row[key] for row in rows if row["dynamics"] == dynamics and row[key] is not None]
-        return sum(values) / len(values) if values else float("nan")
-
-    first = args.dynamics[0]
-    lines = ["# Table 4.4: NPBRS (rhirl) on the robot arm", "",
-             f"{args.runs} runs x {args.trajectories} demonstrations, {args.sweeps} sweeps of "
-             f"{args.chains} chain(s), lookahead depth {args.horizon}; per trajectory, mean over runs.", "",
-             "| | Expert | " + " | ".join(f"{d} model" for d in args.dynamics) + " | thesis expert | thesis true "
-             "| thesis learned |", "|---|---|" + "---|" * len(args.dynamics) + "---|---|---|"]
-    lines.append(f"| Reward | {mean('expert_reward', first):.2f} | "
-                 + " | ".join(f"{mean('reward', d):.2f} (ratio {mean('reward_ratio', d):.3f})" for d in args.dynamics)
-                 + " | 82616 | 62314 (0.754) | 22112 (0.268) |")
-    lines.append(f"| Skill switches | {mean('expert_switches', first):.2f} | "
-                 + " | ".join(f"{mean('switches', d):.2f}" for d in args.dynamics) + " | 9 | 9.12 | 8.6 |")
-    lines.append("| Skills | 5 | " + " | ".join(f"{mean('skills', d):.1f}" for d in args.dynamics)
-                 + " | 5 | 15.4 | 10.8 |")
-    lines.append("| Hamming | 0 | " + " | ".join(f"{mean('hamming', d):.3f}" for d in args.dynamics) + " | | | |")
-    lines.append("")
-    lines.append("Sweeps and seconds per run: " + ", ".join(f"r{row['run']} {row['dynamics']}: {row['sweeps']} "
-                                                           f"sweeps, {row['seconds']} s" for row in rows))
-    (args.out / "table_4_4.md").write_text("\n".join(lines) + "\n")
-    import figure_4_9
-
-    figure_4_9.main(["--demos", str(args.work / "r0" / "demos.nc"), "--show", "3", "--out", str(args.out),
-                     *[f"--run={d.capitalize()} model={args.work / 'r0' / d}" for d in args.dynamics]])
-    print(f"wrote {args.out / 'table_4_4.md'}")
+        arm = ArmDomain()
+        for r in range(args.first, args.first + args.runs):
+            run_one(args, arm, r)
+            write_table(args, collect(args))
+    records = collect(args)
+    if not records:
+        print(f"no finished runs under {args.work}", file=sys.stderr)
+        return 1
+    md = write_table(args, records)
+    write_figure(args)
+    print(md.read_text())
+    print(f"wrote {md}")
     return 0
 
 
