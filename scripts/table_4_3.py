@@ -188,6 +188,9 @@ def write_figure(args) -> Path | None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from npbrs._jaxsetup import configure_jax
+
+    configure_jax()  # float64, as the command line runs
     if not args.collect:
         for r in range(args.first, args.first + args.runs):
             run_one(args, r)

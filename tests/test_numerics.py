@@ -147,6 +147,27 @@ def test_saturated_truncation_is_counted_and_stays_finite():
     assert np.asarray(state.F).any(axis=1).all()  # every sequence keeps a feature
 
 
+def test_feature_probability_at_its_floor_keeps_the_log_joint_finite():
+    """A rare feature's omega is stored at its floor, log(smallest normal float). In float32 exp of that
+    rounds below the smallest normal and is flushed to 0, which made the Beta density of omega +inf and froze
+    a boat chain after 32 sweeps: the model's density must read omega at the floor, not at 0."""
+    rng = np.random.default_rng(0)
+    ds = make_demonstrations(state=[rng.normal(size=(30, 1)).cumsum(0) for _ in range(3)])
+    emission = ARGaussian.from_dataset(ds)
+    data = emission.prepare(ds)
+    sampler = BPHMMSampler(emission, SamplerConfig(num_modes=4, init="unique"))
+    F0, z0 = sampler.initial_segmentation(data)
+    state = sampler.init(jax.random.key(0), data, F0, z0)
+    base = float(sampler.log_joint(state, data))
+    for dtype in (jnp.float32, jnp.float64):
+        floor = jnp.log(jnp.asarray(jnp.finfo(dtype).tiny, dtype))
+        st = state._replace(log_omega=state.log_omega.astype(dtype).at[-1].set(floor))
+        omega = sampler.model_params(st)["omega"]
+        assert omega.dtype == dtype and float(omega[-1]) >= float(jnp.finfo(dtype).tiny)
+        lj = float(sampler.log_joint(st, data))
+        assert np.isfinite(lj) and lj != base
+
+
 _FLOAT32_SCRIPT = textwrap.dedent("""
     import json, sys
     import numpy as np

@@ -54,7 +54,7 @@ def test_run_directory_and_summary(demos, tmp_path):
     on_disk = json.loads((out / "summary.json").read_text())
     for key in ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming"):
         assert key in on_disk
-    assert on_disk["sweeps"] == 8 and summary["sweeps"] == 8
+    assert on_disk["sweeps"] == 8 and summary["sweeps"] == 8 and on_disk["precision"] == "float64"
     assert 0.0 <= on_disk["hamming"] <= 1.0
     post = _posterior(out)
     assert post["log_joint"].shape == (2, 8)

@@ -608,6 +608,9 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
         "wall_s": float(round(wall, 3)),
         "chains": int(cfg.chains),
         "emission": cfg.emission,
+        # the floats the chains ran in: float64 from the command line (npbrs._jaxsetup); the Python API runs in
+        # the precision the caller set (JAX's default is float32)
+        "precision": str(jnp.result_type(float)),
         "stopped_by_time_limit": bool(stopped_by_time),
         "log_joint": float(np.mean(final_lj)),
         "log_joint_per_chain": [float(x) for x in final_lj],
