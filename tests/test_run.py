@@ -144,3 +144,25 @@ def test_refuses_to_overwrite_and_bad_options(demos, tmp_path):
         run(_cfg(demos, emission="lds"), tmp_path / "x", progress=False)
     with pytest.raises(ConfigError, match="num_modes"):
         run(_cfg(demos, num_modes=1), tmp_path / "y", progress=False)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="counts the process's memory maps (Linux)")
+def test_runs_in_one_process_release_their_compiled_programs(demos, tmp_path):
+    """Chains split over the host devices: a run's compiled programs go when the run is over. Under pmap each
+    run kept them, about 2,400 memory maps per run here and 2,000 for the arm, so a process that looped over
+    runs hit the kernel's limit of 65,530 maps and LLVM aborted ("Cannot allocate memory")."""
+    import jax
+
+    assert jax.local_device_count() >= 2  # conftest: two host devices, so the 2 chains are split
+
+    def maps():
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+
+    counts = []
+    for i in range(4):
+        run(_cfg(demos, sweeps=2, seed=i), tmp_path / f"r{i}", progress=False)
+        counts.append(maps())
+    growth = (counts[-1] - counts[1]) / 2
+    assert growth < 300, f"memory maps per run: {growth:.0f} ({counts})"
+    print(f"memory maps per run: {growth:.0f} ({counts})")

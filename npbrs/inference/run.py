@@ -304,13 +304,16 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
 
         call.jitted = jitted
         return call
-    parallel = jax.pmap(batched, in_axes=(0, 0, None, None, None), devices=jax.local_devices()[:d])
-    split = lambda x: x.reshape((d, chains // d) + x.shape[1:])
-    merge = lambda x: x.reshape((chains,) + x.shape[2:])
+    # shard_map under jit rather than pmap: each device runs its block of chains as pmap would, but a pmap keeps
+    # its compiled programs (about 2,000 memory maps of them) after the run is over, so a process that ran some
+    # 30 runs hit the kernel's map limit and crashed in LLVM ("Cannot allocate memory")
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:d]), ("chain",))
+    spec, rep = jax.sharding.PartitionSpec("chain"), jax.sharding.PartitionSpec()
+    parallel = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, rep, rep, rep), out_specs=spec,
+                                     check_vma=False))
 
     def call(states, keys, start, n):
-        st, rec = parallel(jax.tree.map(split, states), split(keys), start, n, data)
-        return jax.tree.map(merge, st), jax.tree.map(merge, rec)
+        return parallel(states, keys, start, n, data)
 
     call.jitted = parallel
     return call
