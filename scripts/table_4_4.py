@@ -33,6 +33,7 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
                                + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np  # noqa: E402
 from table_3_1 import _stat  # noqa: E402
 
 __all__ = ["THESIS", "main"]
@@ -41,7 +42,7 @@ __all__ = ["THESIS", "main"]
 THESIS = {"reward": (82616, 62314, 22112), "switches": (9, 9.12, 8.6), "skills": (5, 15.4, 10.8)}
 ROWS = {"true": "True model", "learned": "Learned model"}
 _FIELDS = ("run", "dynamics", "sweeps", "seconds", "stopped_by_time_limit", "expert_reward", "reward",
-           "reward_ratio", "switches", "expert_switches", "skills", "hamming", "load_average")
+           "reward_ratio", "switches", "expert_switches", "skills", "hamming", "load_average", "rhat_log_joint")
 
 
 def parse_args(argv) -> argparse.Namespace:
@@ -94,9 +95,26 @@ def run_one(args, arm, r: int) -> None:
         print(json.dumps(record), flush=True)
 
 
+def log_joint_rhat(run_dir: Path) -> float | None:
+    """R-hat (ArviZ, rank-normalised split) of the log joint over the second half of a run's sweeps; None
+    with one chain or fewer than 4 sweeps."""
+    import arviz as az
+    import xarray as xr
+
+    with xr.open_datatree(run_dir / "draws.nc", engine="h5netcdf") as tree:
+        lj = np.asarray(tree["posterior"]["log_joint"].values)
+    if lj.shape[0] < 2 or lj.shape[1] < 4:
+        return None
+    return float(az.rhat(lj[:, lj.shape[1] // 2:]))
+
+
 def collect(args) -> list[dict]:
-    """Every record.json under --work, by run and model."""
-    records = [json.loads(p.read_text()) for p in args.work.glob("r*/*/record.json")]
+    """Every record.json under --work, by run and model, with the R-hat of the run's log joint."""
+    records = []
+    for path in args.work.glob("r*/*/record.json"):
+        rec = json.loads(path.read_text())
+        rec["rhat_log_joint"] = log_joint_rhat(path.parent)
+        records.append(rec)
     return sorted(records, key=lambda rec: (rec["run"], list(ROWS).index(rec["dynamics"])))
 
 
@@ -113,7 +131,7 @@ def write_table(args, records: list[dict]) -> Path:
     first = {rec["run"]: rec for rec in records}.values()  # one record per run for the expert's figures
 
     def col(key, dynamics):
-        digits = {"reward_ratio": 3, "hamming": 3, "skills": 1}.get(key, 2)
+        digits = {"reward_ratio": 3, "hamming": 3, "skills": 1, "rhat_log_joint": 2}.get(key, 2)
         return _stat([rec[key] for rec in by[dynamics]], digits)
 
     runs = len({rec["run"] for rec in records})
@@ -131,6 +149,8 @@ def write_table(args, records: list[dict]) -> Path:
                  + " | ".join(col("switches", d) for d in present) + " | 9 | 9.12 | 8.6 |")
     lines.append("| Skills | 5 | " + " | ".join(col("skills", d) for d in present) + " | 5 | 15.4 | 10.8 |")
     lines.append("| Hamming | 0 | " + " | ".join(col("hamming", d) for d in present) + " | | | |")
+    lines.append("| R-hat of the log joint (second half) | | " + " | ".join(col("rhat_log_joint", d) for d in present)
+                 + " | | | |")
     lines.append("| Runs | " + str(runs) + " | " + " | ".join(str(len(by[d])) for d in present) + " | 10 | 10 | 10 |")
     lines.append("")
     lines.append(f"Per run: {_stat([rec['sweeps'] for rec in records], 1)} sweeps, "
