@@ -416,7 +416,10 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
     F0, z0 = sampler.initial_segmentation(data)
-    states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(init_keys)
+    # one compiled program, which goes with the run (eagerly, the emission's fits would leave a compiled scan
+    # in JAX's caches for every run of a process)
+    init_all = jax.jit(jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, None, None)))
+    states = init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
     chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
     truth = _truth(ds, emission, data_out)
