@@ -305,8 +305,8 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
         call.jitted = jitted
         return call
     # shard_map under jit rather than pmap: each device runs its block of chains as pmap would, but a pmap keeps
-    # its compiled programs (about 2,000 memory maps of them) after the run is over, so a process that ran some
-    # 30 runs hit the kernel's map limit and crashed in LLVM ("Cannot allocate memory")
+    # its compiled programs (about 2,000 memory maps per arm run) after the run is over, so a process that looped
+    # over 16 arm runs hit the kernel's map limit and crashed in LLVM ("Cannot allocate memory")
     mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:d]), ("chain",))
     spec, rep = jax.sharding.PartitionSpec("chain"), jax.sharding.PartitionSpec()
     parallel = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, rep, rep, rep), out_specs=spec,

@@ -125,8 +125,8 @@ class BPHMMSampler:
     def model_params(self, state: BPHMMState) -> dict:
         """The state as values of the NumPyro model's sites."""
         flat = jax.vmap(lambda t: jax.flatten_util.ravel_pytree(t)[0])(state.theta)
-        # exp(log(tiny)) rounds below the smallest normal float and XLA flushes it to 0 (in float32 this happens
-        # to a rare feature's omega every few hundred sweeps): keep omega > 0 so that its Beta density is finite
+        # exp(log(tiny)) rounds below the smallest normal float and XLA flushes it to 0 (in float32 a rare
+        # feature's omega at its floor froze a boat chain): keep omega > 0 so that its Beta density is finite
         omega = jnp.maximum(jnp.exp(state.log_omega), jnp.finfo(state.log_omega.dtype).tiny)
         return dict(
             alpha=state.alpha, gamma=state.gamma, kappa=state.kappa, omega=omega,
