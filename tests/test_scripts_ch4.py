@@ -1,5 +1,5 @@
 """Smoke tests of the chapter 4 scripts (model accuracy, Figures 4.2 and 4.4; true against learned model,
-Tables 4.1 and 4.2 with Figures 4.3 and 4.5) with tiny arguments. The table scripts compile the irl sweep
+Tables 4.1 and 4.2 with Figures 4.3 and 4.5; the boat's Table 4.3 with Figure 4.7) with tiny arguments. The table scripts compile the irl sweep
 twice (about 2 to 5 minutes on 2 loaded cores, far more on the quadcopter) and the quadcopter's accuracy
 figure plans its experts on 11,664 states: those are marked slow."""
 
@@ -63,3 +63,21 @@ def test_table_4_2(tmp_path):
     table = (tmp_path / "table_4_2.md").read_text()
     assert "| Learned model |" in table and "| 78235 | 0.947 | 7.13 | 6.1 |" in table
     assert (tmp_path / "figure_4_5.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_table_4_3_runs_in_float64_and_collects(tmp_path):
+    """The boat table: one tiny run with the true model, in float64 as the command line runs (it once ran in
+    JAX's float32 default), then --collect rebuilds the table and Figure 4.7 from the run's record."""
+    work, out = tmp_path / "work", tmp_path / "out"
+    run_script("table_4_3.py", "--runs", "1", "--trajectories", "2", "--length", "30", "--sweeps", "2",
+               "--dynamics", "true", "--work", str(work), "--out", str(out))
+    import json
+
+    assert json.loads((work / "r0" / "true" / "summary.json").read_text())["precision"] == "float64"
+    (out / "table_4_3.md").unlink()
+    (out / "figure_4_7.png").unlink()
+    run_script("table_4_3.py", "--collect", "--dynamics", "true", "--work", str(work), "--out", str(out))
+    table = (out / "table_4_3.md").read_text()
+    assert "| True model |" in table and "| 17724 | 0.876 | 14.2 | 12 |" in table
+    assert (out / "figure_4_7.png").stat().st_size > 0
