@@ -1,7 +1,7 @@
 """Smoke tests of the chapter 4 scripts (model accuracy, Figures 4.2 and 4.4; true against learned model,
-Tables 4.1 and 4.2 with Figures 4.3 and 4.5; the boat's Table 4.3 with Figure 4.7) with tiny arguments. The table scripts compile the irl sweep
-twice (about 2 to 5 minutes on 2 loaded cores, far more on the quadcopter) and the quadcopter's accuracy
-figure plans its experts on 11,664 states: those are marked slow."""
+Tables 4.1 and 4.2 with Figures 4.3 and 4.5; the boat's Table 4.3 with Figure 4.7) with tiny arguments. The
+table scripts compile the irl sweep twice (about 2 to 5 minutes on 2 loaded cores, far more on the
+quadcopter) and the quadcopter's accuracy figure plans its experts on 11,664 states: those are marked slow."""
 
 import csv
 import subprocess
