@@ -47,8 +47,14 @@ def _posterior(path):
 
 
 def test_run_directory_and_summary(demos, tmp_path):
+    from npbrs.inference.shapes import CompileCounter
+
     out = tmp_path / "r"
+    before = CompileCounter.snapshot()
     summary = run(_cfg(demos), out, progress=False)
+    # the chunk of sweeps is compiled (or fetched from the persistent cache) once for the whole run: two
+    # chains split over two devices, whose placement must not change between the first and later calls
+    assert CompileCounter.since(before, min_seconds=0.0)["programs"]["jit(one_chain)"]["count"] == 1
     for name in ("config.json", "draws.nc", "z_draws.nc", "segmentation.nc", "checkpoint.npz", "summary.json"):
         assert (out / name).exists(), name
     on_disk = json.loads((out / "summary.json").read_text())

@@ -311,8 +311,13 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     spec, rep = jax.sharding.PartitionSpec("chain"), jax.sharding.PartitionSpec()
     parallel = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, rep, rep, rep), out_specs=spec,
                                      check_vma=False))
+    split = jax.sharding.NamedSharding(mesh, spec)
 
     def call(states, keys, start, n):
+        # jit compiles once per placement of its arguments: the chains arrive from the initial state (or a
+        # checkpoint) on one device and leave each call split over the mesh, so without this placement the
+        # second call compiled the whole chunk again (measured: two compilations of one_chain per run)
+        states, keys = jax.device_put((states, keys), split)
         return parallel(states, keys, start, n, data)
 
     call.jitted = parallel

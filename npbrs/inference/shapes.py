@@ -74,12 +74,15 @@ def pad_time(ds: xr.Dataset, steps: int) -> xr.Dataset:
 class CompileCounter:
     """Process-wide counts of JAX compilations, from its monitoring events.
 
-    ``snapshot()`` returns a dict (cache_hits, cache_misses, backend_compile_s); the difference of two
-    snapshots is what was compiled between them. The listeners are registered once per process.
+    ``snapshot()`` returns a dict (cache_hits, cache_misses, backend_compile_s, compiles, and ``programs``:
+    per jitted function name, how many times it was compiled or fetched from the persistent cache and the
+    seconds that took); the difference of two snapshots is what was compiled between them. The listeners are
+    registered once per process.
     """
 
     _lock = threading.Lock()
     _counts = {"cache_hits": 0, "cache_misses": 0, "backend_compile_s": 0.0, "compiles": 0}
+    _programs: dict = {}
     _registered = False
 
     @classmethod
@@ -95,10 +98,12 @@ class CompileCounter:
                 elif name == "/jax/compilation_cache/cache_misses":
                     cls._counts["cache_misses"] += 1
 
-            def on_duration(name, seconds, **_):
+            def on_duration(name, seconds, fun_name="?", **_):
                 if name == "/jax/core/compile/backend_compile_duration":
                     cls._counts["backend_compile_s"] += float(seconds)
                     cls._counts["compiles"] += 1
+                    count, total = cls._programs.get(fun_name, (0, 0.0))
+                    cls._programs[fun_name] = (count + 1, total + float(seconds))
 
             jax.monitoring.register_event_listener(on_event)
             jax.monitoring.register_event_duration_secs_listener(on_duration)
@@ -107,10 +112,19 @@ class CompileCounter:
     @classmethod
     def snapshot(cls) -> dict:
         cls._ensure()
-        return dict(cls._counts)
+        return {**cls._counts, "programs": dict(cls._programs)}
 
     @staticmethod
-    def since(before: dict) -> dict:
-        """What was compiled since snapshot ``before``."""
+    def since(before: dict, min_seconds: float = 0.5) -> dict:
+        """What was compiled since snapshot ``before``; ``programs`` lists the functions whose compilations
+        took ``min_seconds`` or more in all (name: {"count", "s"}), slowest first."""
         now = CompileCounter.snapshot()
-        return {k: (round(now[k] - before[k], 3) if isinstance(now[k], float) else now[k] - before[k]) for k in now}
+        out = {k: (round(now[k] - before[k], 3) if isinstance(now[k], float) else now[k] - before[k])
+               for k in now if k != "programs"}
+        programs = {}
+        for name, (count, seconds) in now["programs"].items():
+            c0, s0 = before["programs"].get(name, (0, 0.0))
+            if seconds - s0 >= min_seconds:
+                programs[name] = {"count": count - c0, "s": round(seconds - s0, 3)}
+        out["programs"] = dict(sorted(programs.items(), key=lambda kv: -kv[1]["s"]))
+        return out
