@@ -41,7 +41,10 @@ class BPHMMSampler:
     def __init__(self, emission: Emission, config: SamplerConfig = SamplerConfig()):
         self.emission = emission
         self.config = config
-        self._template = emission.sample_prior(jax.random.key(0), 1)
+        # the structure of one mode's parameters, for the model's flattening (the values are never read):
+        # zeros of the abstract shapes, as drawing from the prior eagerly compiled its samplers in every process
+        self._template = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                      jax.eval_shape(lambda k: emission.sample_prior(k, 1), jax.random.key(0)))
 
     # --- state ------------------------------------------------------------------------------------
     def init(self, key, data, F=None, z=None) -> BPHMMState:
