@@ -75,9 +75,9 @@ def _check_one_compilation(tmp_path, **moves):
     a = _lowered_chunk(_demos(tmp_path / "a.nc", 40, 0), **moves)
     b = _lowered_chunk(_demos(tmp_path / "b.nc", 44, 1), **moves)
     assert a == b
-    # negative controls: without padding the shapes differ; a length in another bucket differs too
+    # the negative control: without padding the second data set's shape, and so its program, differs (the
+    # bucket sizes themselves are checked exactly above)
     assert _lowered_chunk(_demos(tmp_path / "c.nc", 44, 1), pad_time=False, **moves) != a
-    assert _lowered_chunk(_demos(tmp_path / "d.nc", 60, 0), **moves) != a
 
 
 def test_one_compiled_sweep_for_a_bucket_of_lengths(tmp_path):
