@@ -10,7 +10,7 @@ $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "npbrs needs Python >= 3.12 (jax >= 0.11 and arviz >= 1.0 require it); none was found on PATH or under ~/.pyenv. Install one and retry." >&2; exit 1; fi
 	$(PYTHON312) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,arm]'
+	$(PY) -m pip install -q -e '.[test,arm,gym]'
 	@touch $@
 
 setup: $(VENV)/.installed

@@ -18,16 +18,72 @@ __all__ = ["app"]
 
 @app.command("import")
 def import_cmd(
-    seq_files: list[Path] = typer.Argument(..., help="one text file per sequence, a row of numbers per step"),
+    seq_files: Optional[list[Path]] = typer.Argument(None, help="one text file per sequence, a row of numbers per step"),
     labels: Optional[Path] = typer.Option(None, "--labels", help="one line of integer labels per sequence"),
+    minari: Optional[str] = typer.Option(
+        None, "--minari", help="a local Minari dataset instead: its directory, or its id under $MINARI_DATASETS_PATH "
+                               "(default ~/.minari/datasets); nothing is downloaded"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
-    """Convert users' own time series into a demonstrations file."""
+    """Convert users' own time series (text files), or a local Minari dataset, into a demonstrations file."""
+    if minari is not None:
+        if seq_files or labels is not None:
+            raise ConfigError("--minari reads a Minari dataset: give no sequence files nor --labels with it")
+        from npbrs.domains.minari import import_minari
+
+        ds = import_minari(minari, out=str(out))
+        typer.echo(f"wrote {out}: {ds.sizes['trajectory']} episodes of {ds.attrs['dataset_id']}, "
+                   f"{int(ds['length'].sum())} steps, {ds.sizes['state_dim']} state dimensions, "
+                   f"{ds.attrs['num_actions']} actions")
+        return
+    if not seq_files:
+        raise ConfigError("no sequence files given (SEQ_FILE..., or --minari DATASET)")
     from npbrs.io import import_sequences
 
     ds = import_sequences([str(p) for p in seq_files], labels_file=str(labels) if labels else None, out=str(out))
     typer.echo(f"wrote {out}: {ds.sizes['trajectory']} sequences, {int(ds['length'].sum())} steps, "
                f"{ds.sizes['state_dim']} dimensions")
+
+
+@app.command()
+def record(
+    env_id: str = typer.Argument(..., help="a Gymnasium environment id (or module:EnvId) with a discrete action space"),
+    policies: str = typer.Option(..., "--policies",
+                                 help="package.module:name, a mapping of skill names to policy(observation) -> action"),
+    out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
+    trajectories: int = typer.Option(16, "--trajectories", help="number of episodes"),
+    length: int = typer.Option(200, "--length", help="most steps per episode (an episode the environment ends is shorter)"),
+    switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
+    seed: int = typer.Option(0, "--seed"),
+    env_kwargs: Optional[str] = typer.Option(None, "--env-kwargs",
+                                             help='JSON object of gymnasium.make keyword arguments, e.g. \'{"config": {...}}\''),
+):
+    """Record demonstrations from a Gymnasium environment driven by labelled skill policies (extra 'gym')."""
+    from npbrs.domains.gym import load_policies, make_env
+    from npbrs.domains.gym import record as record_env
+    from npbrs.io import save_demonstrations
+
+    kwargs = {}
+    if env_kwargs is not None:
+        try:
+            kwargs = json.loads(env_kwargs)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"--env-kwargs: not JSON ({err})") from None
+        if not isinstance(kwargs, dict):
+            raise ConfigError(f"--env-kwargs: expected a JSON object, got {type(kwargs).__name__}")
+    table = load_policies(policies)  # first: importing the user's module may register the environment
+    env = make_env(env_id, kwargs)
+    try:
+        ds = record_env(env, table, trajectories, length, switch_prob, seed)
+    finally:
+        env.close()
+    ds.attrs["env_id"] = env_id
+    ds.attrs["env_kwargs"] = json.dumps(kwargs, sort_keys=True)
+    ds.attrs["policies"] = policies
+    save_demonstrations(ds, out)
+    typer.echo(f"wrote {out}: {ds.sizes['trajectory']} episodes of {env_id}, {int(ds['length'].sum())} steps "
+               f"({int(ds['length'].min())}-{int(ds['length'].max())} per episode), "
+               f"{ds.sizes['state_dim']} state dimensions, skills {ds.attrs['skill_names']}")
 
 
 @app.command()

@@ -1,0 +1,287 @@
+"""A third-party domain end to end: skills of an ego vehicle in highway-env (the maintained Gymnasium
+driving simulator), recorded with :func:`npbrs.domains.gym.record` and segmented by NPBRS.
+
+The environment is ``highway-fast-v0`` with its own ``Kinematics`` observation (the ego vehicle and the
+V - 1 nearest others, each ``presence, x, y, vx, vy``, normalised by highway-env: x by 200 m, y by the
+road's 12 m, speeds by 80 m/s; the others relative to the ego) and its ``DiscreteMetaAction`` actions
+(LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER; target speeds 15, 20, 25, 30 m/s). One step is one second
+of driving. Three scripted skills drive the ego vehicle, each a function of the observation alone:
+
+- ``cruise_right``: keep to the right lane at the cruising speed 25 m/s;
+- ``overtake_left``: move to the left lane and drive at 30 m/s;
+- ``follow_slow``: stay in the lane and follow at 15 m/s.
+
+Every skill brakes (SLOWER) when the car ahead in its lane is closer than a headway of about a second
+and changes lane only into a gap. The ego switches skill with probability ``--switch-prob`` per step
+(sticky switching, :func:`npbrs.domains.gym.record`); an episode a crash ends is shorter. The recording is
+cached in ``WORK/demos.nc`` (about 15 steps/s on one loaded core, so the full one takes minutes) and
+reused while the recording options are unchanged.
+
+The demonstrations (no ``domain`` attribute, as any user's) are then segmented with the reward emission
+on a model learned from them (``--emission rhirl --dynamics learned``) and with the AR-Gaussian emission
+(``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and ``.csv`` (Hamming distance, skills found
+against the true 3, wall time of each run) and ``OUT/highway_env.png`` (the segmentations against the truth,
+:func:`figure_3_4.plot_segmentations`).
+
+Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 8 --sweeps 2 --out /tmp/h``.
+The same recording from the command line: ``cd scripts && npbrs record highway-fast-v0 --policies
+highway_showcase:SKILLS --env-kwargs '{"config": ...}' --out demos.nc`` (the module is importable from the
+current directory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("MPLBACKEND", "Agg")
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+
+import numpy as np  # noqa: E402
+
+__all__ = ["CONFIG", "ENV_ID", "LANES", "SKILLS", "cruise_right", "ego", "follow_slow", "main", "make_env",
+           "overtake_left"]
+
+REPO = Path(__file__).resolve().parent.parent
+ENV_ID = "highway-fast-v0"
+LANES = 3
+LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
+#: highway-env's configuration of the showcase (its own Kinematics observation and discrete meta-actions)
+CONFIG = {
+    "observation": {"type": "Kinematics", "vehicles_count": 5, "features": ["presence", "x", "y", "vx", "vy"],
+                    "absolute": False, "normalize": True},
+    "action": {"type": "DiscreteMetaAction", "target_speeds": [15, 20, 25, 30]},
+    "lanes_count": LANES,
+    "vehicles_count": 20,
+    "duration": 100,
+}
+# highway-env's Kinematics normalisation: x in [-200, 200] m, y in [-12, 12] m (3 lanes of 4 m), v in [-80, 80]
+_X, _Y, _V, _LANE_WIDTH = 200.0, 4.0 * LANES, 80.0, 4.0
+
+
+def make_env(duration: int | None = None, vehicles: int | None = None):
+    """The showcase's environment (``gymnasium.make(ENV_ID, config=CONFIG)``), optionally with a shorter
+    ``duration`` (steps) or fewer other vehicles (for quick tests)."""
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the environments)
+
+    config = json.loads(json.dumps(CONFIG))
+    if duration is not None:
+        config["duration"] = int(duration)
+    if vehicles is not None:
+        config["vehicles_count"] = int(vehicles)
+    return gym.make(ENV_ID, config=config)
+
+
+def ego(obs) -> tuple[int, float]:
+    """The ego vehicle's lane (0 = left) and speed (m/s) from a Kinematics observation (V, 5)."""
+    return int(np.clip(round(float(obs[0, 2]) * _Y / _LANE_WIDTH), 0, LANES - 1)), float(obs[0, 3]) * _V
+
+
+def _gap(obs, lane_offset: int = 0, behind: float = 0.0) -> float:
+    """Metres to the nearest vehicle in the lane ``lane_offset`` lanes to the right (negative: left) that is
+    ahead of the ego or less than ``behind`` metres behind it (inf when there is none)."""
+    best = np.inf
+    for present, x, y, _, _ in obs[1:]:
+        if present > 0.5 and abs(y * _Y - _LANE_WIDTH * lane_offset) < _LANE_WIDTH / 2 and x * _X > -behind:
+            best = min(best, float(x) * _X)
+    return best
+
+
+def _free(obs, lane_offset: int, speed: float) -> bool:
+    """Whether the neighbouring lane has room to move into: nobody within 12 m behind nor a second ahead."""
+    return _gap(obs, lane_offset, behind=12.0) > max(speed, 15.0)
+
+
+def _speed_to(speed: float, target: float) -> int:
+    return FASTER if speed < target - 2.0 else SLOWER if speed > target + 2.0 else IDLE
+
+
+def cruise_right(obs) -> int:
+    """Keep to the right lane at the cruising speed (25 m/s)."""
+    lane, speed = ego(obs)
+    if _gap(obs) < max(speed, 15.0):
+        return SLOWER
+    if lane < LANES - 1 and _free(obs, 1, speed):
+        return LANE_RIGHT
+    return _speed_to(speed, 25.0)
+
+
+def overtake_left(obs) -> int:
+    """Overtake on the left: move to the left lane and drive fast (30 m/s)."""
+    lane, speed = ego(obs)
+    if lane > 0 and _free(obs, -1, speed):
+        return LANE_LEFT
+    if _gap(obs) < max(speed, 15.0):
+        return SLOWER
+    return _speed_to(speed, 30.0)
+
+
+def follow_slow(obs) -> int:
+    """Follow slowly: stay in the lane at 15 m/s, braking behind a close car."""
+    _, speed = ego(obs)
+    if _gap(obs) < 12.0:
+        return SLOWER
+    return _speed_to(speed, 15.0)
+
+
+#: the labelled skills, in the order of ``true_skill``
+SKILLS = {"cruise_right": cruise_right, "overtake_left": overtake_left, "follow_slow": follow_slow}
+#: run name -> (bar label, RunConfig options)
+METHODS = {"rhirl": ("rhirl + learned dynamics", {"emission": "rhirl", "dynamics": "learned"}),
+           "ar": ("ar (baseline)", {"emission": "ar"})}
+
+
+def parse_args(argv) -> argparse.Namespace:
+    """The command line (see the module docstring)."""
+    parser = argparse.ArgumentParser(description="Record highway-env skills and segment them with NPBRS.")
+    parser.add_argument("--trajectories", type=int, default=16, help="episodes to record")
+    parser.add_argument("--length", type=int, default=100, help="most steps per episode (one step = 1 s)")
+    parser.add_argument("--switch-prob", type=float, default=0.04, help="skill switch chance per step")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the recording and the runs")
+    parser.add_argument("--sweeps", type=int, default=200, help="sweeps per chain")
+    parser.add_argument("--chains", type=int, default=2, help="chains per run")
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
+    parser.add_argument("--num-modes", type=int, default=12, help="truncation K of the beta process")
+    parser.add_argument("--methods", default="rhirl,ar", help=f"comma-separated among {', '.join(METHODS)}")
+    parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
+    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="directory of the results")
+    parser.add_argument("--work", type=Path, default=Path("runs") / "highway_env",
+                        help="directory of the cached recording and the run directories")
+    args = parser.parse_args(argv)
+    args.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = sorted(set(args.methods) - set(METHODS))
+    if unknown or not args.methods:
+        parser.error(f"--methods: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(METHODS)}")
+    return args
+
+
+def recording(args):
+    """The demonstrations: ``WORK/demos.nc`` when it was recorded with the same options, else a new recording."""
+    from npbrs.domains.gym import record
+    from npbrs.errors import InputError
+    from npbrs.io import load_demonstrations, save_demonstrations
+
+    key = json.dumps({"trajectories": args.trajectories, "length": args.length, "switch_prob": args.switch_prob,
+                      "seed": args.seed, "config": CONFIG, "skills": list(SKILLS)}, sort_keys=True)
+    path = args.work / "demos.nc"
+    if path.exists():
+        try:
+            demos = load_demonstrations(path)
+        except InputError:
+            demos = None
+        if demos is not None and demos.attrs.get("showcase") == key:
+            print(f"reusing the recording {path}")
+            return demos, float(demos.attrs["record_wall_s"])
+    args.work.mkdir(parents=True, exist_ok=True)
+    env = make_env(duration=args.length)
+    start = time.perf_counter()
+    demos = record(env, SKILLS, args.trajectories, args.length, args.switch_prob, args.seed)
+    wall = time.perf_counter() - start
+    env.close()
+    demos.attrs.update(showcase=key, record_wall_s=wall, env_kwargs=json.dumps({"config": CONFIG}, sort_keys=True))
+    save_demonstrations(demos, path)
+    print(f"recorded {path}: {int(demos['length'].sum())} steps in {wall:.1f} s "
+          f"({int(demos['terminated'].sum())} of {args.trajectories} episodes ended by a crash)")
+    return demos, wall
+
+
+def segment(args, demos) -> dict:
+    """Run every method on the cached recording; {method: (z (N, T), {mode: true skill or None}, summary)}."""
+    import xarray as xr
+
+    from npbrs.analysis.evaluate import dataset_segmentation
+    from npbrs.inference.run import RunConfig, run
+
+    names = demos.attrs["skill_names"].split(",")
+    result = {}
+    for method in args.methods:
+        options = METHODS[method][1]
+        cfg = RunConfig(demos=str(args.work / "demos.nc"), chains=args.chains, sweeps=args.sweeps,
+                        time_limit=args.time_limit, seed=args.seed, num_modes=args.num_modes, **options)
+        summary = run(cfg, args.work / method, overwrite=True, progress=False)
+        with xr.open_dataset(args.work / method / "segmentation.nc", engine="h5netcdf") as seg:
+            z = dataset_segmentation(seg["z"].values, int(seg.attrs["time_offset"]), demos.sizes["time"])
+        labels = {int(k): None if v is None else names.index(v) for k, v in summary["skill_labels"].items()}
+        result[method] = (z, labels, summary)
+        print(f"{method}: Hamming {summary['hamming']:.3f}, {summary['n_skills']} skills, {summary['wall_s']:.0f} s")
+    return result
+
+
+def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
+    """The table (Markdown and CSV) and the figure."""
+    import datetime
+    import platform
+
+    from figure_3_4 import plot_segmentations
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for method, (_, _, summary) in result.items():
+        rows.append({"method": METHODS[method][0], "hamming": round(float(summary["hamming"]), 4),
+                     "skills_found": int(summary["n_skills"]), "true_skills": int(summary["true_skills"]),
+                     "sweeps": int(summary["sweeps"]), "chains": args.chains, "wall_s": round(float(summary["wall_s"]), 1)})
+    csv_path = args.out / "highway_env.csv"
+    with open(csv_path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lengths = demos["length"].values
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines = [
+        "# highway-env showcase: skills of a scripted ego vehicle",
+        "",
+        f"`python scripts/highway_showcase.py --trajectories {args.trajectories} --length {args.length} "
+        f"--switch-prob {args.switch_prob} --seed {args.seed} --sweeps {args.sweeps} --chains {args.chains} "
+        f"--num-modes {args.num_modes}` ({datetime.date.today().isoformat()}, {platform.machine()}, "
+        f"{os.cpu_count()} cores, load {load:.1f} at the end).",
+        "",
+        f"Recording: {ENV_ID} (highway-env), Kinematics observations of {CONFIG['observation']['vehicles_count']} "
+        f"vehicles ({demos.sizes['state_dim']} state variables), 5 discrete meta-actions, skills "
+        f"{', '.join(SKILLS)}; {len(lengths)} episodes of {int(lengths.min())}-{int(lengths.max())} steps "
+        f"({int(lengths.sum())} in all; {int(demos['terminated'].sum())} ended by a crash), recorded in "
+        f"{record_wall:.0f} s.",
+        "",
+        "| method | Hamming | skills found | true skills | sweeps x chains | wall s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(f"| {row['method']} | {row['hamming']:.3f} | {row['skills_found']} | {row['true_skills']} | "
+                     f"{row['sweeps']} x {row['chains']} | {row['wall_s']:.0f} |")
+    lines += ["", "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", ""]
+    md_path = args.out / "highway_env.md"
+    md_path.write_text("\n".join(lines))
+    png_path = args.out / "highway_env.png"
+    plot_segmentations(demos, {m: (z, labels) for m, (z, labels, _) in result.items()}, args.show,
+                       "highway-env: segmentations of the scripted ego vehicle", png_path,
+                       labels={m: METHODS[m][0] for m in result})
+    print("\n".join(lines))
+    return [md_path, csv_path, png_path]
+
+
+def main(argv=None) -> int:
+    """Record (or reuse) the demonstrations, segment them with every method and write the results."""
+    args = parse_args(argv)
+    from npbrs._jaxsetup import configure_jax
+
+    configure_jax()
+    import numpyro  # noqa: F401  (numpyro before arviz, which the run driver imports)
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # figure_3_4's plotting
+    demos, wall = recording(args)
+    result = segment(args, demos)
+    for path in write_results(args, demos, wall, result):
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
