@@ -47,8 +47,8 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 
 import numpy as np  # noqa: E402
 
-__all__ = ["CONFIG", "ENV_ID", "LANES", "SKILLS", "cruise_right", "ego", "follow_slow", "main", "make_env",
-           "overtake_left"]
+__all__ = ["COLUMNS", "CONFIG", "ENV_ID", "LANES", "METHODS", "SKILLS", "cruise_right", "driving_features", "ego",
+           "follow_slow", "main", "make_env", "overtake_left"]
 
 REPO = Path(__file__).resolve().parent.parent
 ENV_ID = "highway-fast-v0"
@@ -56,15 +56,18 @@ LANES = 3
 LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
 #: highway-env's configuration of the showcase (its own Kinematics observation and discrete meta-actions)
 CONFIG = {
-    "observation": {"type": "Kinematics", "vehicles_count": 5, "features": ["presence", "x", "y", "vx", "vy"],
-                    "absolute": False, "normalize": True},
+    "observation": {"type": "Kinematics", "vehicles_count": 5, "features": ["presence", "x", "y", "vx"],
+                    "features_range": {"x": [-100, 100], "y": [-12, 12], "vx": [-40, 40]},
+                    "absolute": False, "normalize": True, "see_behind": True},
     "action": {"type": "DiscreteMetaAction", "target_speeds": [15, 20, 25, 30]},
     "lanes_count": LANES,
-    "vehicles_count": 20,
+    "vehicles_count": 12,
     "duration": 100,
 }
-# highway-env's Kinematics normalisation: x in [-200, 200] m, y in [-12, 12] m (3 lanes of 4 m), v in [-80, 80]
-_X, _Y, _V, _LANE_WIDTH = 200.0, 4.0 * LANES, 80.0, 4.0
+#: the Kinematics columns of a vehicle (CONFIG's features)
+COLUMNS = len(CONFIG["observation"]["features"])
+# the Kinematics normalisation of CONFIG: x / 100 m, y / 12 m (3 lanes of 4 m), v / 40 m/s
+_X, _Y, _V, _LANE_WIDTH = 100.0, 4.0 * LANES, 40.0, 4.0
 
 
 def make_env(duration: int | None = None, vehicles: int | None = None):
@@ -82,7 +85,7 @@ def make_env(duration: int | None = None, vehicles: int | None = None):
 
 
 def ego(obs) -> tuple[int, float]:
-    """The ego vehicle's lane (0 = left) and speed (m/s) from a Kinematics observation (V, 5)."""
+    """The ego vehicle's lane (0 = left) and speed (m/s) from a Kinematics observation (V, COLUMNS)."""
     return int(np.clip(round(float(obs[0, 2]) * _Y / _LANE_WIDTH), 0, LANES - 1)), float(obs[0, 3]) * _V
 
 
@@ -90,7 +93,7 @@ def _gap(obs, lane_offset: int = 0, behind: float = 0.0) -> float:
     """Metres to the nearest vehicle in the lane ``lane_offset`` lanes to the right (negative: left) that is
     ahead of the ego or less than ``behind`` metres behind it (inf when there is none)."""
     best = np.inf
-    for present, x, y, _, _ in obs[1:]:
+    for present, x, y, _ in obs[1:]:
         if present > 0.5 and abs(y * _Y - _LANE_WIDTH * lane_offset) < _LANE_WIDTH / 2 and x * _X > -behind:
             best = min(best, float(x) * _X)
     return best
@@ -135,8 +138,32 @@ def follow_slow(obs) -> int:
 
 #: the labelled skills, in the order of ``true_skill``
 SKILLS = {"cruise_right": cruise_right, "overtake_left": overtake_left, "follow_slow": follow_slow}
+
+
+def driving_features(states):
+    """Reward features a driver would name, from flattened Kinematics states (..., V * COLUMNS) -> (..., 8).
+
+    phi = (exp(-(l - j)^2 / (2 * 0.35^2)) for the lanes j = 0, 1, 2, where l = y / 4 m is the ego's lateral
+    position in lanes; exp(-(v - c)^2 / (2 * 2.5^2)) for the speeds c = 15, 20, 25, 30 m/s; and
+    exp(-g / 20 m), g the gap to the nearest vehicle ahead in the ego's lane). For ``npbrs run --features
+    highway_showcase:driving_features``."""
+    states = np.asarray(states, dtype=np.float64)
+    obs = states.reshape(states.shape[:-1] + (-1, COLUMNS))
+    lane = obs[..., 0, 2] * _Y / _LANE_WIDTH
+    speed = obs[..., 0, 3] * _V
+    others = obs[..., 1:, :]
+    ahead = (others[..., 0] > 0.5) & (np.abs(others[..., 2] * _Y) < _LANE_WIDTH / 2) & (others[..., 1] > 0)
+    gap = np.min(np.where(ahead, others[..., 1] * _X, np.inf), axis=-1)
+    lanes = np.exp(-((lane[..., None] - np.arange(LANES)) ** 2) / (2 * 0.35**2))
+    speeds = np.exp(-((speed[..., None] - np.array([15.0, 20.0, 25.0, 30.0])) ** 2) / (2 * 2.5**2))
+    return np.concatenate([lanes, speeds, np.exp(-gap / 20.0)[..., None]], axis=-1)
+
+
 #: run name -> (bar label, RunConfig options)
-METHODS = {"rhirl": ("rhirl + learned dynamics", {"emission": "rhirl", "dynamics": "learned"}),
+METHODS = {"rhirl": ("rhirl + learned dynamics (automatic features)", {"emission": "rhirl", "dynamics": "learned"}),
+           "rhirl_driving": ("rhirl + learned dynamics (driving features)",
+                             {"emission": "rhirl", "dynamics": "learned",
+                              "features": "highway_showcase:driving_features"}),
            "ar": ("ar (baseline)", {"emission": "ar"})}
 
 
@@ -151,7 +178,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--chains", type=int, default=2, help="chains per run")
     parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
     parser.add_argument("--num-modes", type=int, default=12, help="truncation K of the beta process")
-    parser.add_argument("--methods", default="rhirl,ar", help=f"comma-separated among {', '.join(METHODS)}")
+    parser.add_argument("--methods", default="rhirl,rhirl_driving,ar", help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="directory of the results")
     parser.add_argument("--work", type=Path, default=Path("runs") / "highway_env",

@@ -219,3 +219,25 @@ def test_highway_env_records_kinematics_and_meta_actions():
     assert (ds["state"].values[:, 0, 0] == 1.0).all()  # the ego vehicle is present
     lane, speed = showcase.ego(ds["state"].values[0, 0].reshape(vehicles, 5))
     assert lane in range(showcase.LANES) and speed == pytest.approx(25.0, abs=5.0)
+
+
+@pytest.mark.slow
+def test_the_highway_showcase_script(tmp_path):
+    """The showcase end to end with tiny arguments: record, segment with rhirl + learned dynamics and ar, write
+    the table and the figure (two sweep compilations: minutes on 2 loaded cores)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("highway_env", reason="the 'gym' extra is not installed")
+    script = Path(__file__).resolve().parent.parent / "scripts" / "highway_showcase.py"
+    args = [sys.executable, str(script), "--trajectories", "2", "--length", "12", "--sweeps", "2", "--chains", "1",
+            "--num-modes", "4", "--out", str(tmp_path / "out"), "--work", str(tmp_path / "work")]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "recorded" in proc.stdout
+    rows = (tmp_path / "out" / "highway_env.csv").read_text().splitlines()
+    assert rows[0].startswith("method,hamming,skills_found,true_skills") and len(rows) == 3
+    assert (tmp_path / "out" / "highway_env.png").stat().st_size > 0
+    proc = subprocess.run(args + ["--methods", "ar"], capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0 and "reusing the recording" in proc.stdout, proc.stderr[-3000:]
