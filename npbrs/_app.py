@@ -81,6 +81,11 @@ def run(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds, compile included"),
     seed: Optional[int] = typer.Option(None, "--seed", help="random seed  [default: 0]"),
     num_modes: Optional[int] = typer.Option(None, "--num-modes", help="truncation K  [default: 20]"),
+    features: Optional[str] = typer.Option(
+        None, "--features", help="reward features of demonstrations without a domain or --mdp: auto | rbf | onehot | "
+                                 "package.module:function  [default: auto]"),
+    num_features: Optional[int] = typer.Option(
+        None, "--num-features", help="radial basis functions of continuous demonstrations  [default: 16]"),
     out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
@@ -97,7 +102,7 @@ def run(
         return
     cfg = load_config(config) if config else RunConfig()
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
-                     seed=seed, num_modes=num_modes)
+                     seed=seed, num_modes=num_modes, features=features, num_features=num_features)
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)

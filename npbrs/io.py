@@ -245,6 +245,9 @@ def validate_demonstrations(ds: xr.Dataset, source: str = "<dataset>") -> None:
         if name not in ds.data_vars:
             continue
         values = ds[name].values
+        if name == "action" and not np.issubdtype(values.dtype, np.integer):
+            raise InputError(f"{source}: variable 'action' has dtype {values.dtype}; npbrs needs discrete actions "
+                             "(integer indices 0..A-1): discretise continuous actions first")
         if not np.issubdtype(values.dtype, np.integer):
             raise InputError(f"{source}: variable '{name}' has dtype {values.dtype}, expected an integer type")
         bad_step = (values < 0) & in_length

@@ -181,6 +181,33 @@ CASES: list[Case] = [
          lambda d: _run(d, _discrete(d, action=np.array([[1, 1, 4, 0]])), emission="irl", mdp=str(_mdp(d)))),
     Case("demonstrations on an MDP", "state out of range",
          lambda d: _run(d, _discrete(d, state=np.array([[0, 9, 2, 3]])), emission="irl", mdp=str(_mdp(d)))),
+    # users' own demonstrations: no simulated domain, no MDP file (npbrs.domains.demonstrations)
+    Case("demonstrations without a domain", "continuous (float) actions",
+         lambda d: _load(_pointmass(d, action=lambda a: a + 0.5))),
+    Case("demonstrations without a domain", "rhirl without `--dynamics learned`",
+         lambda d: _run(d, _pointmass(d), emission="rhirl")),
+    Case("demonstrations without a domain", "`--features` neither a choice nor module:function",
+         lambda d: _toml(d, 'features = "gaussians"\n')),
+    Case("demonstrations without a domain", "`--features` callable that cannot be imported",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features="no_such_module:phi")),
+    Case("demonstrations without a domain", "`--features` callable missing from its module",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features="pointmass:phi")),
+    Case("demonstrations without a domain", "`--features` callable for states of another dimension",
+         lambda d: _run(d, _pointmass(d, state=lambda x: np.concatenate([x, x[..., :1]], -1)), emission="rhirl",
+                        dynamics="learned", features="pointmass:goal_distances")),
+    Case("demonstrations without a domain", "`--features` callable that returns NaN",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features=_nan_features(d))),
+    Case("demonstrations without a domain", "too few transitions to learn the dynamics (continuous)",
+         lambda d: _run(d, _pointmass(d, length=8), emission="rhirl", dynamics="learned")),
+    Case("demonstrations without a domain", "too few transitions to learn the MDP (discrete)",
+         lambda d: _run(d, _discrete(d), emission="irl", dynamics="learned")),
+    Case("demonstrations without a domain", "discrete, no `--mdp` and no `--dynamics learned`",
+         lambda d: _run(d, _discrete(d), emission="irl")),
+    Case("demonstrations without a domain", "discrete `features` that differ between visits of a state",
+         lambda d: _run(d, _discrete_features(d), emission="irl", dynamics="learned")),
+    Case("demonstrations without a domain", "`--features rbf` for discrete states",
+         lambda d: _run(d, _discrete(d, state=np.zeros((1, 30), np.int64), action=np.zeros((1, 30), np.int64)),
+                        emission="irl", dynamics="learned", features="rbf")),
     # tabular MDP files
     Case("tabular MDP file", "file missing", lambda d: _load_mdp(d / "none.nc")),
     Case("tabular MDP file", "truncated netCDF",
@@ -251,6 +278,46 @@ CASES: list[Case] = [
     Case("Python API", "`run` of something that is not a RunConfig", lambda d: _run_not_config(d)),
     Case("Python API", "`validate_mdp` with mismatched shapes", lambda d: _validate_mdp_mismatch()),
 ]
+
+
+def _pointmass(d: Path, length: int | None = None, **change) -> Path:
+    """Point-mass demonstrations (tests/pointmass.py: no domain attribute), variables changed by functions."""
+    from pointmass import simulate
+
+    ds = simulate(2, 30, seed=0)
+    if length is not None:
+        ds = ds.isel(trajectory=[0], time=slice(0, length)).assign(length=("trajectory", np.array([length])))
+    for name, fn in change.items():
+        values = fn(ds[name].values)
+        ds = ds.drop_vars([name] + (["state_dim"] if name == "state" else []))
+        ds[name] = (("trajectory", "time", "state_dim") if values.ndim == 3 else ("trajectory", "time"), values)
+    path = d / "demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _nan_features(d: Path) -> str:
+    """A user's feature module in ``d`` whose function returns NaN for the last state it is given."""
+    (d / "catalogue_nan_features.py").write_text(
+        "import numpy as np\n\n\ndef phi(states):\n    out = np.array(states)\n    out[-1, 0] = np.nan\n"
+        "    return out\n")
+    if str(d) not in sys.path:
+        sys.path.insert(0, str(d))
+    sys.modules.pop("catalogue_nan_features", None)
+    return "catalogue_nan_features:phi"
+
+
+def _discrete_features(d: Path) -> Path:
+    states = np.array([[0, 1, 2, 1] * 6])
+    phi = np.stack([states, 2 * states], -1).astype(float)
+    phi[0, 3, 0] = 7.0
+    ds = xr.Dataset({"state_index": (("trajectory", "time"), states),
+                     "action": (("trajectory", "time"), np.zeros_like(states)),
+                     "features": (("trajectory", "time", "feature"), phi),
+                     "length": ("trajectory", np.array([24]))})
+    path = d / "grid_demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
 
 
 def _hanging(d: Path):

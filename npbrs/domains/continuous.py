@@ -61,6 +61,7 @@ __all__ = [
     "LearnedLookahead",
     "LookaheadModel",
     "LookaheadTree",
+    "continuous_transitions",
     "expert_policy",
     "is_continuous_domain",
     "learned_lookahead",
@@ -364,18 +365,36 @@ def learned_lookahead(domain: ContinuousDomain, ds: xr.Dataset, *, num_successor
     """
     from npbrs.model.dynamics import ForestDynamics
 
+    states, actions, nxt = continuous_transitions(ds)
+    if not len(states):
+        raise InputError("the demonstrations have no transitions to learn a model from")
+    model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed)
+    model.fit(states, actions, nxt, discrete=False, num_actions=domain.num_actions)
+    return LearnedLookahead(model, domain, num_successors)
+
+
+def continuous_transitions(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The transitions (s_t, a_t, s_{t+1}) of continuous demonstrations, in trajectory-major order.
+
+    Every step t inside a trajectory's length whose successor is known: s_{t+1} is the next row of ``state``,
+    or for the last step the ``final_state`` variable where the file has it (otherwise the last step is left
+    out).
+
+    Returns
+    -------
+    states : float (n, d)
+    actions : int64 (n,)
+    next_states : float (n, d)
+    """
     states = np.asarray(ds["state"].values, dtype=np.float64)
     actions = np.asarray(ds["action"].values)
     lengths = np.asarray(ds["length"].values)
     num_traj, num_steps, dim = states.shape
     nxt = np.concatenate([states[:, 1:], np.full((num_traj, 1, dim), np.nan)], axis=1)
+    # the row after a trajectory's last step is padding (or nothing): not a successor
+    nxt[np.arange(num_traj), lengths - 1] = np.nan
     if "final_state" in ds:
         final = np.asarray(ds["final_state"].values, dtype=np.float64)
         nxt[np.arange(num_traj), lengths - 1] = final
     keep = (np.arange(num_steps)[None, :] < lengths[:, None]) & np.isfinite(nxt).all(-1)
-    if not keep.any():
-        raise InputError("the demonstrations have no transitions to learn a model from")
-    model = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed)
-    model.fit(states[keep], actions[keep].astype(np.int64), nxt[keep], discrete=False,
-              num_actions=domain.num_actions)
-    return LearnedLookahead(model, domain, num_successors)
+    return states[keep], actions[keep].astype(np.int64), nxt[keep]

@@ -68,6 +68,11 @@ class RunConfig:
     emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
     dynamics_options : keyword arguments of the learned model of continuous domains (num_successors,
         n_estimators, max_samples; see npbrs.domains.continuous.learned_lookahead)
+    features : the reward features of demonstrations without a simulated domain or --mdp (dynamics
+        learned): auto (the file's ``features`` variable, else radial basis functions for continuous states
+        and one-hot for discrete ones), rbf, onehot, or a Python function "package.module:function"
+        (see npbrs.domains.demonstrations)
+    num_features : the number of radial basis functions of continuous demonstrations (k-means centres)
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
         lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
@@ -93,6 +98,8 @@ class RunConfig:
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
     dynamics_options: dict = field(default_factory=dict)
+    features: str = "auto"
+    num_features: int = 16
     init: str = "agglomerative"
     pad_time: bool = True
 
@@ -102,13 +109,16 @@ class RunConfig:
             raise ConfigError(f"unknown emission {self.emission!r}; choose one of {', '.join(EMISSIONS)}")
         if self.dynamics not in ("true", "learned"):
             raise ConfigError(f"--dynamics must be 'true' or 'learned', got {self.dynamics!r}")
-        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
+        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk", "num_features"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_modes < 2:
             raise ConfigError(f"num_modes must be >= 2 (births and splits need a free slot), got {self.num_modes}")
         if self.checkpoint_every < 0:
             raise ConfigError(f"checkpoint_every must be >= 0 seconds, got {self.checkpoint_every}")
+        if not self.features or (":" not in self.features and self.features not in ("auto", "rbf", "onehot")):
+            raise ConfigError(f"--features {self.features!r}: give auto, rbf, onehot or a Python function as "
+                              "package.module:function")
         if self.init not in ("agglomerative", "unique"):
             raise ConfigError(f"init must be 'agglomerative' or 'unique', got {self.init!r}")
         if self.num_split_merge < 0:
@@ -165,72 +175,109 @@ def _build_emission(cfg: RunConfig, ds: xr.Dataset):
     if cfg.emission == "rhirl":
         from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
 
-        model = _lookahead_model(cfg, ds)
+        model, ds = _lookahead_model(cfg, ds)
         try:
-            return RecedingHorizonIRL(model, **cfg.emission_options), ds
+            emission = RecedingHorizonIRL(model, **cfg.emission_options)
         except TypeError as exc:
             raise ConfigError(f"rhirl emission_options: {exc}") from None
+        if hasattr(model, "describe"):
+            emission.demonstrations_model = model.describe()
+        return emission, ds
     if "state_index" not in ds:
         raise InputError(f"{cfg.demos}: the {cfg.emission} emission needs discrete demonstrations "
-                         "('state_index' and 'action'); use --emission ar for continuous 'state' data")
-    mdp = _resolve_mdp(cfg, ds)
+                         "('state_index' and 'action'); use --emission rhirl --dynamics learned or --emission "
+                         "ar for continuous 'state' data")
+    mdp, described = _resolve_mdp(cfg, ds)
     if cfg.emission == "irl":
         from npbrs.model.emissions.maxent_irl import MaxEntIRL
 
-        return MaxEntIRL(mdp, **cfg.emission_options), ds
-    if cfg.emission == "single":
+        emission = MaxEntIRL(mdp, **cfg.emission_options)
+    elif cfg.emission == "single":
         from npbrs.model.emissions.single import SingleReward
 
-        return SingleReward(mdp, **cfg.emission_options), ds
-    from npbrs.model.emissions.subgoal import Subgoal
+        emission = SingleReward(mdp, **cfg.emission_options)
+    else:
+        from npbrs.model.emissions.subgoal import Subgoal
 
-    return Subgoal(mdp, **cfg.emission_options), ds
+        emission = Subgoal(mdp, **cfg.emission_options)
+    if described is not None:
+        emission.demonstrations_model = described
+    return emission, ds
+
+
+def _no_domain_features(cfg: RunConfig):
+    """ConfigError when --features is set for demonstrations whose features come from a domain or an MDP."""
+    if cfg.features != "auto":
+        raise ConfigError(f"--features {cfg.features!r} is for demonstrations without a simulated domain or an "
+                          "--mdp file (their own features are used)")
 
 
 def _lookahead_model(cfg: RunConfig, ds):
-    """The rhirl emission's lookahead model: the simulated continuous domain's own model (``--dynamics
-    true``) or one learned from the demonstrations (``learned``, :func:`npbrs.domains.continuous.learned_lookahead`)."""
+    """The rhirl emission's lookahead model and the demonstrations it plans from: the simulated continuous
+    domain's own model (``--dynamics true``) or one learned from the demonstrations (``learned``,
+    :func:`npbrs.domains.continuous.learned_lookahead`); for demonstrations without a simulated domain, the
+    model learned from them alone, dynamics and features (:func:`npbrs.domains.demonstrations.demonstrations_lookahead`,
+    which appends the file's ``features`` to the states)."""
     from npbrs.domains import domain_from_dataset
     from npbrs.domains.continuous import is_continuous_domain
+    from npbrs.domains.demonstrations import demonstrations_lookahead, has_simulated_domain
 
     if "state" not in ds or "action" not in ds:
         raise InputError(f"{cfg.demos}: the rhirl emission needs continuous demonstrations ('state' and 'action')")
-    if "domain" not in ds.attrs:
-        raise InputError(f"{cfg.demos}: the rhirl emission needs a lookahead model, and the file names no "
-                         "simulated continuous domain (attribute 'domain')")
+    if not has_simulated_domain(ds):
+        if cfg.dynamics != "learned":
+            raise InputError(f"{cfg.demos}: the file names no simulated domain (attribute 'domain'), so there is no "
+                             "true model to plan with; use --dynamics learned (a model learned from the "
+                             "demonstrations themselves)")
+        try:
+            return demonstrations_lookahead(ds, features=cfg.features, num_features=cfg.num_features,
+                                            **{"seed": cfg.seed, **cfg.dynamics_options})
+        except TypeError as exc:
+            raise ConfigError(f"dynamics_options: {exc}") from None
+    _no_domain_features(cfg)
     domain = domain_from_dataset(ds)
     if not is_continuous_domain(domain):
         raise InputError(f"{cfg.demos}: domain {domain.name!r} is discrete; use --emission irl")
     if cfg.dynamics == "learned" and hasattr(domain, "learned_model"):  # the domain's own (the arm domains)
         try:
-            return domain.learned_model(ds, **{"seed": cfg.seed, **cfg.dynamics_options})
+            return domain.learned_model(ds, **{"seed": cfg.seed, **cfg.dynamics_options}), ds
         except TypeError as exc:
             raise ConfigError(f"dynamics_options: {exc}") from None
     if cfg.dynamics == "learned":
         from npbrs.domains.continuous import learned_lookahead
 
         try:
-            return learned_lookahead(domain, ds, **{"seed": cfg.seed, **cfg.dynamics_options})
+            return learned_lookahead(domain, ds, **{"seed": cfg.seed, **cfg.dynamics_options}), ds
         except TypeError as exc:
             raise ConfigError(f"dynamics_options: {exc}") from None
-    return domain
+    return domain, ds
 
 
 def _resolve_mdp(cfg: RunConfig, ds):
+    """The tabular MDP of discrete demonstrations and, when it was counted from them, its description: the
+    --mdp file, the simulated domain's own or learned model, or for demonstrations without either the model
+    counted from their transitions (:func:`npbrs.domains.demonstrations.learned_tabular_mdp`)."""
+    from npbrs.domains.demonstrations import has_simulated_domain, learned_tabular_mdp
+
     if cfg.mdp:
         from npbrs.domains.tabular import load_mdp
 
-        return load_mdp(cfg.mdp)
-    if "domain" not in ds.attrs:
-        raise InputError(f"{cfg.demos}: no --mdp given and the file names no simulated domain")
+        _no_domain_features(cfg)
+        return load_mdp(cfg.mdp), None
+    if not has_simulated_domain(ds):
+        if cfg.dynamics != "learned":
+            raise InputError(f"{cfg.demos}: no --mdp given and the file names no simulated domain; give the MDP "
+                             "file (--mdp) or learn the model from the demonstrations (--dynamics learned)")
+        return learned_tabular_mdp(ds, features=cfg.features)
+    _no_domain_features(cfg)
     from npbrs.domains import domain_from_dataset
 
     domain = domain_from_dataset(ds)
     if cfg.dynamics == "learned":
         from npbrs.model.dynamics import learned_mdp
 
-        return learned_mdp(domain, ds)
-    return domain.mdp
+        return learned_mdp(domain, ds), None
+    return domain.mdp, None
 
 
 def prepare_data(cfg: RunConfig, ds: xr.Dataset):
@@ -394,6 +441,11 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     from npbrs.io import load_demonstrations
 
     ds = load_demonstrations(cfg.demos)  # before the run directory is made: a bad file leaves nothing behind
+    from npbrs.inference.shapes import CompileCounter
+
+    compiled_before = CompileCounter.snapshot()
+    with guards.naming(cfg.demos):  # messages about the data name the demonstrations file; a model that cannot
+        emission, ds, data_out, data = prepare_data(cfg, ds)  # be built leaves no run directory behind either
     if not _resume:
         if out.exists() and any(out.iterdir()) and not overwrite:
             raise ConfigError(f"{out}: run directory exists and is not empty; use --overwrite or --resume")
@@ -404,12 +456,6 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         for stale in ("checkpoint.npz", "summary.json", "draws.nc", "z_draws.nc", "segmentation.nc"):
             (out / stale).unlink(missing_ok=True)
         _atomic_write(out / "config.json", lambda fh: fh.write(json.dumps(dataclasses.asdict(cfg), indent=2).encode()))
-
-    from npbrs.inference.shapes import CompileCounter
-
-    compiled_before = CompileCounter.snapshot()
-    with guards.naming(cfg.demos):  # messages about the data name the demonstrations file
-        emission, ds, data_out, data = prepare_data(cfg, ds)
     T_out = int(data_out.mask.shape[1])
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     C = cfg.chains
@@ -633,6 +679,8 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     }
     if compile_info is not None:
         summary["compile"] = compile_info
+    if getattr(emission, "demonstrations_model", None) is not None:
+        summary["demonstrations_model"] = emission.demonstrations_model
     if truth is not None:
         summary["hamming"] = float(hamming_distance(z_best, truth, mask))
         summary["true_skills"] = int(count_skills(truth, mask))
@@ -668,7 +716,9 @@ def _draws_tree(az, posterior, stats, records, ds):
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
     """Figures of simulated domains (reward of the replayed inferred skills, see npbrs.analysis.evaluate)."""
-    if "domain" not in ds.attrs or ("state_index" not in ds and cfg.emission != "rhirl"):
+    from npbrs.domains.demonstrations import has_simulated_domain
+
+    if not has_simulated_domain(ds) or ("state_index" not in ds and cfg.emission != "rhirl"):
         return
     from npbrs.analysis.evaluate import evaluate_segmentation
 

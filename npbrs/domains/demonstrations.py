@@ -1,0 +1,593 @@
+"""Models learned from users' own demonstrations: no simulator, no MDP file.
+
+The reward emissions need a model of the world to plan in. For the built-in domains it is the simulator's
+(or one learned with the simulator's own features); for demonstrations that come from a robot or a
+simulator npbrs did not write (no ``domain`` attribute) everything is learned from the file itself, and
+``npbrs run demos.nc --emission rhirl --dynamics learned`` (continuous) or ``--emission irl --dynamics
+learned`` (discrete) needs no other option.
+
+**Continuous demonstrations** (``state`` (trajectory, time, state_dim) float, integer ``action``,
+``length``): :func:`demonstrations_lookahead` builds a lookahead model (the protocol of
+:mod:`npbrs.domains.continuous`) with
+
+- *standardised states*: x = (s - mu) / sigma per state variable, mu and sigma the mean and standard
+  deviation over the visited states (steps inside each trajectory's length; sigma = 1 for a variable that
+  never changes). Features and dynamics work on x; the model takes and returns states in the file's units;
+- *dynamics* learned from the demonstrations' own transitions (s_t, a_t, s_{t+1}) by the forests of
+  :class:`~npbrs.model.dynamics.ForestDynamics` (one regression forest per variable of the effect
+  x' - x, input [x, onehot(a)]), planned with as :class:`~npbrs.domains.continuous.LearnedLookahead`
+  plans: the expected successor by default, ``num_successors`` sampled ones otherwise;
+- *reward features* phi(s), in this order:
+
+  1. the file's own ``features`` variable (trajectory, time, feature), when it has one: phi(s_t) as the
+     user computed it. Such features are appended to the state as further variables (named
+     ``feature:NAME``), so the forests learn how they evolve and the planner sees them at predicted states;
+  2. then, by the ``features`` option: ``"auto"`` (the default) adds nothing when the file has features and
+     radial basis functions otherwise; ``"rbf"`` adds radial basis functions; ``"package.module:function"``
+     adds the values of a Python callable mapping states (m, state_dim) in the file's units to features
+     (m, F') (imported when the run starts; it must return finite numbers for every state it is given,
+     observed or predicted).
+
+  The radial basis functions (the automatic choice) are phi_j(s) = exp(-|x - c_j|^2 / (2 b^2)),
+  j = 1..``num_features``: the centres c_j are the k-means cluster centres (scikit-learn's ``KMeans``,
+  ``n_init`` 4, seeded by the run's seed) of the standardised visited states (at most 20,000 of them, a
+  seeded random subset beyond that), and the bandwidth b is the median over centres of the distance to the
+  nearest other centre (1 for a single centre). A skill's reward w . phi(s) is then any smooth function of
+  where the visited states lie, peaked where the skill steers to: goal-reaching skills become a bump at
+  their goal. With b the spacing of the centres, each basis function is felt across its neighbours'
+  regions, so a planner a few steps deep sees the slope of the reward (receding-horizon planning finds
+  reward only within its horizon, see :mod:`npbrs.model.emissions.receding_horizon_irl`). Fewer distinct
+  visited states than ``num_features`` give one centre per distinct state.
+
+Everything is deterministic given the data and the seed; :meth:`DemonstrationsLookahead.describe` returns
+the standardisation, the feature specification (centres and bandwidth, callable, file features) and the
+forests' settings, which the run writes into ``summary.json`` (``demonstrations_model``).
+
+**Discrete demonstrations** (``state_index``, ``action``, ``length``, no MDP file):
+:func:`learned_tabular_mdp` learns the tabular model by counting: P(s' | s, a) = n(s, a, s') / n(s, a), the
+maximum-likelihood estimate from the observed transitions. A state-action pair never observed stays in
+place (P(s | s, a) = 1): the demonstrations say nothing of it, and a self-loop neither invents a route nor
+rewards the unknown. States are 0..S-1 with S the ``num_states`` attribute where the file has one, else the
+largest index + 1; actions likewise (``num_actions``). Features are one-hot of the states (phi(s) = e_s)
+unless given: the file's ``features`` variable (phi(s_t) at every step; the same state must have the same
+features wherever it is visited; never-visited states get zeros), and/or a callable mapping the state
+indices (S,) to features (S, F').
+
+Either model needs at least :func:`min_transitions` transitions (5 per action, and 20 in all): fewer are
+reported with how many were found.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Callable, NamedTuple
+
+import numpy as np
+import xarray as xr
+
+from npbrs.domains.continuous import LearnedLookahead, continuous_transitions
+from npbrs.domains.tabular import TabularMDP
+from npbrs.errors import ConfigError, InputError
+
+__all__ = [
+    "DemonstrationsLookahead",
+    "FEATURE_CHOICES",
+    "FeatureMap",
+    "Standardisation",
+    "demonstrations_lookahead",
+    "has_simulated_domain",
+    "learned_tabular_mdp",
+    "load_feature_callable",
+    "min_transitions",
+    "rbf_features",
+]
+
+#: the named choices of the ``features`` option (besides "package.module:function")
+FEATURE_CHOICES = ("auto", "rbf", "onehot")
+#: the least transitions per action, and in all, a model is learned from
+MIN_PER_ACTION, MIN_TOTAL = 5, 20
+#: the most standardised states k-means reads
+_KMEANS_MAX_POINTS = 20_000
+
+
+def min_transitions(num_actions: int) -> int:
+    """The least number of transitions a model is learned from: max(20, 5 A)."""
+    return max(MIN_TOTAL, MIN_PER_ACTION * int(num_actions))
+
+
+def has_simulated_domain(ds: xr.Dataset) -> bool:
+    """Whether the demonstrations name a domain npbrs can rebuild (attribute ``domain``; the ``timeseries``
+    of ``npbrs import`` names none)."""
+    return "domain" in ds.attrs and ds.attrs["domain"] != "timeseries"
+
+
+# --- standardisation ----------------------------------------------------------------------------------
+class Standardisation(NamedTuple):
+    """x = (s - mean) / scale per state variable.
+
+    Attributes
+    ----------
+    mean, scale : float (d,)
+        The visited states' mean and standard deviation (scale 1 where it is 0).
+    """
+
+    mean: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def of(cls, states: np.ndarray) -> "Standardisation":
+        """The standardisation of visited states (n, d)."""
+        mean = states.mean(axis=0)
+        scale = states.std(axis=0)
+        return cls(mean, np.where(scale > 0, scale, 1.0))
+
+    def apply(self, states: np.ndarray) -> np.ndarray:
+        """x of states (..., d)."""
+        return (np.asarray(states, dtype=np.float64) - self.mean) / self.scale
+
+    def invert(self, x: np.ndarray) -> np.ndarray:
+        """States (..., d) of standardised x."""
+        return np.asarray(x, dtype=np.float64) * self.scale + self.mean
+
+
+class _StandardisedForest:
+    """A :class:`~npbrs.model.dynamics.ForestDynamics` fitted on standardised states, taking and returning
+    states in the file's units (the ``expected`` / ``successors`` of ForestDynamics)."""
+
+    def __init__(self, forest, standardisation: Standardisation):
+        self.forest, self.standardisation = forest, standardisation
+
+    def expected(self, states, actions):
+        return self.standardisation.invert(self.forest.expected(self.standardisation.apply(states), actions))
+
+    def successors(self, states, actions, num, rng):
+        return self.standardisation.invert(
+            self.forest.successors(self.standardisation.apply(states), actions, num=num, rng=rng))
+
+
+# --- features -----------------------------------------------------------------------------------------
+def rbf_features(x: np.ndarray, num: int, seed: int) -> tuple[np.ndarray, float]:
+    """Centres (F, d) and bandwidth of the radial basis functions of standardised states x (n, d) (module
+    docstring): k-means centres (F = min(num, distinct states)), bandwidth the median distance from a
+    centre to its nearest other centre."""
+    from sklearn.cluster import KMeans
+
+    rng = np.random.default_rng(seed)
+    if len(x) > _KMEANS_MAX_POINTS:
+        x = x[np.sort(rng.choice(len(x), _KMEANS_MAX_POINTS, replace=False))]
+    distinct = np.unique(x, axis=0)
+    num = min(int(num), len(distinct))
+    if num == len(distinct):
+        centres = distinct
+    else:
+        centres = KMeans(n_clusters=num, n_init=4, random_state=seed).fit(x).cluster_centers_
+    if num == 1:
+        return centres, 1.0
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    np.fill_diagonal(gaps, np.inf)
+    bandwidth = float(np.median(gaps.min(axis=1)))
+    return centres, bandwidth if bandwidth > 0 else 1.0
+
+
+def load_feature_callable(spec: str, option: str = "--features") -> Callable:
+    """The function named by ``"package.module:function"``; ConfigError naming the option otherwise."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"{option} {spec!r}: give one of {', '.join(FEATURE_CHOICES)} or a Python function "
+                          "as package.module:function")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # noqa: BLE001 - whatever importing the user's module raises is the user's
+        raise ConfigError(f"{option} {spec!r}: cannot import module {module_name!r} "
+                          f"({type(exc).__name__}: {_one_line(exc)})") from None
+    fn = module
+    for part in attr.split("."):
+        if not hasattr(fn, part):
+            raise ConfigError(f"{option} {spec!r}: module {module_name!r} has no attribute {attr!r}")
+        fn = getattr(fn, part)
+    if not callable(fn):
+        raise ConfigError(f"{option} {spec!r}: {attr!r} is a {type(fn).__name__}, not a function")
+    return fn
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+class FeatureMap:
+    """phi(s) of states in the file's units: the file's features (state columns ``file_columns``), then the
+    radial basis functions or the user's callable of the first ``state_dim`` columns (module docstring).
+
+    Parameters
+    ----------
+    state_dim : int
+        d, the file's own state variables (the state the callable and the RBFs read).
+    standardisation : Standardisation
+        Of the whole (augmented) state.
+    file_columns : int
+        How many state columns after the first d are the file's features.
+    centres, bandwidth : float (F, d) and float, optional
+        The radial basis functions (on the standardised first d columns).
+    fn, spec : callable and its "package.module:function", optional
+    names : list of str
+        The names of the file's features (length ``file_columns``).
+    """
+
+    def __init__(self, state_dim: int, standardisation: Standardisation, file_columns: int = 0, *,
+                 centres=None, bandwidth: float | None = None, fn=None, spec: str | None = None,
+                 names=(), option: str = "--features"):
+        self.state_dim, self.standardisation, self.file_columns = int(state_dim), standardisation, int(file_columns)
+        self.centres = None if centres is None else np.asarray(centres, dtype=np.float64)
+        self.bandwidth = bandwidth
+        self.fn, self.spec, self.option = fn, spec, option
+        self.file_names = list(names)
+        self._fn_width = None
+
+    def probe(self, states: np.ndarray) -> None:
+        """Call the user's function once on the visited states (m, D) to learn its width and check it."""
+        if self.fn is not None:
+            self._fn_width = self._call(states).shape[1]
+
+    def _call(self, states: np.ndarray) -> np.ndarray:
+        own = np.ascontiguousarray(states[:, : self.state_dim])
+        try:
+            out = self.fn(own)
+        except Exception as exc:  # noqa: BLE001 - the user's function failing on these states is the user's
+            raise ConfigError(f"{self.option} {self.spec!r} fails on states of shape {own.shape} (state_dim "
+                              f"{self.state_dim}): {type(exc).__name__}: {_one_line(exc)}") from None
+        try:
+            out = np.asarray(out, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{self.option} {self.spec!r} returned something that is not an array of numbers "
+                              f"({_one_line(exc)})") from None
+        if out.ndim == 1 and len(own) and out.shape[0] == len(own):
+            out = out[:, None]
+        if out.ndim != 2 or out.shape[0] != len(own) or out.shape[1] < 1:
+            raise ConfigError(f"{self.option} {self.spec!r} returned an array of shape {out.shape} for states of "
+                              f"shape {own.shape}; it must map states (m, {self.state_dim}) to features (m, F)")
+        if self._fn_width is not None and out.shape[1] != self._fn_width:
+            raise ConfigError(f"{self.option} {self.spec!r} returned {out.shape[1]} features, before "
+                              f"{self._fn_width}")
+        bad = ~np.isfinite(out).all(axis=1)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise ConfigError(f"{self.option} {self.spec!r} returned NaN or infinite features at the state "
+                              f"{np.array2string(own[row], precision=4, separator=', ')}")
+        return out
+
+    @property
+    def num_features(self) -> int:
+        rbf = 0 if self.centres is None else len(self.centres)
+        return self.file_columns + rbf + (self._fn_width or 0)
+
+    @property
+    def names(self) -> list[str]:
+        rbf = [] if self.centres is None else [f"rbf{j}" for j in range(len(self.centres))]
+        fn = [f"{self.spec}[{j}]" for j in range(self._fn_width or 0)]
+        return list(self.file_names) + rbf + fn
+
+    def __call__(self, states) -> np.ndarray:
+        """phi (m, F) of states (m, D)."""
+        states = np.asarray(states, dtype=np.float64)
+        parts = [states[:, self.state_dim : self.state_dim + self.file_columns]]
+        if self.centres is not None:
+            x = self.standardisation.apply(states)[:, : self.state_dim]
+            sq = ((x[:, None, :] - self.centres[None]) ** 2).sum(-1)
+            parts.append(np.exp(-sq / (2.0 * self.bandwidth**2)))
+        if self.fn is not None:
+            parts.append(self._call(states))
+        return np.concatenate(parts, axis=1)
+
+    def describe(self) -> dict:
+        """The specification, as JSON-ready values."""
+        out: dict = {"names": self.names}
+        if self.file_columns:
+            out["file_features"] = list(self.file_names)
+        if self.centres is not None:
+            out["rbf"] = {"centres": self.centres.tolist(), "bandwidth": float(self.bandwidth),
+                          "space": "standardised state"}
+        if self.fn is not None:
+            out["callable"] = self.spec
+        return out
+
+
+class DemonstrationsLookahead(LearnedLookahead):
+    """The lookahead model of continuous demonstrations without a domain (module docstring).
+
+    Attributes beyond :class:`~npbrs.domains.continuous.LearnedLookahead`'s: ``standardisation``,
+    ``feature_map`` (:class:`FeatureMap`), ``feature_names``, ``num_transitions``, ``settings`` (the
+    forests' options).
+    """
+
+    def __init__(self, dynamics: _StandardisedForest, feature_map: FeatureMap, num_actions: int,
+                 state_names, num_successors: int, num_transitions: int, settings: dict):
+        holder = _FeatureHolder(feature_map, num_actions, state_names)
+        super().__init__(dynamics, holder, num_successors)
+        self.standardisation = dynamics.standardisation
+        self.feature_map = feature_map
+        self.feature_names = tuple(feature_map.names)
+        self.num_transitions = int(num_transitions)
+        self.settings = dict(settings)
+
+    def describe(self) -> dict:
+        """Everything the model was built from, as JSON-ready values (``summary.json``'s
+        ``demonstrations_model``)."""
+        return {
+            "kind": "continuous: forests learned from the demonstrations' transitions",
+            "state_names": list(self.state_names),
+            "standardisation": {"mean": self.standardisation.mean.tolist(),
+                                "scale": self.standardisation.scale.tolist()},
+            "features": self.feature_map.describe(),
+            "num_actions": self.num_actions,
+            "num_successors": self.num_successors,
+            "transitions": self.num_transitions,
+            "forests": self.settings,
+        }
+
+
+class _FeatureHolder:
+    """What :class:`~npbrs.domains.continuous.LearnedLookahead` reads of a domain."""
+
+    def __init__(self, feature_map: FeatureMap, num_actions: int, state_names):
+        self.features = feature_map
+        self.num_features = feature_map.num_features
+        self.num_actions = int(num_actions)
+        self.state_names = tuple(state_names)
+
+
+def _num_actions(ds: xr.Dataset, actions: np.ndarray, source: str) -> int:
+    """A: the ``num_actions`` attribute where the file has one (checked against the actions), else the
+    largest action + 1."""
+    largest = int(actions.max()) if actions.size else 0
+    if "num_actions" not in ds.attrs:
+        return largest + 1
+    given = ds.attrs["num_actions"]
+    if isinstance(given, (bool, np.bool_)) or not isinstance(given, (int, np.integer)) or given < 1:
+        raise InputError(f"{source}: attribute 'num_actions' must be a positive integer, got {given!r}")
+    if largest >= given:
+        raise InputError(f"{source}: variable 'action' holds {largest}, outside the num_actions={int(given)} "
+                         "actions the file's attribute declares")
+    return int(given)
+
+
+def _check_count(found: int, num_actions: int, source: str) -> None:
+    need = min_transitions(num_actions)
+    if found < need:
+        raise InputError(f"{source}: {found} transitions (s_t, a_t, s_t+1) found inside the trajectories' "
+                         f"lengths; learning the dynamics needs at least {need} (5 per action for "
+                         f"{num_actions} actions, and 20 in all)")
+
+
+def _feature_option(features: str, discrete: bool, option: str) -> str:
+    if not isinstance(features, str) or not features:
+        raise ConfigError(f"{option} must be one of {', '.join(FEATURE_CHOICES)} or package.module:function, "
+                          f"got {features!r}")
+    if ":" not in features and features not in FEATURE_CHOICES:
+        raise ConfigError(f"{option} {features!r}: give one of {', '.join(FEATURE_CHOICES)} or a Python function "
+                          "as package.module:function")
+    if discrete and features == "rbf":
+        raise ConfigError(f"{option} 'rbf' needs continuous states; discrete demonstrations take onehot, auto "
+                          "or package.module:function")
+    if not discrete and features == "onehot":
+        raise ConfigError(f"{option} 'onehot' is for discrete states (state_index); continuous demonstrations "
+                          "take rbf, auto or package.module:function")
+    return features
+
+
+def _file_features(ds: xr.Dataset, source: str) -> tuple[np.ndarray | None, list[str]]:
+    """The file's ``features`` variable (N, T, F) as float and the features' names, or (None, [])."""
+    if "features" not in ds.data_vars:
+        return None, []
+    var = ds["features"]
+    if var.dims != ("trajectory", "time", "feature"):
+        raise InputError(f"{source}: variable 'features' has dims {var.dims}, expected ('trajectory', 'time', "
+                         "'feature')")
+    if not np.issubdtype(var.dtype, np.number) or np.iscomplexobj(var.values):
+        raise InputError(f"{source}: variable 'features' has dtype {var.dtype}, expected real numbers")
+    if "feature" in var.coords:
+        names = [str(x) for x in var["feature"].values]
+    else:
+        names = [f"features[{j}]" for j in range(var.shape[2])]
+    return np.asarray(var.values, dtype=np.float64), names
+
+
+def _augment(ds: xr.Dataset, phi: np.ndarray, names: list[str]) -> xr.Dataset:
+    """The demonstrations with the file's features appended to ``state`` (variables ``feature:NAME``)."""
+    state = np.asarray(ds["state"].values, dtype=np.float64)
+    own = ([str(x) for x in ds["state_dim"].values] if "state_dim" in ds.coords
+           else [f"state[{j}]" for j in range(state.shape[2])])
+    # padding steps of either may hold anything (not NaN: the validation reads float step variables)
+    full = np.concatenate([state, np.nan_to_num(phi)], axis=2)
+    out = ds.drop_vars([v for v in ("state", "final_state", "state_dim") if v in ds.variables])
+    out["state"] = (("trajectory", "time", "state_dim"), full)
+    return out.assign_coords(state_dim=own + [f"feature:{n}" for n in names])
+
+
+def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_features: int = 16, seed: int = 0,
+                             num_successors: int = 1, n_estimators: int = 10, max_samples: float = 0.55,
+                             source: str = "demonstrations", option: str = "--features", **forest_kwargs
+                             ) -> tuple[DemonstrationsLookahead, xr.Dataset]:
+    """The lookahead model of continuous demonstrations without a domain (module docstring).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``state`` (trajectory, time, state_dim) float, ``action`` (trajectory, time) int, ``length``;
+        optionally ``features`` (trajectory, time, feature), ``final_state`` and the attribute ``num_actions``.
+    features : "auto", "rbf" or "package.module:function"
+    num_features : int >= 1
+        The number of radial basis functions.
+    seed : int
+        Seeds k-means and the forests.
+    num_successors, n_estimators, max_samples, **forest_kwargs
+        As for :func:`npbrs.domains.continuous.learned_lookahead` and
+        :class:`~npbrs.model.dynamics.ForestDynamics`.
+    source, option : str
+        What error messages call the data and the features option.
+
+    Returns
+    -------
+    model : DemonstrationsLookahead
+    demonstrations : xarray.Dataset
+        ``ds``, with the file's features appended to ``state`` when it has them (the states the model plans
+        from); ``ds`` itself otherwise.
+    """
+    from npbrs.model.dynamics import ForestDynamics
+
+    features = _feature_option(features, discrete=False, option=option)
+    if isinstance(num_features, bool) or not isinstance(num_features, (int, np.integer)) or num_features < 1:
+        raise ConfigError(f"num_features must be a positive integer, got {num_features!r}")
+    for name in ("state", "action"):
+        if name not in ds.data_vars:
+            raise InputError(f"{source}: the rhirl emission needs variable {name!r} (continuous states and the "
+                             "discrete actions taken in them)")
+    action = np.asarray(ds["action"].values)
+    if not np.issubdtype(action.dtype, np.integer):
+        raise InputError(f"{source}: variable 'action' has dtype {action.dtype}; npbrs needs discrete actions "
+                         "(integer indices 0..A-1): discretise continuous actions first")
+    phi_file, file_names = _file_features(ds, source)
+    if phi_file is not None:
+        ds = _augment(ds, phi_file, file_names)
+    lengths = np.asarray(ds["length"].values)
+    mask = np.arange(ds.sizes["time"])[None, :] < lengths[:, None]
+    visited = np.asarray(ds["state"].values, dtype=np.float64)[mask]
+    num_actions = _num_actions(ds, action[mask], source)
+    s, a, s_next = continuous_transitions(ds)
+    _check_count(len(s), num_actions, source)
+    dim = visited.shape[1]
+    own_dim = dim - len(file_names)
+    standardisation = Standardisation.of(visited)
+    forest = ForestDynamics(n_estimators=n_estimators, max_samples=max_samples, seed=seed, **forest_kwargs)
+    forest.fit(standardisation.apply(s), a, standardisation.apply(s_next), discrete=False, num_actions=num_actions)
+    centres = bandwidth = fn = None
+    if features == "rbf" or (features == "auto" and phi_file is None):
+        centres, bandwidth = rbf_features(standardisation.apply(visited)[:, :own_dim], num_features, seed)
+    elif ":" in features:
+        fn = load_feature_callable(features, option)
+    feature_map = FeatureMap(own_dim, standardisation, len(file_names), centres=centres, bandwidth=bandwidth,
+                             fn=fn, spec=features if fn is not None else None, names=file_names, option=option)
+    feature_map.probe(visited)
+    state_names = ([str(x) for x in ds["state_dim"].values] if "state_dim" in ds.coords
+                   else [f"state[{j}]" for j in range(dim)])
+    settings = {"n_estimators": n_estimators, "max_samples": max_samples, "seed": seed, **forest_kwargs}
+    model = DemonstrationsLookahead(_StandardisedForest(forest, standardisation), feature_map, num_actions,
+                                    state_names, num_successors, len(s), settings)
+    return model, ds
+
+
+# --- discrete demonstrations ----------------------------------------------------------------------------
+def learned_tabular_mdp(ds: xr.Dataset, *, features: str = "auto", source: str = "demonstrations",
+                        option: str = "--features") -> tuple[TabularMDP, dict]:
+    """The tabular MDP of discrete demonstrations, counted from their transitions (module docstring).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``state_index``, ``action``, ``length``; optionally ``features`` (trajectory, time, feature) and the
+        attributes ``num_states``, ``num_actions``.
+    features : "auto", "onehot" or "package.module:function"
+        The callable maps state indices int (S,) to features (S, F').
+    source, option : str
+        What error messages call the data and the features option.
+
+    Returns
+    -------
+    mdp : TabularMDP
+        ``next_state`` (S, A, B), ``prob`` (S, A, B) with B the most distinct successors seen of one
+        (state, action); ``features`` (S, F).
+    description : dict
+        JSON-ready: states, actions, transitions, observed and unobserved (state, action) pairs, features.
+    """
+    from npbrs.model.dynamics import transitions_from_dataset
+
+    features = _feature_option(features, discrete=True, option=option)
+    lengths = np.asarray(ds["length"].values)
+    mask = np.arange(ds.sizes["time"])[None, :] < lengths[:, None]
+    state = np.asarray(ds["state_index"].values)
+    action = np.asarray(ds["action"].values)
+    for name, values in (("state_index", state), ("action", action)):
+        if not np.issubdtype(values.dtype, np.integer):
+            raise InputError(f"{source}: variable {name!r} has dtype {values.dtype}; npbrs needs discrete "
+                             f"{'states' if name == 'state_index' else 'actions'} (integer indices)")
+    num_actions = _num_actions(ds, action[mask], source)
+    largest = int(state[mask].max())
+    num_states = largest + 1
+    if "num_states" in ds.attrs:
+        given = ds.attrs["num_states"]
+        if isinstance(given, (bool, np.bool_)) or not isinstance(given, (int, np.integer)) or given <= largest:
+            raise InputError(f"{source}: attribute 'num_states' must be an integer above every state_index "
+                             f"(the largest is {largest}), got {given!r}")
+        num_states = int(given)
+    found = int(mask[:, 1:].sum())
+    _check_count(found, num_actions, source)
+    s, a, s_next = transitions_from_dataset(ds, num_states, num_actions)
+    pair = s * num_actions + a
+    keys, counts = np.unique(pair * num_states + s_next, return_counts=True)
+    key_pair, key_next = np.divmod(keys, num_states)
+    per_pair = np.bincount(key_pair, minlength=num_states * num_actions)
+    width = int(per_pair.max())
+    # the b-th successor of a pair: its distinct next states in increasing order
+    start = np.concatenate([[0], np.cumsum(per_pair)[:-1]])
+    branch = np.arange(len(keys)) - start[key_pair]
+    self_loop = np.repeat(np.arange(num_states), num_actions)
+    next_state = np.repeat(self_loop[:, None], width, axis=1)
+    prob = np.zeros((num_states * num_actions, width))
+    next_state[key_pair, branch] = key_next
+    prob[key_pair, branch] = counts / np.bincount(key_pair, weights=counts,
+                                                  minlength=num_states * num_actions)[key_pair]
+    unseen = per_pair == 0
+    prob[unseen, 0] = 1.0
+    phi, names = _discrete_features(ds, features, num_states, mask, source, option)
+    mdp = TabularMDP(next_state.reshape(num_states, num_actions, width).astype(np.int32),
+                     prob.reshape(num_states, num_actions, width), phi)
+    description = {
+        "kind": "discrete: transition counts of the demonstrations (unobserved pairs stay in place)",
+        "num_states": num_states, "num_actions": num_actions, "transitions": found,
+        "observed_pairs": int((~unseen).sum()), "unobserved_pairs": int(unseen.sum()),
+        "features": {"names": names, "kind": features if ":" not in features else "callable",
+                     **({"callable": features} if ":" in features else {})},
+    }
+    return mdp, description
+
+
+def _discrete_features(ds, features, num_states, mask, source, option) -> tuple[np.ndarray, list[str]]:
+    """phi (S, F) of discrete demonstrations and the features' names (module docstring)."""
+    phi_file, names = _file_features(ds, source)
+    parts, all_names = [], []
+    if phi_file is not None:
+        state = np.asarray(ds["state_index"].values)[mask]
+        rows = phi_file[mask]
+        table = np.zeros((num_states, rows.shape[1]))
+        table[state] = rows
+        differ = ~np.isclose(table[state], rows).all(axis=1)
+        if differ.any():
+            where = np.argwhere(mask)[int(np.flatnonzero(differ)[0])]
+            raise InputError(f"{source}: variable 'features' differs between visits of state "
+                             f"{int(state[differ][0])} (first at trajectory {int(where[0])}, time {int(where[1])}); "
+                             "features of discrete states must be a function of the state")
+        parts.append(table)
+        all_names += names
+    if features == "onehot" or (features == "auto" and phi_file is None):
+        parts.append(np.eye(num_states))
+        all_names += [f"state={s}" for s in range(num_states)]
+    elif ":" in features:
+        fn = load_feature_callable(features, option)
+        index = np.arange(num_states)
+        try:
+            out = fn(index)
+        except Exception as exc:  # noqa: BLE001 - the user's function failing is the user's
+            raise ConfigError(f"{option} {features!r} fails on the state indices (shape ({num_states},)): "
+                              f"{type(exc).__name__}: {_one_line(exc)}") from None
+        out = np.asarray(out, dtype=np.float64)
+        if out.ndim == 1 and out.shape[0] == num_states:
+            out = out[:, None]
+        if out.ndim != 2 or out.shape[0] != num_states:
+            raise ConfigError(f"{option} {features!r} returned shape {out.shape} for the {num_states} state "
+                              f"indices; it must map states ({num_states},) to features ({num_states}, F)")
+        bad = ~np.isfinite(out).all(axis=1)
+        if bad.any():
+            raise ConfigError(f"{option} {features!r} returned NaN or infinite features at state "
+                              f"{int(np.flatnonzero(bad)[0])}")
+        parts.append(out)
+        all_names += [f"{features}[{j}]" for j in range(out.shape[1])]
+    return np.concatenate(parts, axis=1), all_names
