@@ -122,6 +122,57 @@ def _cli_case(*args):
     return call
 
 
+def _policies(d: Path) -> str:
+    """A user's module of skill policies in the case folder (the current directory), named for --policies."""
+    _text(d, "catalogue_skills.py", "SKILLS = {'left': lambda obs: 0, 'right': lambda obs: 1}\n")
+    return "catalogue_skills:SKILLS"
+
+
+def _record(env_id: str, policies):
+    from npbrs.domains.gym import record
+
+    return record(env_id, policies, 1, 3, 0.1, 0)
+
+
+def _image_space():
+    import gymnasium
+
+    from npbrs.domains.gym import flat_dimension
+
+    return flat_dimension(gymnasium.spaces.Box(0, 255, (64, 64, 3), dtype=np.uint8))
+
+
+def _minari(d: Path, env_id: str | None):
+    """Import a Minari dataset (under d/minari) of one short episode of ``env_id`` (None: no dataset at all)."""
+    import gymnasium
+
+    from npbrs.domains.minari import read_minari
+
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(d / "minari")
+    try:
+        if env_id is not None:
+            import minari
+
+            collector = minari.DataCollector(gymnasium.make(env_id, max_episode_steps=3))
+            collector.reset(seed=0)
+            for _ in range(3):
+                collector.step(collector.action_space.sample())
+            first_tmp = collector._tmp_dir
+            collector.create_dataset(dataset_id="me/data-v0", algorithm_name="random", author="npbrs",
+                                     author_email="npbrs@example.org", code_permalink="https://example.org",
+                                     description="catalogue", eval_env=env_id)
+            first_tmp.cleanup()  # minari 0.5.4 leaves its TemporaryDirectory objects to warn (tests/test_minari.py)
+            collector._tmp_dir.cleanup()
+            gymnasium.Wrapper.close(collector)
+        return read_minari("me/data-v0")
+    finally:
+        if saved is None:
+            os.environ.pop("MINARI_DATASETS_PATH")
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
+
+
 def _truncated(d: Path) -> Path:
     path = _demos(d)
     data = path.read_bytes()
@@ -261,6 +312,17 @@ CASES: list[Case] = [
     Case("command line", "negative switch probability",
          _cli_case("simulate", "highway", "--switch-prob", "-0.1", "--out", lambda d: d / "x.nc")),
     Case("command line", "report of a folder that is not a run", _cli_case("report", lambda d: d)),
+    # Gymnasium recordings and Minari datasets (the gym extra)
+    Case("Gymnasium recording", "unknown environment id",
+         _cli_case("record", "NoSuchEnv-v0", "--policies", lambda d: _policies(d), "--out", "x.nc")),
+    Case("Gymnasium recording", "policies that cannot be imported",
+         _cli_case("record", "CartPole-v1", "--policies", "no_such_module:SKILLS", "--out", "x.nc")),
+    Case("Gymnasium recording", "a continuous action space", lambda d: _record("Pendulum-v1", {"zero": lambda o: 0})),
+    Case("Gymnasium recording", "a policy's action outside the action space",
+         lambda d: _record("CartPole-v1", {"push": lambda o: 2})),
+    Case("Gymnasium recording", "image observations", lambda d: _image_space()),
+    Case("Minari dataset", "not on disk", lambda d: _minari(d, None)),
+    Case("Minari dataset", "continuous actions", lambda d: _minari(d, "Pendulum-v1")),
     # run directories and output
     Case("run directory", "exists and is not empty", lambda d: (_finished_run(d), _run(d))),
     Case("run directory", "cannot be created (a file is in the way)",

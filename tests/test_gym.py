@@ -201,7 +201,7 @@ def test_record_errors_on_the_command_line(tmp_path, policies_module, args, mess
 
 
 def test_highway_env_records_kinematics_and_meta_actions():
-    """The showcase's skills in a few steps of highway-env: (V, 5) Kinematics flattened, 5 meta-actions."""
+    """The showcase's skills in a few steps of highway-env: (V, C) Kinematics flattened, 5 meta-actions."""
     import importlib.util
     from pathlib import Path
 
@@ -214,11 +214,16 @@ def test_highway_env_records_kinematics_and_meta_actions():
     ds = record(env, showcase.SKILLS, 2, 6, 0.3, 0)
     env.close()
     vehicles = showcase.CONFIG["observation"]["vehicles_count"]
-    assert ds.sizes["state_dim"] == 5 * vehicles and ds.attrs["action_names"] == "LANE_LEFT,IDLE,LANE_RIGHT,FASTER,SLOWER"
+    assert ds.sizes["state_dim"] == showcase.COLUMNS * vehicles and ds.attrs["action_names"] == "LANE_LEFT,IDLE,LANE_RIGHT,FASTER,SLOWER"
     assert ds.attrs["skill_names"] == ",".join(showcase.SKILLS)
     assert (ds["state"].values[:, 0, 0] == 1.0).all()  # the ego vehicle is present
-    lane, speed = showcase.ego(ds["state"].values[0, 0].reshape(vehicles, 5))
+    first = ds["state"].values[:, 0]
+    lane, speed = showcase.ego(first[0].reshape(vehicles, showcase.COLUMNS))
     assert lane in range(showcase.LANES) and speed == pytest.approx(25.0, abs=5.0)
+    # the driving features: one lane and one speed bump near 1 at the start, the gap feature in (0, 1]
+    phi = showcase.driving_features(first)
+    assert phi.shape == (2, 8) and np.isclose(phi[:, :3].max(axis=1), 1.0, atol=0.1).all()
+    assert ((phi[:, 7] >= 0) & (phi[:, 7] <= 1)).all()
 
 
 @pytest.mark.slow
