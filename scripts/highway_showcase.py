@@ -11,8 +11,8 @@ of driving. Three scripted skills drive the ego vehicle, each a function of the 
 - ``overtake_left``: move to the left lane and drive at 30 m/s;
 - ``follow_slow``: stay in the lane and follow at 15 m/s.
 
-Every skill brakes (SLOWER) when the car ahead in its lane is closer than a headway of about a second
-and changes lane only into a gap. The ego switches skill with probability ``--switch-prob`` per step
+Every skill keeps a headway: it brakes (SLOWER) when the car ahead in its lane is closer than about a
+second, speeds up only when it is more than two seconds away, and changes lane only into a gap. The ego switches skill with probability ``--switch-prob`` per step
 (sticky switching, :func:`npbrs.domains.gym.record`); an episode a crash ends is shorter. The recording is
 cached in ``WORK/demos.nc`` (about 15 steps/s on one loaded core, so the full one takes minutes) and
 reused while the recording options are unchanged.
@@ -61,7 +61,7 @@ CONFIG = {
                     "absolute": False, "normalize": True, "see_behind": True},
     "action": {"type": "DiscreteMetaAction", "target_speeds": [15, 20, 25, 30]},
     "lanes_count": LANES,
-    "vehicles_count": 12,
+    "vehicles_count": 8,
     "duration": 100,
 }
 #: the Kinematics columns of a vehicle (CONFIG's features)
@@ -104,18 +104,25 @@ def _free(obs, lane_offset: int, speed: float) -> bool:
     return _gap(obs, lane_offset, behind=12.0) > max(speed, 15.0)
 
 
-def _speed_to(speed: float, target: float) -> int:
-    return FASTER if speed < target - 2.0 else SLOWER if speed > target + 2.0 else IDLE
+def _speed_to(obs, speed: float, target: float) -> int:
+    """Towards the target speed, with a headway: brake when the car ahead is within a second, and speed up
+    only when it is more than two seconds away (between the two, keep the speed)."""
+    gap = _gap(obs)
+    if gap < max(speed, 12.0):
+        return SLOWER
+    if speed > target + 2.0:
+        return SLOWER
+    if speed < target - 2.0 and gap > 2.0 * max(speed, 12.0):
+        return FASTER
+    return IDLE
 
 
 def cruise_right(obs) -> int:
     """Keep to the right lane at the cruising speed (25 m/s)."""
     lane, speed = ego(obs)
-    if _gap(obs) < max(speed, 15.0):
-        return SLOWER
     if lane < LANES - 1 and _free(obs, 1, speed):
         return LANE_RIGHT
-    return _speed_to(speed, 25.0)
+    return _speed_to(obs, speed, 25.0)
 
 
 def overtake_left(obs) -> int:
@@ -123,17 +130,13 @@ def overtake_left(obs) -> int:
     lane, speed = ego(obs)
     if lane > 0 and _free(obs, -1, speed):
         return LANE_LEFT
-    if _gap(obs) < max(speed, 15.0):
-        return SLOWER
-    return _speed_to(speed, 30.0)
+    return _speed_to(obs, speed, 30.0)
 
 
 def follow_slow(obs) -> int:
-    """Follow slowly: stay in the lane at 15 m/s, braking behind a close car."""
+    """Follow slowly: stay in the lane at 15 m/s, keeping a headway to the car ahead."""
     _, speed = ego(obs)
-    if _gap(obs) < 12.0:
-        return SLOWER
-    return _speed_to(speed, 15.0)
+    return _speed_to(obs, speed, 15.0)
 
 
 #: the labelled skills, in the order of ``true_skill``
@@ -180,6 +183,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--num-modes", type=int, default=12, help="truncation K of the beta process")
     parser.add_argument("--methods", default="rhirl,rhirl_driving,ar", help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
+    parser.add_argument("--collect", action="store_true",
+                        help="run nothing: tabulate and draw the methods' runs already in WORK")
     parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="directory of the results")
     parser.add_argument("--work", type=Path, default=Path("runs") / "highway_env",
                         help="directory of the cached recording and the run directories")
@@ -222,23 +227,28 @@ def recording(args):
 
 
 def segment(args, demos) -> dict:
-    """Run every method on the cached recording; {method: (z (N, T), {mode: true skill or None}, summary)}."""
+    """Run every method on the cached recording (or, with ``--collect``, read the runs already in WORK);
+    {method: (z (N, T), {mode: true skill holding > 50% of its steps, or None}, summary)}."""
     import xarray as xr
 
     from npbrs.analysis.evaluate import dataset_segmentation
+    from npbrs.analysis.metrics import majority_labels
     from npbrs.inference.run import RunConfig, run
 
-    names = demos.attrs["skill_names"].split(",")
+    truth = demos["true_skill"].values
+    mask = np.arange(demos.sizes["time"])[None, :] < demos["length"].values[:, None]
     result = {}
     for method in args.methods:
-        options = METHODS[method][1]
-        cfg = RunConfig(demos=str(args.work / "demos.nc"), chains=args.chains, sweeps=args.sweeps,
-                        time_limit=args.time_limit, seed=args.seed, num_modes=args.num_modes, **options)
-        summary = run(cfg, args.work / method, overwrite=True, progress=False)
+        if not args.collect:
+            cfg = RunConfig(demos=str(args.work / "demos.nc"), chains=args.chains, sweeps=args.sweeps,
+                            time_limit=args.time_limit, seed=args.seed, num_modes=args.num_modes,
+                            **METHODS[method][1])
+            run(cfg, args.work / method, overwrite=True, progress=False)
+        summary = json.loads((args.work / method / "summary.json").read_text())
         with xr.open_dataset(args.work / method / "segmentation.nc", engine="h5netcdf") as seg:
             z = dataset_segmentation(seg["z"].values, int(seg.attrs["time_offset"]), demos.sizes["time"])
-        labels = {int(k): None if v is None else names.index(v) for k, v in summary["skill_labels"].items()}
-        result[method] = (z, labels, summary)
+        labels = majority_labels(z, truth, mask)
+        result[method] = (z, {int(k): None if v is None else int(v) for k, v in labels.items()}, summary)
         print(f"{method}: Hamming {summary['hamming']:.3f}, {summary['n_skills']} skills, {summary['wall_s']:.0f} s")
     return result
 
