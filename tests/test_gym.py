@@ -160,6 +160,12 @@ def test_record_then_run_on_the_command_line(tmp_path, policies_module):
 
     _, _, data, _ = prepare_data(RunConfig(demos=str(out), emission="ar"), ds)
     np.testing.assert_array_equal(np.asarray(data.mask).sum(axis=1), ds["length"].values - 1)  # AR(1): from t = 1
+    # and the reward emission on a model learned from it: every step is a transition, the last one's
+    # successor being final_state
+    emission, _, data, _ = prepare_data(RunConfig(demos=str(out), emission="rhirl", dynamics="learned",
+                                                  num_features=4), ds)
+    np.testing.assert_array_equal(np.asarray(data.mask).sum(axis=1), ds["length"].values)
+    assert emission.demonstrations_model["transitions"] == int(ds["length"].sum())
 
 
 @pytest.mark.slow
