@@ -44,6 +44,7 @@ from npbrs.io import validate_demonstrations
 
 __all__ = [
     "MAX_STATE_DIM",
+    "discrete_actions",
     "flat_dimension",
     "flatten_observations",
     "load_policies",
@@ -172,8 +173,9 @@ def state_names(space, prefix: str = "obs") -> list[str]:
     raise InputError(f"observations of {space} cannot be flattened into a state vector")
 
 
-def _discrete_actions(space, source: str) -> tuple[int, int]:
-    """(n, start) of a Discrete action space, or InputError naming the space."""
+def discrete_actions(space, source: str) -> tuple[int, int]:
+    """(n, start) of a ``Discrete`` action space (actions start, ..., start + n - 1), or InputError naming
+    ``source`` and the space."""
     spaces = require_gymnasium().spaces
     if not isinstance(space, spaces.Discrete):
         raise InputError(f"{source}: the action space is {space}; npbrs needs a discrete action space "
@@ -344,7 +346,7 @@ def _record(env, env_id, env_kwargs, names, funcs, trajectories, length, switch_
     from npbrs.domains.experts import _sticky_skills
 
     source = f"environment {env_id!r}"
-    num_actions, start = _discrete_actions(env.action_space, source)
+    num_actions, start = discrete_actions(env.action_space, source)
     obs_space = env.observation_space
     dim = flat_dimension(obs_space, source)
     rng_skill, rng_env = np.random.default_rng(seed).spawn(2)

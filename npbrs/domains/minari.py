@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from npbrs.domains.gym import _discrete_actions, flat_dimension, flatten_observations, state_names
+from npbrs.domains.gym import discrete_actions, flat_dimension, flatten_observations, state_names
 from npbrs.errors import ConfigError, InputError
 from npbrs.io import save_demonstrations, validate_demonstrations
 
@@ -99,7 +99,7 @@ def read_minari(source: str | os.PathLike) -> xr.Dataset:
         dataset = minari.MinariDataset(str(data_path))
     except Exception as err:  # noqa: BLE001 - a damaged or foreign dataset is the user's file
         raise InputError(f"{label}: not a readable Minari dataset ({type(err).__name__}: {err})") from err
-    num_actions, start = _discrete_actions(dataset.action_space, label)
+    num_actions, start = discrete_actions(dataset.action_space, label)
     obs_space = dataset.observation_space
     flat_dimension(obs_space, label)  # refuses images and spaces that do not flatten
 
