@@ -85,7 +85,8 @@ def run(
         None, "--features", help="reward features of demonstrations without a domain or --mdp: auto | rbf | onehot | "
                                  "package.module:function  [default: auto]"),
     num_features: Optional[int] = typer.Option(
-        None, "--num-features", help="radial basis functions of continuous demonstrations  [default: 16]"),
+        None, "--num-features", help="radial basis functions of continuous demonstrations  [default: 0, automatic: "
+                                      "min(16, max(4, 2 x state_dim))]"),
     out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),

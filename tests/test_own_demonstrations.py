@@ -161,6 +161,20 @@ def test_rhirl_on_continuous_demonstrations_without_a_domain(demos, tmp_path, ca
     assert config_json["features"] == "auto" and config_json["num_features"] == 4
     seg = xr.load_dataset(out / "segmentation.nc", engine="h5netcdf")
     assert seg["theta_w"].shape[1] == 4
+    # the skill library and the report of a run without a domain
+    from npbrs.analysis.skills import load_library
+
+    status, err = _cli(["skills", "export", out, "--out", tmp_path / "lib"], capsys)
+    assert status == 0, err
+    library = load_library(tmp_path / "lib")
+    assert library["domain"] is None and library["features"] == ["rbf0", "rbf1", "rbf2", "rbf3"]
+    assert library["feature_model"] == model and library["planner"]["depth"] == 1
+    assert sum(skill["steps"] for skill in library["skills"]) == int(demos["length"].sum())
+    with pytest.raises(ConfigError, match="without a simulated domain"):
+        library.domain
+    status, err = _cli(["report", out], capsys)
+    assert status == 0, err
+    assert (out / "report" / "report.html").exists()
 
 
 def _grid_walks():

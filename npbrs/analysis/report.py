@@ -73,7 +73,12 @@ def _skill_names(ds) -> list[str] | None:
     return [s.strip() for s in str(names).split(",")] if names else None
 
 
-def _feature_names(ds) -> list[str] | None:
+def _feature_names(ds, summary=None) -> list[str] | None:
+    """The names of the reward features: the simulated domain's, or those of the model a run learned from
+    demonstrations without a domain (``summary.json``'s ``demonstrations_model``)."""
+    learned = (summary or {}).get("demonstrations_model", {}).get("features", {}).get("names")
+    if learned:
+        return list(learned)
     if ds is None or "domain" not in ds.attrs:
         return None
     from npbrs.domains import domain_from_dataset
@@ -108,7 +113,7 @@ def run_figures(run: Run, diagnostics: Diagnostics, demos=None) -> dict:
     _, _, _, est_names = plots.segmentation_colors(z, mask, truth, skill_names)
     try:
         figures["skills"] = plots.plot_skill_parameters(run.segmentation, sorted(est_names),
-                                                        _feature_names(demos), est_names)
+                                                        _feature_names(demos, run.summary), est_names)
     except ValueError:
         pass  # an emission without displayable parameters
     if diagnostics.acceptance:

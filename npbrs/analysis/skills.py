@@ -22,6 +22,13 @@
       "source": {"run": "...", "emission": "rhirl", "demos": "..."}
     }
 
+A run on demonstrations without a simulated domain (:mod:`npbrs.domains.demonstrations`) exports the same
+format with ``"domain": null``, ``"domain_params": {}``, the learned model's feature names and its
+``"feature_model"`` (the run's ``demonstrations_model``: the standardisation, the radial basis functions'
+centres and bandwidth or the features function, the forests' settings), and the run's own planner
+(``"backup"`` its soft or Boltzmann backup, ``"max_steps"`` null): enough to rebuild phi and re-plan; such a
+library has no domain to run options in.
+
 ``steps`` and ``share`` count the steps of the run's chosen segmentation assigned to the skill. Skills are
 the modes used by that segmentation, in order of first use. :func:`library_from_weights` builds the same
 library from any weights (e.g. the annotated skills' intents), :func:`load_library` reads the file back
@@ -70,6 +77,9 @@ class SkillLibrary(dict):
     def domain(self):
         from npbrs.domains import get_domain
 
+        if self["domain"] is None:
+            raise ConfigError("the skill library comes from demonstrations without a simulated domain: its skills "
+                              "have no domain to run in (their features are in 'feature_model')")
         if "_domain" not in self.__dict__:
             self.__dict__["_domain"] = get_domain(self["domain"], self["domain_params"])
         return self.__dict__["_domain"]
@@ -155,6 +165,10 @@ def _check_library(raw, source: str) -> SkillLibrary:
         if key not in raw["planner"]:
             raise InputError(f"{source}: the planner settings have no {key!r}")
     library = SkillLibrary(raw)
+    if raw["domain"] is None:  # learned from demonstrations without a domain: the features come with it
+        if not isinstance(raw.get("feature_model"), dict):
+            raise InputError(f"{source}: a skill library without a domain needs its 'feature_model'")
+        return library
     try:
         domain = library.domain
     except ConfigError as err:
@@ -227,8 +241,8 @@ def export_skills(run_dir, out) -> Path:
     the file's path. The run must be of a reward emission with weights ``w`` over a domain's features."""
     import xarray as xr
 
-    from npbrs.analysis.metrics import majority_labels
     from npbrs.domains import domain_from_dataset
+    from npbrs.domains.demonstrations import has_simulated_domain
     from npbrs.io import load_demonstrations
 
     run_dir = Path(run_dir)
@@ -243,24 +257,16 @@ def export_skills(run_dir, out) -> Path:
                          "export (skill libraries hold reward skills: rhirl)")
     demos_path = run_demonstrations(run_dir, config)
     ds = load_demonstrations(demos_path)
-    domain = domain_from_dataset(ds)
     z, mask = np.asarray(seg["z"].values), np.asarray(seg["mask"].values, dtype=bool)
     w = np.asarray(seg["theta_w"].values, dtype=np.float64)
+    if not has_simulated_domain(ds):
+        return _export_without_domain(run_dir, out, config, seg, ds, demos_path, z, mask, w)
+    domain = domain_from_dataset(ds)
     if w.shape[1] != domain.num_features:
         raise InputError(f"{run_dir}: the skills have {w.shape[1]} weights; the {domain.name} domain has "
                          f"{domain.num_features} features")
-    order = []
-    for i in range(z.shape[0]):
-        for k in z[i][mask[i]]:
-            if int(k) not in order:
-                order.append(int(k))
-    steps = [int(np.sum((z == k) & mask)) for k in order]
-    labels = [None] * len(order)
-    if "true_skill" in ds:
-        offset = int(seg.attrs.get("time_offset", 0))
-        truth = np.asarray(ds["true_skill"].values)[:, offset:offset + z.shape[1]]
-        found = majority_labels(z, truth, mask)
-        labels = [None if found.get(k) is None else domain.skill_names[found[k]] for k in order]
+    order, steps, found = _used_modes(seg, ds, z, mask)
+    labels = [None if found.get(k) is None else domain.skill_names[found[k]] for k in order]
     options = config.get("emission_options", {}) or {}
     library = library_from_weights(
         domain, w[order], [f"s{n}" for n in range(len(order))],
@@ -269,6 +275,29 @@ def export_skills(run_dir, out) -> Path:
         source={"run": str(run_dir.resolve()), "emission": config.get("emission"), "demos": str(demos_path)})
     for entry, k in zip(library["skills"], order):
         entry["mode"] = k
+    return _write_library(library, out)
+
+
+def _used_modes(seg, ds, z, mask):
+    """The modes the segmentation uses in order of first use, their step counts and, where the file has true
+    skills, the true skill (index) holding more than half of each mode's steps."""
+    from npbrs.analysis.metrics import majority_labels
+
+    order = []
+    for i in range(z.shape[0]):
+        for k in z[i][mask[i]]:
+            if int(k) not in order:
+                order.append(int(k))
+    steps = [int(np.sum((z == k) & mask)) for k in order]
+    found = {}
+    if "true_skill" in ds:
+        offset = int(seg.attrs.get("time_offset", 0))
+        truth = np.asarray(ds["true_skill"].values)[:, offset:offset + z.shape[1]]
+        found = majority_labels(z, truth, mask)
+    return order, steps, found
+
+
+def _write_library(library, out) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     target = out / "skills.json"
@@ -276,6 +305,43 @@ def export_skills(run_dir, out) -> Path:
     tmp.write_text(json.dumps(dict(library), indent=2))
     os.replace(tmp, target)
     return target
+
+
+def _export_without_domain(run_dir, out, config, seg, ds, demos_path, z, mask, w) -> Path:
+    """The library of a run on demonstrations without a domain (module docstring)."""
+    summary_path = run_dir / "summary.json"
+    try:
+        model = json.loads(summary_path.read_text())["demonstrations_model"]
+    except (OSError, ValueError, KeyError):
+        raise InputError(f"{run_dir}: the demonstrations name no simulated domain and the run's summary.json "
+                         "holds no 'demonstrations_model' (the features its skills were learned on)") from None
+    names = list(model["features"]["names"])
+    if w.shape[1] != len(names):
+        raise InputError(f"{run_dir}: the skills have {w.shape[1]} weights; the run's learned model has "
+                         f"{len(names)} features")
+    order, steps, found = _used_modes(seg, ds, z, mask)
+    skill_names = [s.strip() for s in str(ds.attrs.get("skill_names", "")).split(",")] \
+        if ds.attrs.get("skill_names") else None
+    total = max(int(np.sum(steps)), 1)
+    skills = []
+    for n, k in enumerate(order):
+        label = found.get(k)
+        if label is not None and skill_names is not None and label < len(skill_names):
+            label = skill_names[label]
+        skills.append({"name": f"s{n}", "mode": k, "weights": [float(x) for x in w[k]], "steps": steps[n],
+                       "share": round(steps[n] / total, 4), "label": None if label is None else
+                       (label if isinstance(label, str) else int(label))})
+    options = config.get("emission_options", {}) or {}
+    raw = {
+        "format": FORMAT, "version": VERSION, "domain": None, "domain_params": {}, "features": names,
+        "feature_model": model,
+        "planner": {"kind": "lookahead", "depth": int(options.get("horizon", model.get("planning_horizon", 3))),
+                    "discount": float(options.get("discount", 0.95)), "backup": str(options.get("backup", "soft")),
+                    "tau": float(options.get("tau", 1.0)), "max_steps": None},
+        "skills": skills,
+        "source": {"run": str(run_dir.resolve()), "emission": config.get("emission"), "demos": str(demos_path)},
+    }
+    return _write_library(_check_library(raw, "skill library"), out)
 
 
 # --- command counts (Table 5.1) --------------------------------------------------------------------------

@@ -29,7 +29,7 @@ learned`` (discrete) needs no other option.
      observed or predicted).
 
   The radial basis functions (the automatic choice) are phi_j(s) = exp(-|x - c_j|^2 / (2 b^2)),
-  j = 1..``num_features``: the centres c_j are the k-means cluster centres (scikit-learn's ``KMeans``,
+  j = 1..F with F = ``num_features``, by default (0) min(16, max(4, 2 d)) for d state variables: the centres c_j are the k-means cluster centres (scikit-learn's ``KMeans``,
   ``n_init`` 4, seeded by the run's seed) of the standardised visited states (at most 20,000 of them, a
   seeded random subset beyond that), and the bandwidth b is the median over centres of the distance to the
   nearest other centre (1 for a single centre). A skill's reward w . phi(s) is then any smooth function of
@@ -37,7 +37,18 @@ learned`` (discrete) needs no other option.
   their goal. With b the spacing of the centres, each basis function is felt across its neighbours'
   regions, so a planner a few steps deep sees the slope of the reward (receding-horizon planning finds
   reward only within its horizon, see :mod:`npbrs.model.emissions.receding_horizon_irl`). Fewer distinct
-  visited states than ``num_features`` give one centre per distinct state.
+  visited states than F give one centre per distinct state. Why few: every skill's w has F free weights, and
+  with many narrow basis functions a new skill fitted to a short window explains its noise better than the
+  skill that generated it, so the sampler splits true skills. Measured on the point mass (tests/pointmass.py,
+  8 x 150 steps, depth-2 planning, one chain from one skill per trajectory): Hamming 0.07 after 15 sweeps
+  with 4 basis functions, 0.15 with 8, 0.48 with 16 (the skills' actions were as predictable with any of
+  them given the true segmentation: 97 to 98% of steps right after HMM smoothing).
+
+The rhirl emission plans with this model ``DemonstrationsLookahead.planning_horizon`` = 2 steps deep unless
+``emission_options`` set ``horizon``: (A C)^1 + (A C)^2 nodes per observed state instead of the emission's
+default depth 3 (for 5 actions 30 nodes instead of 155, so a sweep costs about a fifth), and on the point
+mass the true skills' actions were as predictable at depth 2 as at depth 3 (98% and 97% of steps right
+given the true segmentation after HMM smoothing; 98% at depth 1 too).
 
 Everything is deterministic given the data and the seed; :meth:`DemonstrationsLookahead.describe` returns
 the standardisation, the feature specification (centres and bandwidth, callable, file features) and the
@@ -74,6 +85,7 @@ __all__ = [
     "FEATURE_CHOICES",
     "FeatureMap",
     "Standardisation",
+    "default_num_features",
     "demonstrations_lookahead",
     "has_simulated_domain",
     "learned_tabular_mdp",
@@ -272,8 +284,9 @@ class FeatureMap:
         parts = [states[:, self.state_dim : self.state_dim + self.file_columns]]
         if self.centres is not None:
             x = self.standardisation.apply(states)[:, : self.state_dim]
-            sq = ((x[:, None, :] - self.centres[None]) ** 2).sum(-1)
-            parts.append(np.exp(-sq / (2.0 * self.bandwidth**2)))
+            # |x - c|^2 = |x|^2 - 2 x.c + |c|^2: no (m, F, d) array for the millions of nodes of a tree
+            sq = (x**2).sum(1)[:, None] - 2.0 * x @ self.centres.T + (self.centres**2).sum(1)[None, :]
+            parts.append(np.exp(-np.maximum(sq, 0.0) / (2.0 * self.bandwidth**2)))
         if self.fn is not None:
             parts.append(self._call(states))
         return np.concatenate(parts, axis=1)
@@ -296,8 +309,10 @@ class DemonstrationsLookahead(LearnedLookahead):
 
     Attributes beyond :class:`~npbrs.domains.continuous.LearnedLookahead`'s: ``standardisation``,
     ``feature_map`` (:class:`FeatureMap`), ``feature_names``, ``num_transitions``, ``settings`` (the
-    forests' options).
+    forests' options), ``planning_horizon`` (the rhirl emission's default depth with this model).
     """
+
+    planning_horizon = 2
 
     def __init__(self, dynamics: _StandardisedForest, feature_map: FeatureMap, num_actions: int,
                  state_names, num_successors: int, num_transitions: int, settings: dict):
@@ -320,6 +335,7 @@ class DemonstrationsLookahead(LearnedLookahead):
             "features": self.feature_map.describe(),
             "num_actions": self.num_actions,
             "num_successors": self.num_successors,
+            "planning_horizon": self.planning_horizon,
             "transitions": self.num_transitions,
             "forests": self.settings,
         }
@@ -403,7 +419,12 @@ def _augment(ds: xr.Dataset, phi: np.ndarray, names: list[str]) -> xr.Dataset:
     return out.assign_coords(state_dim=own + [f"feature:{n}" for n in names])
 
 
-def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_features: int = 16, seed: int = 0,
+def default_num_features(state_dim: int) -> int:
+    """F, the number of radial basis functions of d state variables when none is given: min(16, max(4, 2 d))."""
+    return min(16, max(4, 2 * int(state_dim)))
+
+
+def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_features: int = 0, seed: int = 0,
                              num_successors: int = 1, n_estimators: int = 10, max_samples: float = 0.55,
                              source: str = "demonstrations", option: str = "--features", **forest_kwargs
                              ) -> tuple[DemonstrationsLookahead, xr.Dataset]:
@@ -415,8 +436,8 @@ def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_feat
         ``state`` (trajectory, time, state_dim) float, ``action`` (trajectory, time) int, ``length``;
         optionally ``features`` (trajectory, time, feature), ``final_state`` and the attribute ``num_actions``.
     features : "auto", "rbf" or "package.module:function"
-    num_features : int >= 1
-        The number of radial basis functions.
+    num_features : int >= 0
+        The number of radial basis functions; 0 for :func:`default_num_features` of the state's dimension.
     seed : int
         Seeds k-means and the forests.
     num_successors, n_estimators, max_samples, **forest_kwargs
@@ -435,8 +456,8 @@ def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_feat
     from npbrs.model.dynamics import ForestDynamics
 
     features = _feature_option(features, discrete=False, option=option)
-    if isinstance(num_features, bool) or not isinstance(num_features, (int, np.integer)) or num_features < 1:
-        raise ConfigError(f"num_features must be a positive integer, got {num_features!r}")
+    if isinstance(num_features, bool) or not isinstance(num_features, (int, np.integer)) or num_features < 0:
+        raise ConfigError(f"num_features must be a whole number >= 0 (0: automatic), got {num_features!r}")
     for name in ("state", "action"):
         if name not in ds.data_vars:
             raise InputError(f"{source}: the rhirl emission needs variable {name!r} (continuous states and the "
@@ -461,7 +482,8 @@ def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_feat
     forest.fit(standardisation.apply(s), a, standardisation.apply(s_next), discrete=False, num_actions=num_actions)
     centres = bandwidth = fn = None
     if features == "rbf" or (features == "auto" and phi_file is None):
-        centres, bandwidth = rbf_features(standardisation.apply(visited)[:, :own_dim], num_features, seed)
+        centres, bandwidth = rbf_features(standardisation.apply(visited)[:, :own_dim],
+                                          num_features or default_num_features(own_dim), seed)
     elif ":" in features:
         fn = load_feature_callable(features, option)
     feature_map = FeatureMap(own_dim, standardisation, len(file_names), centres=centres, bandwidth=bandwidth,
@@ -544,7 +566,9 @@ def learned_tabular_mdp(ds: xr.Dataset, *, features: str = "auto", source: str =
         "kind": "discrete: transition counts of the demonstrations (unobserved pairs stay in place)",
         "num_states": num_states, "num_actions": num_actions, "transitions": found,
         "observed_pairs": int((~unseen).sum()), "unobserved_pairs": int(unseen.sum()),
-        "features": {"names": names, "kind": features if ":" not in features else "callable",
+        "features": {"names": names, "option": features,
+                     "file_features": "features" in ds.data_vars,
+                     "onehot": features == "onehot" or (features == "auto" and "features" not in ds.data_vars),
                      **({"callable": features} if ":" in features else {})},
     }
     return mdp, description

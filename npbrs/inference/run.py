@@ -72,7 +72,8 @@ class RunConfig:
         learned): auto (the file's ``features`` variable, else radial basis functions for continuous states
         and one-hot for discrete ones), rbf, onehot, or a Python function "package.module:function"
         (see npbrs.domains.demonstrations)
-    num_features : the number of radial basis functions of continuous demonstrations (k-means centres)
+    num_features : the number of radial basis functions of continuous demonstrations (k-means centres); 0, the
+        default, for min(16, max(4, 2 state_dim))
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
         lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
@@ -99,7 +100,7 @@ class RunConfig:
     emission_options: dict = field(default_factory=dict)
     dynamics_options: dict = field(default_factory=dict)
     features: str = "auto"
-    num_features: int = 16
+    num_features: int = 0
     init: str = "agglomerative"
     pad_time: bool = True
 
@@ -109,13 +110,15 @@ class RunConfig:
             raise ConfigError(f"unknown emission {self.emission!r}; choose one of {', '.join(EMISSIONS)}")
         if self.dynamics not in ("true", "learned"):
             raise ConfigError(f"--dynamics must be 'true' or 'learned', got {self.dynamics!r}")
-        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk", "num_features"):
+        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_modes < 2:
             raise ConfigError(f"num_modes must be >= 2 (births and splits need a free slot), got {self.num_modes}")
         if self.checkpoint_every < 0:
             raise ConfigError(f"checkpoint_every must be >= 0 seconds, got {self.checkpoint_every}")
+        if self.num_features < 0:
+            raise ConfigError(f"num_features must be >= 0 (0: automatic), got {self.num_features}")
         if not self.features or (":" not in self.features and self.features not in ("auto", "rbf", "onehot")):
             raise ConfigError(f"--features {self.features!r}: give auto, rbf, onehot or a Python function as "
                               "package.module:function")
@@ -176,8 +179,11 @@ def _build_emission(cfg: RunConfig, ds: xr.Dataset):
         from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
 
         model, ds = _lookahead_model(cfg, ds)
+        # a model learned from demonstrations without a domain says how deep to plan unless the options do
+        options = {"horizon": model.planning_horizon, **cfg.emission_options} \
+            if hasattr(model, "planning_horizon") else cfg.emission_options
         try:
-            emission = RecedingHorizonIRL(model, **cfg.emission_options)
+            emission = RecedingHorizonIRL(model, **options)
         except TypeError as exc:
             raise ConfigError(f"rhirl emission_options: {exc}") from None
         if hasattr(model, "describe"):
@@ -359,7 +365,13 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     parallel = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, rep, rep, rep), out_specs=spec,
                                      check_vma=False))
 
+    # the chains' states and keys enter every call split over the devices as the calls return them: the first
+    # call's (from the initialisation, or a checkpoint) otherwise have another placement, and the second call
+    # compiled the whole sweep again for it (a minute per run)
+    chain_sharding = jax.sharding.NamedSharding(mesh, spec)
+
     def call(states, keys, start, n):
+        states, keys = jax.device_put((states, keys), chain_sharding)
         return parallel(states, keys, start, n, data)
 
     call.jitted = parallel
