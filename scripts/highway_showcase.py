@@ -177,9 +177,9 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--length", type=int, default=100, help="most steps per episode (one step = 1 s)")
     parser.add_argument("--switch-prob", type=float, default=0.04, help="skill switch chance per step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recording and the runs")
-    parser.add_argument("--sweeps", type=int, default=200, help="sweeps per chain")
+    parser.add_argument("--sweeps", type=int, default=300, help="sweeps per chain")
     parser.add_argument("--chains", type=int, default=2, help="chains per run")
-    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
+    parser.add_argument("--time-limit", type=float, default=400.0, help="seconds per run, compile included")
     parser.add_argument("--num-modes", type=int, default=12, help="truncation K of the beta process")
     parser.add_argument("--methods", default="rhirl,rhirl_driving,ar", help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
@@ -261,11 +261,17 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
     from figure_3_4 import plot_segmentations
 
     args.out.mkdir(parents=True, exist_ok=True)
+    truth = demos["true_skill"].values
+    mask = np.arange(demos.sizes["time"])[None, :] < demos["length"].values[:, None]
     rows = []
-    for method, (_, _, summary) in result.items():
+    for method, (z, labels, summary) in result.items():
+        # many-to-one: every inferred skill read as the true skill holding most of its steps (None: an error)
+        mapped = np.vectorize(lambda k: -1 if labels.get(int(k)) is None else labels[int(k)])(z)
         rows.append({"method": METHODS[method][0], "hamming": round(float(summary["hamming"]), 4),
+                     "many_to_one_error": round(float(np.mean(mapped[mask] != truth[mask])), 4),
                      "skills_found": int(summary["n_skills"]), "true_skills": int(summary["true_skills"]),
-                     "sweeps": int(summary["sweeps"]), "chains": args.chains, "wall_s": round(float(summary["wall_s"]), 1)})
+                     "sweeps": int(summary["sweeps"]), "chains": int(summary.get("chains", args.chains)),
+                     "wall_s": round(float(summary["wall_s"]), 1)})
     csv_path = args.out / "highway_env.csv"
     with open(csv_path, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -278,7 +284,8 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         "",
         f"`python scripts/highway_showcase.py --trajectories {args.trajectories} --length {args.length} "
         f"--switch-prob {args.switch_prob} --seed {args.seed} --sweeps {args.sweeps} --chains {args.chains} "
-        f"--num-modes {args.num_modes}` ({datetime.date.today().isoformat()}, {platform.machine()}, "
+        f"--num-modes {args.num_modes}" + ("" if args.time_limit is None else f" --time-limit {args.time_limit:g}")
+        + f"` ({datetime.date.today().isoformat()}, {platform.machine()}, "
         f"{os.cpu_count()} cores, load {load:.1f} at the end).",
         "",
         f"Recording: {ENV_ID} (highway-env), Kinematics observations of {CONFIG['observation']['vehicles_count']} "
@@ -287,13 +294,18 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         f"({int(lengths.sum())} in all; {int(demos['terminated'].sum())} ended by a crash), recorded in "
         f"{record_wall:.0f} s.",
         "",
-        "| method | Hamming | skills found | true skills | sweeps x chains | wall s |",
-        "|---|---|---|---|---|---|",
+        "| method | Hamming | many-to-one error | skills found | true skills | sweeps x chains | wall s |",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        lines.append(f"| {row['method']} | {row['hamming']:.3f} | {row['skills_found']} | {row['true_skills']} | "
-                     f"{row['sweeps']} x {row['chains']} | {row['wall_s']:.0f} |")
-    lines += ["", "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", ""]
+        lines.append(f"| {row['method']} | {row['hamming']:.3f} | {row['many_to_one_error']:.3f} | "
+                     f"{row['skills_found']} | {row['true_skills']} | {row['sweeps']} x {row['chains']} | "
+                     f"{row['wall_s']:.0f} |")
+    lines += ["", "Hamming: one-to-one Hungarian alignment of the inferred skills to the true ones, unmatched skills' "
+              "steps counting as errors (summary.json's `hamming`). Many-to-one error: every inferred skill read "
+              "as the true skill holding more than half of its steps (none: an error), so a true skill split "
+              "into several inferred ones costs nothing. Wall time includes compilation.", "",
+              "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", ""]
     md_path = args.out / "highway_env.md"
     md_path.write_text("\n".join(lines))
     png_path = args.out / "highway_env.png"

@@ -248,7 +248,7 @@ def test_the_highway_showcase_script(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "recorded" in proc.stdout
     rows = (tmp_path / "out" / "highway_env.csv").read_text().splitlines()
-    assert rows[0].startswith("method,hamming,skills_found,true_skills") and len(rows) == 3
+    assert rows[0].startswith("method,hamming,many_to_one_error,skills_found,true_skills") and len(rows) == 4
     assert (tmp_path / "out" / "highway_env.png").stat().st_size > 0
     proc = subprocess.run(args + ["--methods", "ar"], capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0 and "reusing the recording" in proc.stdout, proc.stderr[-3000:]
