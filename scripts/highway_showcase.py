@@ -18,12 +18,16 @@ cached in ``WORK/demos.nc`` (about 15 steps/s on one loaded core, so the full on
 reused while the recording options are unchanged.
 
 The demonstrations (no ``domain`` attribute, as any user's) are then segmented with the reward emission
-on a model learned from them (``--emission rhirl --dynamics learned``) and with the AR-Gaussian emission
-(``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and ``.csv`` (Hamming distance, skills found
-against the true 3, wall time of each run) and ``OUT/highway_env.png`` (the segmentations against the truth,
-:func:`figure_3_4.plot_segmentations`).
+on a model learned from them (``--emission rhirl --dynamics learned``), once with the automatic features
+(radial basis functions of the standardised states, :mod:`npbrs.domains.demonstrations`) and once with
+:func:`driving_features` (``--features highway_showcase:driving_features``: the ego's lane, its speed and the
+gap ahead), and with the AR-Gaussian emission (``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
+``.csv`` (the one-to-one Hamming distance, the many-to-one error, skills found against the true 3, wall
+time of each run) and ``OUT/highway_env.png`` (the segmentations against the truth,
+:func:`figure_3_4.plot_segmentations`). ``--collect`` tabulates the runs already in ``WORK``.
 
-Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 8 --sweeps 2 --out /tmp/h``.
+Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 20 --sweeps 2 --chains 1 --out /tmp/h
+--work /tmp/h/work`` (a model is learned from at least 25 transitions).
 The same recording from the command line: ``cd scripts && npbrs record highway-fast-v0 --policies
 highway_showcase:SKILLS --env-kwargs '{"config": ...}' --out demos.nc`` (the module is importable from the
 current directory).

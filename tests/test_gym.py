@@ -242,7 +242,7 @@ def test_the_highway_showcase_script(tmp_path):
 
     pytest.importorskip("highway_env", reason="the 'gym' extra is not installed")
     script = Path(__file__).resolve().parent.parent / "scripts" / "highway_showcase.py"
-    args = [sys.executable, str(script), "--trajectories", "2", "--length", "12", "--sweeps", "2", "--chains", "1",
+    args = [sys.executable, str(script), "--trajectories", "2", "--length", "20", "--sweeps", "2", "--chains", "1",
             "--num-modes", "4", "--out", str(tmp_path / "out"), "--work", str(tmp_path / "work")]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
