@@ -81,7 +81,7 @@ def main(argv=None):
         elapsed = np.asarray(tree["sample_stats"]["elapsed_s"].values)[0]
         below = np.flatnonzero((ham <= TARGET).any(axis=0))
         row = {"arm": name, "command": command, "sweeps": summary["sweeps"], "wall_s": round(summary["wall_s"], 1),
-               "process_s": round(wall, 1), "compile_s": summary.get("compile", {}).get("first_call_s"),
+               "process_s": round(wall, 1), "first_call_s": summary.get("compile", {}).get("first_call_s"),
                "hamming": round(summary["hamming"], 4), "skills": summary["n_skills"],
                "true_skills": summary["true_skills"],
                f"first_s_at_or_below_{TARGET}": round(float(elapsed[below[0]]), 1) if below.size else None,
@@ -114,7 +114,9 @@ def main(argv=None):
         f"{args.seed}; no domain attribute). Written by `python benchmarks/pointmass.py --trajectories "
         f"{args.trajectories} --length {args.length} --time-limit {args.time_limit:g} --chains {args.chains}`, "
         f"which runs\n\n{commands}\n\n"
-        f"`wall_s` is the run's own clock (compile included), `hamming` and `skills` those of the chosen "
+        f"`wall_s` is the run's own clock (compile included), `first_call_s` the first jitted call (compilation "
+        f"and one sweep; small when the persistent compilation cache already holds the program), `hamming` and "
+        f"`skills` those of the chosen "
         f"segmentation, `first_s_at_or_below_{TARGET}` the wall time of the first sweep in which some chain's z "
         f"had Hamming <= {TARGET}.\n\nMachine: {machine}\n\n{table}\n\n"
         f"![rhirl](pointmass_segmentation_rhirl.png)\n\n![ar](pointmass_segmentation_ar.png)\n\n"
