@@ -46,7 +46,7 @@ learned`` (discrete) needs no other option.
 
 The rhirl emission plans with this model ``DemonstrationsLookahead.planning_horizon`` = 2 steps deep unless
 ``emission_options`` set ``horizon``: (A C)^1 + (A C)^2 nodes per observed state instead of the emission's
-default depth 3 (for 5 actions 30 nodes instead of 155, so a sweep costs about a fifth), and on the point
+default depth 3 (for 5 actions 30 nodes instead of 155, a fifth of the trees' memory), and on the point
 mass the true skills' actions were as predictable at depth 2 as at depth 3 (98% and 97% of steps right
 given the true segmentation after HMM smoothing; 98% at depth 1 too).
 
