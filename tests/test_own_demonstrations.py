@@ -172,9 +172,10 @@ def test_rhirl_on_continuous_demonstrations_without_a_domain(demos, tmp_path, ca
     assert sum(skill["steps"] for skill in library["skills"]) == int(demos["length"].sum())
     with pytest.raises(ConfigError, match="without a simulated domain"):
         library.domain
-    status, err = _cli(["report", out], capsys)
-    assert status == 0, err
-    assert (out / "report" / "report.html").exists()
+    # the report labels the skills' weights with the learned features (npbrs report itself: the slow test below)
+    from npbrs.analysis.report import _feature_names
+
+    assert _feature_names(demos, summary) == ["rbf0", "rbf1", "rbf2", "rbf3"] and _feature_names(demos) is None
 
 
 def _grid_walks():
@@ -223,6 +224,9 @@ def test_irl_on_discrete_demonstrations_without_an_mdp(tmp_path, capsys):
     model = summary["demonstrations_model"]
     assert model["num_states"] == 9 and model["num_actions"] == 4 and model["transitions"] == 58
     assert model["features"]["names"] == [f"state={s}" for s in range(9)] and "hamming" in summary
+    status, err = _cli(["report", out], capsys)
+    assert status == 0, err
+    assert (out / "report" / "report.html").exists()
 
 
 def _bad(args, match, tmp_path, capsys):
