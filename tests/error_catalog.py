@@ -122,6 +122,57 @@ def _cli_case(*args):
     return call
 
 
+def _policies(d: Path) -> str:
+    """A user's module of skill policies in the case folder (the current directory), named for --policies."""
+    _text(d, "catalogue_skills.py", "SKILLS = {'left': lambda obs: 0, 'right': lambda obs: 1}\n")
+    return "catalogue_skills:SKILLS"
+
+
+def _record(env_id: str, policies):
+    from npbrs.domains.gym import record
+
+    return record(env_id, policies, 1, 3, 0.1, 0)
+
+
+def _image_space():
+    import gymnasium
+
+    from npbrs.domains.gym import flat_dimension
+
+    return flat_dimension(gymnasium.spaces.Box(0, 255, (64, 64, 3), dtype=np.uint8))
+
+
+def _minari(d: Path, env_id: str | None):
+    """Import a Minari dataset (under d/minari) of one short episode of ``env_id`` (None: no dataset at all)."""
+    import gymnasium
+
+    from npbrs.domains.minari import read_minari
+
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(d / "minari")
+    try:
+        if env_id is not None:
+            import minari
+
+            collector = minari.DataCollector(gymnasium.make(env_id, max_episode_steps=3))
+            collector.reset(seed=0)
+            for _ in range(3):
+                collector.step(collector.action_space.sample())
+            first_tmp = collector._tmp_dir
+            collector.create_dataset(dataset_id="me/data-v0", algorithm_name="random", author="npbrs",
+                                     author_email="npbrs@example.org", code_permalink="https://example.org",
+                                     description="catalogue", eval_env=env_id)
+            first_tmp.cleanup()  # minari 0.5.4 leaves its TemporaryDirectory objects to warn (tests/test_minari.py)
+            collector._tmp_dir.cleanup()
+            gymnasium.Wrapper.close(collector)
+        return read_minari("me/data-v0")
+    finally:
+        if saved is None:
+            os.environ.pop("MINARI_DATASETS_PATH")
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
+
+
 def _truncated(d: Path) -> Path:
     path = _demos(d)
     data = path.read_bytes()
@@ -181,6 +232,33 @@ CASES: list[Case] = [
          lambda d: _run(d, _discrete(d, action=np.array([[1, 1, 4, 0]])), emission="irl", mdp=str(_mdp(d)))),
     Case("demonstrations on an MDP", "state out of range",
          lambda d: _run(d, _discrete(d, state=np.array([[0, 9, 2, 3]])), emission="irl", mdp=str(_mdp(d)))),
+    # users' own demonstrations: no simulated domain, no MDP file (npbrs.domains.demonstrations)
+    Case("demonstrations without a domain", "continuous (float) actions",
+         lambda d: _load(_pointmass(d, action=lambda a: a + 0.5))),
+    Case("demonstrations without a domain", "rhirl without `--dynamics learned`",
+         lambda d: _run(d, _pointmass(d), emission="rhirl")),
+    Case("demonstrations without a domain", "`--features` neither a choice nor module:function",
+         lambda d: _toml(d, 'features = "gaussians"\n')),
+    Case("demonstrations without a domain", "`--features` callable that cannot be imported",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features="no_such_module:phi")),
+    Case("demonstrations without a domain", "`--features` callable missing from its module",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features="pointmass:phi")),
+    Case("demonstrations without a domain", "`--features` callable for states of another dimension",
+         lambda d: _run(d, _pointmass(d, state=lambda x: np.concatenate([x, x[..., :1]], -1)), emission="rhirl",
+                        dynamics="learned", features="pointmass:goal_distances")),
+    Case("demonstrations without a domain", "`--features` callable that returns NaN",
+         lambda d: _run(d, _pointmass(d), emission="rhirl", dynamics="learned", features=_nan_features(d))),
+    Case("demonstrations without a domain", "too few transitions to learn the dynamics (continuous)",
+         lambda d: _run(d, _pointmass(d, length=8), emission="rhirl", dynamics="learned")),
+    Case("demonstrations without a domain", "too few transitions to learn the MDP (discrete)",
+         lambda d: _run(d, _discrete(d), emission="irl", dynamics="learned")),
+    Case("demonstrations without a domain", "discrete, no `--mdp` and no `--dynamics learned`",
+         lambda d: _run(d, _discrete(d), emission="irl")),
+    Case("demonstrations without a domain", "discrete `features` that differ between visits of a state",
+         lambda d: _run(d, _discrete_features(d), emission="irl", dynamics="learned")),
+    Case("demonstrations without a domain", "`--features rbf` for discrete states",
+         lambda d: _run(d, _discrete(d, state=np.zeros((1, 30), np.int64), action=np.zeros((1, 30), np.int64)),
+                        emission="irl", dynamics="learned", features="rbf")),
     # tabular MDP files
     Case("tabular MDP file", "file missing", lambda d: _load_mdp(d / "none.nc")),
     Case("tabular MDP file", "truncated netCDF",
@@ -234,6 +312,17 @@ CASES: list[Case] = [
     Case("command line", "negative switch probability",
          _cli_case("simulate", "highway", "--switch-prob", "-0.1", "--out", lambda d: d / "x.nc")),
     Case("command line", "report of a folder that is not a run", _cli_case("report", lambda d: d)),
+    # Gymnasium recordings and Minari datasets (the gym extra)
+    Case("Gymnasium recording", "unknown environment id",
+         _cli_case("record", "NoSuchEnv-v0", "--policies", lambda d: _policies(d), "--out", "x.nc")),
+    Case("Gymnasium recording", "policies that cannot be imported",
+         _cli_case("record", "CartPole-v1", "--policies", "no_such_module:SKILLS", "--out", "x.nc")),
+    Case("Gymnasium recording", "a continuous action space", lambda d: _record("Pendulum-v1", {"zero": lambda o: 0})),
+    Case("Gymnasium recording", "a policy's action outside the action space",
+         lambda d: _record("CartPole-v1", {"push": lambda o: 2})),
+    Case("Gymnasium recording", "image observations", lambda d: _image_space()),
+    Case("Minari dataset", "not on disk", lambda d: _minari(d, None)),
+    Case("Minari dataset", "continuous actions", lambda d: _minari(d, "Pendulum-v1")),
     # run directories and output
     Case("run directory", "exists and is not empty", lambda d: (_finished_run(d), _run(d))),
     Case("run directory", "cannot be created (a file is in the way)",
@@ -251,6 +340,46 @@ CASES: list[Case] = [
     Case("Python API", "`run` of something that is not a RunConfig", lambda d: _run_not_config(d)),
     Case("Python API", "`validate_mdp` with mismatched shapes", lambda d: _validate_mdp_mismatch()),
 ]
+
+
+def _pointmass(d: Path, length: int | None = None, **change) -> Path:
+    """Point-mass demonstrations (tests/pointmass.py: no domain attribute), variables changed by functions."""
+    from pointmass import simulate
+
+    ds = simulate(2, 30, seed=0)
+    if length is not None:
+        ds = ds.isel(trajectory=[0], time=slice(0, length)).assign(length=("trajectory", np.array([length])))
+    for name, fn in change.items():
+        values = fn(ds[name].values)
+        ds = ds.drop_vars([name] + (["state_dim"] if name == "state" else []))
+        ds[name] = (("trajectory", "time", "state_dim") if values.ndim == 3 else ("trajectory", "time"), values)
+    path = d / "demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _nan_features(d: Path) -> str:
+    """A user's feature module in ``d`` whose function returns NaN for the last state it is given."""
+    (d / "catalogue_nan_features.py").write_text(
+        "import numpy as np\n\n\ndef phi(states):\n    out = np.array(states)\n    out[-1, 0] = np.nan\n"
+        "    return out\n")
+    if str(d) not in sys.path:
+        sys.path.insert(0, str(d))
+    sys.modules.pop("catalogue_nan_features", None)
+    return "catalogue_nan_features:phi"
+
+
+def _discrete_features(d: Path) -> Path:
+    states = np.array([[0, 1, 2, 1] * 6])
+    phi = np.stack([states, 2 * states], -1).astype(float)
+    phi[0, 3, 0] = 7.0
+    ds = xr.Dataset({"state_index": (("trajectory", "time"), states),
+                     "action": (("trajectory", "time"), np.zeros_like(states)),
+                     "features": (("trajectory", "time", "feature"), phi),
+                     "length": ("trajectory", np.array([24]))})
+    path = d / "grid_demos.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
 
 
 def _hanging(d: Path):
