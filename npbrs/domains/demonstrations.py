@@ -31,12 +31,17 @@ learned`` (discrete) needs no other option.
   The radial basis functions (the automatic choice) are phi_j(s) = exp(-|x - c_j|^2 / (2 b^2)),
   j = 1..F with F = ``num_features``, by default (0) min(16, max(4, 2 d)) for d state variables: the centres c_j are the k-means cluster centres (scikit-learn's ``KMeans``,
   ``n_init`` 4, seeded by the run's seed) of the standardised visited states (at most 20,000 of them, a
-  seeded random subset beyond that), and the bandwidth b is the median over centres of the distance to the
-  nearest other centre (1 for a single centre). A skill's reward w . phi(s) is then any smooth function of
+  seeded random subset beyond that), and the bandwidth b is twice the median over centres of the distance to
+  the nearest other centre (1 for a single centre). A skill's reward w . phi(s) is then any smooth function of
   where the visited states lie, peaked where the skill steers to: goal-reaching skills become a bump at
-  their goal. With b the spacing of the centres, each basis function is felt across its neighbours'
-  regions, so a planner a few steps deep sees the slope of the reward (receding-horizon planning finds
-  reward only within its horizon, see :mod:`npbrs.model.emissions.receding_horizon_irl`). Fewer distinct
+  their goal. With b twice the spacing of the centres, each basis function is felt well beyond its
+  neighbours' centres, so a planner a few steps deep sees the slope of the reward from far away
+  (receding-horizon planning finds reward only within its horizon, see
+  :mod:`npbrs.model.emissions.receding_horizon_irl`): one reward then explains both the approach to a goal
+  and holding it, where with b the spacing itself the sampler kept a separate skill for the approach
+  (measured on the point mass, 8 x 150 steps, 4 basis functions, depth 2, one chain from one skill per
+  trajectory, mean Hamming over sweeps 30 to 60: 0.051 with 4 to 5 skills at twice the spacing, 0.139 with
+  7 to 10 skills at the spacing). Fewer distinct
   visited states than F give one centre per distinct state. Why few: every skill's w has F free weights, and
   with many narrow basis functions a new skill fitted to a short window explains its noise better than the
   skill that generated it, so the sampler splits true skills. Measured on the point mass (tests/pointmass.py,
@@ -160,7 +165,7 @@ class _StandardisedForest:
 # --- features -----------------------------------------------------------------------------------------
 def rbf_features(x: np.ndarray, num: int, seed: int) -> tuple[np.ndarray, float]:
     """Centres (F, d) and bandwidth of the radial basis functions of standardised states x (n, d) (module
-    docstring): k-means centres (F = min(num, distinct states)), bandwidth the median distance from a
+    docstring): k-means centres (F = min(num, distinct states)), bandwidth twice the median distance from a
     centre to its nearest other centre."""
     from sklearn.cluster import KMeans
 
@@ -177,7 +182,7 @@ def rbf_features(x: np.ndarray, num: int, seed: int) -> tuple[np.ndarray, float]
         return centres, 1.0
     gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
     np.fill_diagonal(gaps, np.inf)
-    bandwidth = float(np.median(gaps.min(axis=1)))
+    bandwidth = 2.0 * float(np.median(gaps.min(axis=1)))
     return centres, bandwidth if bandwidth > 0 else 1.0
 
 
