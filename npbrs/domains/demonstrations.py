@@ -75,7 +75,6 @@ reported with how many were found.
 
 from __future__ import annotations
 
-import importlib
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -84,6 +83,7 @@ import xarray as xr
 from npbrs.domains.continuous import LearnedLookahead, continuous_transitions
 from npbrs.domains.tabular import TabularMDP
 from npbrs.errors import ConfigError, InputError
+from npbrs.plugins import import_object, one_line
 
 __all__ = [
     "DemonstrationsLookahead",
@@ -192,23 +192,10 @@ def load_feature_callable(spec: str, option: str = "--features") -> Callable:
     if not sep or not module_name or not attr:
         raise ConfigError(f"{option} {spec!r}: give one of {', '.join(FEATURE_CHOICES)} or a Python function "
                           "as package.module:function")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # noqa: BLE001 - whatever importing the user's module raises is the user's
-        raise ConfigError(f"{option} {spec!r}: cannot import module {module_name!r} "
-                          f"({type(exc).__name__}: {_one_line(exc)})") from None
-    fn = module
-    for part in attr.split("."):
-        if not hasattr(fn, part):
-            raise ConfigError(f"{option} {spec!r}: module {module_name!r} has no attribute {attr!r}")
-        fn = getattr(fn, part)
+    fn = import_object(spec, option)
     if not callable(fn):
         raise ConfigError(f"{option} {spec!r}: {attr!r} is a {type(fn).__name__}, not a function")
     return fn
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 class FeatureMap:
@@ -251,12 +238,12 @@ class FeatureMap:
             out = self.fn(own)
         except Exception as exc:  # noqa: BLE001 - the user's function failing on these states is the user's
             raise ConfigError(f"{self.option} {self.spec!r} fails on states of shape {own.shape} (state_dim "
-                              f"{self.state_dim}): {type(exc).__name__}: {_one_line(exc)}") from None
+                              f"{self.state_dim}): {type(exc).__name__}: {one_line(exc)}") from None
         try:
             out = np.asarray(out, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"{self.option} {self.spec!r} returned something that is not an array of numbers "
-                              f"({_one_line(exc)})") from None
+                              f"({one_line(exc)})") from None
         if out.ndim == 1 and len(own) and out.shape[0] == len(own):
             out = out[:, None]
         if out.ndim != 2 or out.shape[0] != len(own) or out.shape[1] < 1:
@@ -606,7 +593,7 @@ def _discrete_features(ds, features, num_states, mask, source, option) -> tuple[
             out = fn(index)
         except Exception as exc:  # noqa: BLE001 - the user's function failing is the user's
             raise ConfigError(f"{option} {features!r} fails on the state indices (shape ({num_states},)): "
-                              f"{type(exc).__name__}: {_one_line(exc)}") from None
+                              f"{type(exc).__name__}: {one_line(exc)}") from None
         out = np.asarray(out, dtype=np.float64)
         if out.ndim == 1 and out.shape[0] == num_states:
             out = out[:, None]

@@ -30,10 +30,7 @@ continuous demonstrations (``npbrs run demos.nc --emission rhirl --dynamics lear
 
 from __future__ import annotations
 
-import importlib
 import json
-import os
-import sys
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
@@ -41,6 +38,7 @@ import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
 from npbrs.io import validate_demonstrations
+from npbrs.plugins import import_object
 
 __all__ = [
     "MAX_STATE_DIM",
@@ -183,30 +181,6 @@ def discrete_actions(space, source: str) -> tuple[int, int]:
     return int(space.n), int(space.start)
 
 
-def _import_object(spec: str, option: str):
-    """The object named ``package.module:name`` (the current directory is importable, as with ``python -m``)."""
-    module_name, sep, attr = str(spec).partition(":")
-    if not sep or not module_name or not attr:
-        raise ConfigError(f"{option} {spec!r}: expected package.module:name")
-    added = os.getcwd() not in sys.path and "" not in sys.path
-    if added:
-        sys.path.insert(0, os.getcwd())
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as err:  # noqa: BLE001 - any failure to import a user's module is the user's
-        raise ConfigError(f"{option} {spec!r}: cannot import module {module_name!r} "
-                          f"({type(err).__name__}: {err})") from err
-    finally:
-        if added:
-            sys.path.remove(os.getcwd())
-    obj = module
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ConfigError(f"{option} {spec!r}: module {module_name!r} has no attribute {attr!r}")
-        obj = getattr(obj, part)
-    return obj
-
-
 def _policy_table(policies, source: str) -> tuple[tuple[str, ...], tuple[Callable, ...]]:
     """(names, callables) of a mapping name -> policy or a sequence of policies."""
     if isinstance(policies, Mapping):
@@ -240,7 +214,7 @@ def load_policies(spec: str, option: str = "--policies") -> dict[str, Callable]:
         The module cannot be imported, has no such attribute, or the object is not such a mapping or
         sequence.
     """
-    obj = _import_object(spec, option)
+    obj = import_object(spec, option)
     names, funcs = _policy_table(obj, f"{option} {spec!r}")
     return dict(zip(names, funcs))
 
