@@ -86,7 +86,8 @@ def _one(case, source, level, sweeps, work, python):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.time()
         subprocess.run([python, "-m", "npbrs.cli", "run", str(demos), *args, "--sweeps", str(sweeps), "--seed", "0",
-                        "--time-limit", "1000000", "--out", str(out), "--quiet"], check=True, env=env, stdout=subprocess.DEVNULL)
+                        "--time-limit", "1000000", "--out", str(out), "--quiet"],
+                       check=True, env=env, stdout=subprocess.DEVNULL)
         wall = time.time() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         summary = json.loads((out / "summary.json").read_text())
