@@ -131,12 +131,13 @@ def test_sigkill_then_resume_gives_the_same_draws(demos, tmp_path):
 
 
 def test_time_limit_ends_cleanly(demos, tmp_path):
+    run(_cfg(demos, sweeps=2), tmp_path / "warm", progress=False)  # compiled, so the limit governs the sweeps
     out = tmp_path / "limited"
     t0 = time.time()
-    summary = run(_cfg(demos, sweeps=10**6, time_limit=25.0), out, progress=False)
+    summary = run(_cfg(demos, sweeps=10**6, time_limit=6.0), out, progress=False)
     assert summary["stopped_by_time_limit"] is True
-    assert 1 <= summary["sweeps"] < 10**6
-    assert time.time() - t0 < 25.0 + 20.0  # writing the outputs after the limit takes a few seconds
+    assert 3 * 3 < summary["sweeps"] < 10**6  # more than a few chunks of 3 sweeps ran before the limit
+    assert time.time() - t0 < 6.0 + 10.0  # writing the outputs after the limit takes a few seconds
     assert (out / "summary.json").exists() and (out / "segmentation.nc").exists()
 
 
@@ -150,6 +151,26 @@ def test_refuses_to_overwrite_and_bad_options(demos, tmp_path):
         run(_cfg(demos, emission="lds"), tmp_path / "x", progress=False)
     with pytest.raises(ConfigError, match="num_modes"):
         run(_cfg(demos, num_modes=1), tmp_path / "y", progress=False)
+
+
+def test_runs_of_an_equal_sampler_share_the_compiled_chunk(demos, tmp_path):
+    """A second run of the same configuration in one process reuses the jitted chunk (nothing traced, lowered
+    or compiled again) and its draws are those of a run that built its own (samplers that differ get their
+    own programs: tests/test_programs.py)."""
+    from npbrs.inference import programs
+    from npbrs.inference.shapes import CompileCounter
+
+    programs.clear()
+    run(_cfg(demos, seed=5), tmp_path / "own", progress=False)
+    before = CompileCounter.snapshot()
+    t0 = time.process_time()
+    run(_cfg(demos, seed=5), tmp_path / "shared", progress=False)
+    compiled = CompileCounter.since(before, min_seconds=0.0)["programs"]
+    assert compiled.get("jit(one_chain)", {"count": 0})["count"] == 0, compiled
+    assert time.process_time() - t0 < 5.0
+    a, b = _posterior(tmp_path / "own"), _posterior(tmp_path / "shared")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="counts the process's memory maps (Linux)")

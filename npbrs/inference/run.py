@@ -34,7 +34,7 @@ import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError, NumericalError
-from npbrs.inference import guards
+from npbrs.inference import guards, programs
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import HyperPrior
@@ -313,7 +313,29 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     """f(states, keys, start, n) -> (states, records): up to ``chunk`` sweeps of every chain (n dynamic).
 
     The data enter the compiled computation as an argument (``f.jitted(states, keys, start, n, data)``), never
-    as literals, so every data set of one (bucketed) shape shares one compilation."""
+    as literals, so every data set of one (bucketed) shape shares one compilation; and runs of one process
+    whose samplers are equal by value share the jitted function itself (:mod:`npbrs.inference.programs`), so
+    a second run of a shape seen before skips tracing, lowering and compilation."""
+    jitted, chain_sharding = programs.shared(
+        "chunk", (sampler, int(chunk), anneal, int(chains)), lambda: _build_chunk(sampler, chunk, anneal, chains))
+    if chain_sharding is None:
+        def call(states, keys, start, n):
+            return jitted(states, keys, start, n, data)
+    else:
+        def call(states, keys, start, n):
+            # the chains' states and keys enter every call split over the devices as the calls return them:
+            # jit compiles once per placement of its arguments, and the first call's (from the initialisation,
+            # or a checkpoint) sat on one device, so the second call compiled the whole chunk again
+            states, keys = jax.device_put((states, keys), chain_sharding)
+            return jitted(states, keys, start, n, data)
+
+    call.jitted = jitted
+    return call
+
+
+def _build_chunk(sampler: BPHMMSampler, chunk: int, anneal, chains: int):
+    """(jitted, chain_sharding): the jitted chunk of sweeps, and the sharding of its chain arguments (None when
+    the chains run on one device)."""
 
     def hastings(t):
         if not anneal:
@@ -350,13 +372,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
     if d == 1:
-        jitted = jax.jit(batched)
-
-        def call(states, keys, start, n):
-            return jitted(states, keys, start, n, data)
-
-        call.jitted = jitted
-        return call
+        return jax.jit(batched), None
     # shard_map under jit rather than pmap: each device runs its block of chains as pmap would, but a pmap keeps
     # its compiled programs (about 2,000 memory maps per arm run) after the run is over, so a process that looped
     # over 16 arm runs hit the kernel's map limit and crashed in LLVM ("Cannot allocate memory")
@@ -364,17 +380,7 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
     spec, rep = jax.sharding.PartitionSpec("chain"), jax.sharding.PartitionSpec()
     parallel = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=(spec, spec, rep, rep, rep), out_specs=spec,
                                      check_vma=False))
-    # the chains' states and keys enter every call split over the devices as the calls return them: jit compiles
-    # once per placement of its arguments, and the first call's (from the initialisation, or a checkpoint) sat
-    # on one device, so the second call compiled the whole chunk again (two compilations of one_chain per run)
-    chain_sharding = jax.sharding.NamedSharding(mesh, spec)
-
-    def call(states, keys, start, n):
-        states, keys = jax.device_put((states, keys), chain_sharding)
-        return parallel(states, keys, start, n, data)
-
-    call.jitted = parallel
-    return call
+    return parallel, jax.sharding.NamedSharding(mesh, spec)
 
 
 # --- checkpoints --------------------------------------------------------------------------------------
@@ -473,9 +479,10 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
     F0, z0 = sampler.initial_segmentation(data)
-    # one compiled program, which goes with the run (eagerly, the emission's fits would leave a compiled scan
-    # in JAX's caches for every run of a process)
-    init_all = jax.jit(jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, None, None)))
+    # one compiled program, shared with the process's later runs of an equal sampler (eagerly, the emission's
+    # fits would leave a compiled scan in JAX's caches for every run of a process)
+    init_all = programs.shared("init", (sampler,), lambda: jax.jit(
+        jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, None, None))))
     states = init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
     chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)

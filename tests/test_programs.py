@@ -1,0 +1,63 @@
+"""Programs shared between runs: the fingerprint tells apart everything a traced program can read."""
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from npbrs.inference import programs
+from npbrs.inference.sampler import BPHMMSampler
+from npbrs.inference.state import SamplerConfig
+from npbrs.model.emissions.ar_gaussian import ARGaussian
+
+
+def _fp(x):
+    return programs.fingerprint(x)
+
+
+def test_equal_samplers_have_equal_fingerprints_and_any_difference_shows():
+    a = BPHMMSampler(ARGaussian(dim=2), SamplerConfig(num_modes=5))
+    b = BPHMMSampler(ARGaussian(dim=2), SamplerConfig(num_modes=5))
+    assert a is not b and _fp(a) == _fp(b)
+    assert hash(_fp(a)) == hash(_fp(b))
+    assert _fp(a) != _fp(BPHMMSampler(ARGaussian(dim=2), SamplerConfig(num_modes=6)))
+    assert _fp(a) != _fp(BPHMMSampler(ARGaussian(dim=2, nu=6.0), SamplerConfig(num_modes=5)))
+    assert _fp(a) != _fp(BPHMMSampler(ARGaussian(dim=2), SamplerConfig(num_modes=5, split_merge=False)))
+
+
+def test_arrays_by_content_and_callables_by_identity():
+    x = np.zeros((3, 4))
+    y = x.copy()
+    y[2, 3] = 1e-300
+    assert _fp(x) == _fp(x.copy()) and _fp(x) != _fp(y)
+    assert _fp(x) != _fp(x.astype(np.float32)) and _fp(x) != _fp(x.reshape(4, 3))
+    assert _fp(jnp.asarray(x)) == _fp(jnp.asarray(x.copy())) and _fp(jnp.asarray(x)) != _fp(jnp.asarray(y))
+    assert _fp((1, 2.0)) != _fp((1.0, 2.0))  # an int and a float trace differently (weak types)
+
+    def f(s):
+        return s
+
+    g = functools.partial(np.add, 1)
+    h = functools.partial(np.add, 2)
+    assert _fp(f) == _fp(f) and _fp(g) != _fp(h) and _fp(f) != _fp(lambda s: s)
+
+
+def test_unreadable_objects_are_not_shared():
+    class Foreign:  # state a fingerprint cannot see
+        __module__ = "somewhere.else"
+
+    with pytest.raises(TypeError, match="cannot fingerprint"):
+        _fp({"model": Foreign()})
+    built = []
+    p1 = programs.shared("test", (Foreign(),), lambda: built.append(1) or object())
+    p2 = programs.shared("test", (Foreign(),), lambda: built.append(1) or object())
+    assert p1 is not p2 and len(built) == 2
+
+
+def test_the_cache_keeps_the_most_recent_programs_only():
+    programs.clear()
+    made = [programs.shared("test", (i,), object) for i in range(programs.MAX_PROGRAMS + 2)]
+    assert programs.shared("test", (programs.MAX_PROGRAMS + 1,), object) is made[-1]
+    assert programs.shared("test", (0,), object) is not made[0]  # evicted, built again
+    programs.clear()
