@@ -87,10 +87,12 @@ class BPHMMKernel(MCMCKernel):
         return KernelState(chain, self._stats(chain, info), k_next)
 
     def init(self, rng_key, num_warmup, init_params, model_args, model_kwargs):
+        # jitted: op by op, the initialisation (the emission's update given z, eta, omega) compiled hundreds of
+        # small programs, most of a short MCMC's time
         if rng_key.ndim > (0 if jax.dtypes.issubdtype(rng_key.dtype, jax.dtypes.prng_key) else 1):
             self._batched = True
-            return jax.vmap(self._init_one)(rng_key)
-        return self._init_one(rng_key)
+            return jax.jit(jax.vmap(self._init_one))(rng_key)
+        return jax.jit(self._init_one)(rng_key)
 
     def sample(self, state, model_args, model_kwargs):
         if self._batched:

@@ -194,8 +194,12 @@ def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num
         mdp_ref = ray.put(mdp_bytes)
         for run_name, variant, options in jobs:
             chains = int(options.get("chains", RunConfig().chains))
+            # the driver's own XLA flags travel with the task (an optimisation level, say), with the worker's
+            # host device count set for its chains
+            flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+                     if not f.startswith("--xla_force_host_platform_device_count")]
             env = {"JAX_PLATFORMS": "cpu",
-                   "XLA_FLAGS": f"--xla_force_host_platform_device_count={chains}"}
+                   "XLA_FLAGS": " ".join(flags + [f"--xla_force_host_platform_device_count={chains}"])}
             if os.environ.get("NPBRS_CACHE_DIR"):
                 env["NPBRS_CACHE_DIR"] = os.environ["NPBRS_CACHE_DIR"]
             task = ray.remote(num_cpus=chains, max_retries=0, runtime_env={"env_vars": env})(run_task)
