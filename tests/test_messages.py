@@ -12,6 +12,7 @@ from npbrs.inference.messages import (
     backward_sample,
     feature_transitions,
     ffbs,
+    forward_backward,
     forward_filter,
     mask_log_likelihoods,
     path_log_joint,
@@ -74,6 +75,27 @@ def test_log_marginal_and_filter_match_enumeration(case):
     _, lj = _enumerate(init, trans, log_lik, step_mask)
     np.testing.assert_allclose(float(log_z), logsumexp(lj), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.asarray(filtered), _brute_filter(init, trans, log_lik, step_mask), atol=1e-12)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_forward_backward_smoother_and_predictive_match_enumeration(case):
+    """p(z_t | y_{1:T}) and p(z_t | y_{1:t-1}) by enumerating every path (held-out segmentation uses them)."""
+    init, trans, log_lik, step_mask = _random_problem(**CASES[case])
+    log_z, predicted, smoothed = forward_backward(jnp.asarray(init), jnp.asarray(trans), jnp.asarray(log_lik),
+                                                  jnp.asarray(step_mask))
+    paths, lj = _enumerate(init, trans, log_lik, step_mask)
+    np.testing.assert_allclose(float(log_z), logsumexp(lj), rtol=1e-12, atol=1e-12)
+    w = np.exp(lj - logsumexp(lj))
+    S = int(step_mask.sum())
+    for t in range(S):
+        np.testing.assert_allclose(np.asarray(smoothed[t]), np.bincount(paths[:, t], weights=w, minlength=K),
+                                   atol=1e-12)
+    filtered = _brute_filter(init, trans, log_lik, step_mask)
+    np.testing.assert_allclose(np.asarray(predicted[0]), init, atol=1e-12)
+    for t in range(1, S):
+        np.testing.assert_allclose(np.asarray(predicted[t]), filtered[t - 1] @ trans, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(smoothed[S:]), np.broadcast_to(np.asarray(smoothed[S - 1]), (T - S, K)),
+                               atol=1e-12)
 
 
 def test_unscored_steps_neither_emit_nor_transition():

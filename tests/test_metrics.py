@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from npbrs.analysis.metrics import (
+    change_point_scores,
+    change_points,
     align_labels,
     co_assignment,
     count_skills,
@@ -178,3 +180,33 @@ def test_subsampled_co_assignment_and_choice():
 def test_bad_shapes_and_values_raise(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_change_point_scores_hand_built_case():
+    """True changes at 10 and 30 (sequence 0) and 20 (sequence 1); estimated at 8 (2 away), 13 (3 away of
+    10, but 10 is taken), 37 (7 away: too far) and 20 (exact): TP 2 of 4 estimated and 3 true."""
+    T = 50
+    mask = np.ones((2, T), bool)
+    mask[1, 40:] = False
+    true = np.zeros((2, T), int)
+    true[0, 10:30], true[0, 30:] = 1, 2
+    true[1, 20:] = 5
+    est = np.zeros((2, T), int)
+    est[0, 8:13], est[0, 13:37], est[0, 37:] = 4, 7, 4  # labels differ from the truth's: no alignment needed
+    est[1, 20:] = 1
+    est[1, 45:] = 3  # a change in the padding does not count
+    assert [c.tolist() for c in change_points(est, mask)] == [[8, 13, 37], [20]]
+    s = change_point_scores(est, true, mask, tolerance=5)
+    assert (s["matched"], s["estimated"], s["true"]) == (2, 4, 3)
+    assert s["precision"] == 0.5 and s["recall"] == pytest.approx(2 / 3)
+    assert s["f1"] == pytest.approx(2 * 0.5 * (2 / 3) / (0.5 + 2 / 3))
+    wide = change_point_scores(est, true, mask, tolerance=7)  # 37 now reaches 30
+    assert (wide["matched"], wide["precision"], wide["recall"]) == (3, 0.75, 1.0)
+    exact = change_point_scores(true, true, mask, tolerance=0)
+    assert exact["f1"] == 1.0 and exact["matched"] == 3
+    none = change_point_scores(np.zeros((2, T), int), np.zeros((2, T), int), mask)
+    assert none["f1"] == 1.0 and none["estimated"] == none["true"] == 0
+    missed = change_point_scores(np.zeros((2, T), int), true, mask)
+    assert (missed["precision"], missed["recall"], missed["f1"]) == (1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="tolerance"):
+        change_point_scores(est, true, mask, tolerance=-1)

@@ -10,6 +10,8 @@ row-major order (sequence by sequence, time within sequence), M = mask.sum() of 
 - :func:`majority_labels`: the thesis's labelling of an inferred skill by the true skill holding more
   than half of its steps.
 - :func:`count_switches`, :func:`count_skills`: the thesis's table columns.
+- :func:`change_points`, :func:`change_point_scores`: where labels change, and the precision, recall and F1
+  of estimated change points against true ones within a tolerance (one-to-one matching).
 - :func:`co_assignment`, :func:`least_squares_segmentation`: the posterior similarity matrix of many
   draws and Dahl's (2006) least-squares choice of one segmentation to report.
 """
@@ -27,6 +29,8 @@ __all__ = [
     "majority_labels",
     "count_switches",
     "count_skills",
+    "change_points",
+    "change_point_scores",
     "co_assignment",
     "least_squares_segmentation",
 ]
@@ -147,6 +151,70 @@ def count_skills(z: np.ndarray, mask: np.ndarray) -> int:
     """
     z, mask = _labels_and_mask(z, mask, "z")
     return int(np.unique(z[mask]).size)
+
+
+def change_points(z: np.ndarray, mask: np.ndarray) -> list[np.ndarray]:
+    r"""The steps at which each sequence's label changes.
+
+    :math:`c_i = \{t \ge 1: \text{mask}_{i,t-1}, \text{mask}_{i,t}, z_{i,t} \ne z_{i,t-1}\}` (the steps
+    :func:`count_switches` counts): a change point is the first step of a new segment.
+
+    Parameters
+    ----------
+    z : int array (N, T)
+    mask : bool array (N, T)
+
+    Returns
+    -------
+    list of N sorted int arrays
+    """
+    z, mask = _labels_and_mask(z, mask, "z")
+    changed = (z[:, 1:] != z[:, :-1]) & mask[:, 1:] & mask[:, :-1]
+    return [np.flatnonzero(row) + 1 for row in changed]
+
+
+def change_point_scores(z_est: np.ndarray, z_true: np.ndarray, mask: np.ndarray, tolerance: int = 5) -> dict:
+    r"""Precision, recall and F1 of estimated change points against the true ones, within ``tolerance`` steps.
+
+    Per sequence, estimated change points (:func:`change_points` of ``z_est``) are matched one-to-one to true
+    ones at most ``tolerance`` steps away, as many pairs as possible (a maximum bipartite matching, so two
+    estimated changes near one true change count once); with TP matched pairs pooled over sequences, P
+    estimated and R true change points,
+
+    .. math:: \text{precision} = TP / P,\quad \text{recall} = TP / R,\quad
+              F_1 = 2\,\text{precision}\,\text{recall} / (\text{precision} + \text{recall}),
+
+    with 0/0 = 1 (no change estimated where there is none is perfect) and F1 = 0 when both are 0. The scores
+    depend on where labels change, not on the labels, so they need no alignment.
+
+    Parameters
+    ----------
+    z_est, z_true : int arrays (N, T)
+    mask : bool array (N, T)
+    tolerance : int >= 0
+
+    Returns
+    -------
+    dict
+        ``precision``, ``recall``, ``f1`` (floats), ``matched``, ``estimated``, ``true`` (counts) and
+        ``tolerance``.
+    """
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, np.integer)) or tolerance < 0:
+        raise ValueError(f"tolerance must be a non-negative integer number of steps, got {tolerance!r}")
+    est = change_points(z_est, mask)
+    true = change_points(z_true, mask)
+    matched = 0
+    for e, t in zip(est, true):
+        if e.size and t.size:
+            close = (np.abs(e[:, None] - t[None, :]) <= tolerance).astype(np.int64)
+            rows, cols = linear_sum_assignment(close, maximize=True)
+            matched += int(close[rows, cols].sum())
+    n_est, n_true = sum(e.size for e in est), sum(t.size for t in true)
+    precision = matched / n_est if n_est else 1.0
+    recall = matched / n_true if n_true else 1.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return {"precision": float(precision), "recall": float(recall), "f1": float(f1), "matched": int(matched),
+            "estimated": int(n_est), "true": int(n_true), "tolerance": int(tolerance)}
 
 
 def co_assignment(

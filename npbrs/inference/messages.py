@@ -20,6 +20,7 @@ from jax import lax
 
 __all__ = [
     "forward_filter",
+    "forward_backward",
     "backward_sample",
     "ffbs",
     "path_log_joint",
@@ -103,6 +104,47 @@ def forward_filter(init, trans, log_lik, step_mask):
     carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype), jnp.array(True))
     (_, log_z, _), filtered = lax.scan(step, carry0, (lik, top, step_mask))
     return log_z, filtered
+
+
+def forward_backward(init, trans, log_lik, step_mask):
+    r"""Forward filter and backward smoother: every step's one-step predictive and smoothed state marginals.
+
+    With the filter :math:`\hat\alpha_t(k) = p(z_t = k \mid y_{1:t})` (:func:`forward_filter`), the
+    predictive :math:`p(z_t = k \mid y_{1:t-1}) = \sum_j \hat\alpha_{t-1}(j) \pi_{jk}` (``init`` at the first
+    step) and the smoother (Rauch-Tung-Striebel form for discrete states)
+
+    .. math:: p(z_t = j \mid y_{1:T}) = \hat\alpha_t(j) \sum_k \pi_{jk}
+              \frac{p(z_{t+1} = k \mid y_{1:T})}{p(z_{t+1} = k \mid y_{1:t})}.
+
+    Parameters
+    ----------
+    init : (K,) p(z_0)
+    trans : (K, K)
+    log_lik : (T, K) log p(y_t | z_t = k); -inf for forbidden states
+    step_mask : (T,) bool, scored steps (True first, padding after)
+
+    Returns
+    -------
+    log_marginal : () log p(y_{1:T})
+    predicted : (T, K) p(z_t | y_{1:t-1})
+    smoothed : (T, K) p(z_t | y_{1:T}) (at unscored steps: the last scored step's smoother)
+    """
+    log_z, filtered = forward_filter(init, trans, log_lik, step_mask)
+    predicted = jnp.concatenate([init[None, :], filtered[:-1] @ trans], axis=0)
+    next_mask = jnp.concatenate([step_mask[1:], jnp.array([False])])
+
+    def step(smooth_next, inputs):
+        alpha, pred_next, m, m_next = inputs
+        ratio = smooth_next / jnp.where(pred_next > 0, pred_next, 1.0)
+        s = alpha * (trans @ ratio)
+        s = s / jnp.where(s.sum() > 0, s.sum(), 1.0)
+        s = jnp.where(m_next, s, alpha)
+        s = jnp.where(m, s, smooth_next)
+        return s, s
+
+    pred_next = jnp.concatenate([predicted[1:], predicted[-1:]], axis=0)
+    _, smoothed = lax.scan(step, filtered[-1], (filtered, pred_next, step_mask, next_mask), reverse=True)
+    return log_z, predicted, smoothed
 
 
 def _inverse_cdf(p, u):
