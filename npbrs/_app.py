@@ -143,6 +143,11 @@ def run(
     num_features: Optional[int] = typer.Option(
         None, "--num-features", help="radial basis functions of continuous demonstrations  [default: 0, automatic: "
                                       "min(16, max(4, 2 x state_dim))]"),
+    discount: Optional[float] = typer.Option(
+        None, "--discount", help="the reward emissions' planner discount (may differ from the demonstrator's)  "
+                                 "[default: the emission's, 0.95]"),
+    holdout: Optional[Path] = typer.Option(
+        None, "--holdout", help="held-out demonstrations scored at the end (heldout.json; a failure only warns)"),
     out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
@@ -159,7 +164,8 @@ def run(
         return
     cfg = load_config(config) if config else RunConfig()
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
-                     seed=seed, num_modes=num_modes, features=features, num_features=num_features)
+                     seed=seed, num_modes=num_modes, features=features, num_features=num_features,
+                     discount=discount, holdout=None if holdout is None else str(holdout))
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)
@@ -173,6 +179,31 @@ def run(
         raise ConfigError("no run directory given (--out RUN)")
     summary = run_chains(cfg, out, overwrite=overwrite, progress=not quiet)
     _print_summary(out, summary)
+
+
+@app.command()
+def evaluate(
+    run_dir: Path = typer.Argument(..., help="run directory written by `npbrs run`"),
+    demos: Path = typer.Option(..., "--demos", help="held-out demonstrations (netCDF) the run never saw"),
+    tolerance: int = typer.Option(5, "--tolerance", help="steps within which a change point counts as found"),
+    max_draws: int = typer.Option(20, "--max-draws", help="kept draws used at most (evenly spaced over the kept ones)"),
+):
+    """Score a run on held-out demonstrations: z inferred under the run's skills (forward-backward, averaged over
+    kept draws); action log-likelihood and accuracy (ar: log predictive density), and with true skills in the
+    file Hamming and change-point precision/recall/F1. Writes RUN/heldout.json and 'heldout' in summary.json."""
+    from npbrs.analysis.heldout import evaluate_heldout
+
+    result = evaluate_heldout(run_dir, demos, max_draws=max_draws, tolerance=tolerance)
+    typer.echo(f"wrote {Path(run_dir) / 'heldout.json'}: " + _heldout_line(result))
+
+
+def _heldout_line(result: dict) -> str:
+    keys = ("action_log_lik_per_step", "uniform_action_log_lik_per_step", "action_accuracy",
+            "state_log_density_per_step", "hamming", "change_point_precision", "change_point_recall",
+            "change_point_f1")
+    parts = [f"{result['trajectories']} trajectories, {result['steps']} steps, {result['draws']} draws"]
+    parts += [f"{k}={result[k]:.4g}" for k in keys if k in result]
+    return ", ".join(parts)
 
 
 @app.command()
@@ -282,6 +313,8 @@ def _print_summary(out, summary):
     parts = [f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"
              for k in keys if k in summary]
     typer.echo(f"{out}: " + ", ".join(parts))
+    if isinstance(summary.get("heldout"), dict) and "error" not in summary["heldout"]:
+        typer.echo(f"held-out {summary['heldout']['demos']}: " + _heldout_line(summary["heldout"]))
     if "warning" in summary:
         typer.echo(f"warning: {summary['warning']}", err=True)
 

@@ -35,23 +35,23 @@ def check_config_types(cfg) -> None:
 
     Booleans must be booleans; whole-number options (``chains``, ``sweeps``, ...) integers (not booleans,
     not floats); seconds (``time_limit``, ``checkpoint_every``) real numbers; paths strings; ``anneal`` a
-    list of numbers and ``emission_options`` a table (dict) with string keys. ``mdp`` and ``time_limit`` may
-    be None (unset).
+    list of numbers and ``emission_options`` a table (dict) with string keys. ``mdp``, ``time_limit``,
+    ``discount`` and ``holdout`` may be None (unset).
 
     Raises
     ------
     ConfigError
         Naming the option, the value given and the type expected.
     """
-    optional = {"mdp", "time_limit"}
+    optional = {"mdp", "time_limit", "discount", "holdout"}
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if value is None and f.name in optional:
             continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        if f.name == "time_limit":
+        if f.name in ("time_limit", "discount"):
             default = 0.0
-        if f.name == "mdp":
+        if f.name in ("mdp", "holdout"):
             default = ""
         if isinstance(default, bool):
             ok, want = isinstance(value, bool), "true or false"

@@ -77,6 +77,11 @@ class RunConfig:
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
         lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
+    discount : the discount of the reward emissions' planner (irl, single, subgoal: soft value iteration;
+        rhirl: the lookahead backups), so that it can differ from the demonstrator's; None (the default) keeps
+        the emission's own default (0.95); the same as ``emission_options = {discount = ...}``
+    holdout : held-out demonstrations scored at the end of the run (npbrs.analysis.heldout: heldout.json and
+        ``heldout`` in summary.json); a failure there is a warning, not a failed run
     """
 
     demos: str = ""
@@ -103,6 +108,8 @@ class RunConfig:
     num_features: int = 0
     init: str = "agglomerative"
     pad_time: bool = True
+    discount: float | None = None
+    holdout: str | None = None
 
     def validate(self) -> "RunConfig":
         guards.check_config_types(self)
@@ -128,6 +135,19 @@ class RunConfig:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
+        if self.discount is not None:
+            if self.emission == "ar":
+                raise ConfigError("--discount is the planner's discount of the reward emissions (irl, single, "
+                                  "subgoal, rhirl); the ar emission does not plan")
+            low_ok = self.discount > 0 if self.emission == "rhirl" else self.discount >= 0
+            high_ok = self.discount <= 1 if self.emission == "rhirl" else self.discount < 1
+            if not (low_ok and high_ok):
+                raise ConfigError(f"--discount must be in {'(0, 1]' if self.emission == 'rhirl' else '[0, 1)'} for "
+                                  f"the {self.emission} emission, got {self.discount}")
+            given = self.emission_options.get("discount")
+            if given is not None and given != self.discount:
+                raise ConfigError(f"--discount {self.discount} and emission_options discount = {given} disagree; "
+                                  "give one of them")
         if self.anneal and (len(self.anneal) != 2 or not 0 <= self.anneal[0] < self.anneal[1]):
             raise ConfigError(f"anneal must be [start, end] with 0 <= start < end, got {self.anneal}")
         return self
@@ -156,6 +176,8 @@ def load_config(path) -> RunConfig:
 
 # --- building the problem -----------------------------------------------------------------------------
 def build_emission(cfg: RunConfig, ds: xr.Dataset):
+    if cfg.discount is not None:  # the planner's discount reaches the emission as one of its options
+        cfg = dataclasses.replace(cfg, emission_options={**cfg.emission_options, "discount": float(cfg.discount)})
     try:
         return _build_emission(cfg, ds)
     except TypeError as exc:  # an emission_options key the emission's constructor does not take
@@ -568,6 +590,32 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
                 + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures))
         summary["warning"] = f"{summary['warning']}; {note}" if "warning" in summary else note
         _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
+    if cfg.holdout:
+        summary = _evaluate_holdout(out, cfg, emission, summary)
+    return summary
+
+
+def _evaluate_holdout(out: Path, cfg: RunConfig, emission, summary: dict) -> dict:
+    """Score ``cfg.holdout`` with the finished run (npbrs.analysis.heldout), after every output of the run is
+    written: a failure is recorded (``heldout.error``) and warned about, and the run stays complete."""
+    from npbrs.analysis.heldout import evaluate_heldout, write_heldout
+    from npbrs.errors import NpbrsError
+
+    try:
+        summary["heldout"] = evaluate_heldout(out, cfg.holdout, emission=emission)
+        return summary
+    except NpbrsError as exc:
+        message = str(exc)
+    except Exception as exc:  # noqa: BLE001 - the run is complete; the evaluation beside it must not undo that
+        message = f"{type(exc).__name__}: {exc}"
+    summary["heldout"] = {"demos": cfg.holdout, "error": message}
+    note = f"held-out evaluation of {cfg.holdout} failed: {message}"
+    summary["warning"] = f"{summary['warning']}; {note}" if "warning" in summary else note
+    try:
+        write_heldout(out, summary["heldout"])
+        _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
+    except NpbrsError:
+        pass  # the warning still reaches the caller
     return summary
 
 
