@@ -94,19 +94,26 @@ def simulate(
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
     seed: int = typer.Option(0, "--seed"),
+    epsilon: float = typer.Option(0.0, "--epsilon", help="a uniformly random action with this probability per step"),
+    temperature: Optional[float] = typer.Option(
+        None, "--temperature", help="Boltzmann experts exp(Q/T) instead of greedy ones  [default: greedy]"),
+    distractors: int = typer.Option(0, "--distractors",
+                                    help="extra reward features the true rewards do not use, written into the file"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
     """Simulate experts switching between the true skills of a domain.
 
     The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
-    used) and --length is the most steps a demonstration keeps."""
+    used) and --length is the most steps a demonstration keeps. --epsilon, --temperature and --distractors
+    make noisy or misspecified demonstrators in every domain (the world is the one --seed gives without them)."""
     from npbrs.domains import TASK_DOMAIN_NAMES, get_domain
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
+    noise = dict(epsilon=epsilon, temperature=temperature, distractors=distractors)
     if domain in TASK_DOMAIN_NAMES:
-        ds = dom.simulate(trajectories, seed, max_length=length)
+        ds = dom.simulate(trajectories, seed, max_length=length, **noise)
         save_demonstrations(ds, out)
         typer.echo(f"wrote {out}: {ds.sizes['trajectory']} demonstrations of {domain}, "
                    f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
@@ -117,9 +124,9 @@ def simulate(
     if is_continuous_domain(dom):
         from npbrs.domains.continuous import simulate_switching as simulate_continuous
 
-        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed)
+        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed, **noise)
     else:
-        ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
+        ds = simulate_switching(dom, trajectories, length, switch_prob, seed, **noise)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
 

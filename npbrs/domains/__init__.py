@@ -392,7 +392,8 @@ def get_domain(name: str, params: Mapping[str, Any] | Any = None) -> FactoredDom
 
 def domain_from_dataset(dataset) -> FactoredDomain:
     """The domain a demonstrations Dataset was simulated in, from its ``domain`` and ``domain_params``
-    attributes; InputError when they are missing or unreadable."""
+    attributes, with the distractor features the file carries (:mod:`npbrs.domains.distractors`); InputError
+    when they are missing or unreadable."""
     name = dataset.attrs.get("domain")
     if name is None:
         raise InputError("the demonstrations have no 'domain' attribute naming the domain they come from")
@@ -402,4 +403,6 @@ def domain_from_dataset(dataset) -> FactoredDomain:
         raise InputError(f"the demonstrations' 'domain_params' attribute is not JSON: {err}") from None
     if not isinstance(params, dict):
         raise InputError("the demonstrations' 'domain_params' attribute is not a JSON object")
-    return get_domain(str(name), params)
+    from npbrs.domains.distractors import apply_distractors
+
+    return apply_distractors(get_domain(str(name), params), dataset)

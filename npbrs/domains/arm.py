@@ -53,6 +53,7 @@ from npbrs.domains.arm_model import WAM, ArmKinematics
 from npbrs.errors import ConfigError, InputError
 
 __all__ = [
+    "noisy_demonstrator",
     "ArmDomain",
     "ArmParams",
     "KinematicsCache",
@@ -447,8 +448,12 @@ class LatticeArm:
         return np.argmax(q >= q.max(axis=-1, keepdims=True) - tie, axis=-1)
 
     def run_skill(self, lattice, weights, max_steps: int | None = None, depth: int | None = None,
-                  discount: float | None = None) -> SkillRun:
-        """Act greedily with a skill's planner from one lattice point (8,) until it terminates."""
+                  discount: float | None = None, choose=None) -> SkillRun:
+        """Act greedily with a skill's planner from one lattice point (8,) until it terminates.
+
+        ``choose(q (1, A)) -> actions (1,)`` replaces the greedy choice (a noisy demonstrator,
+        :func:`npbrs.domains.experts.noisy_chooser`); a noisy skill may revisit states, so only the greedy one
+        stops at a cycle (a noisy one runs until it terminates or ``max_steps``)."""
         max_steps = self.params.max_segment if max_steps is None else int(max_steps)
         current = np.asarray(lattice, dtype=np.int64)
         path, actions, seen = [current], [], {current.tobytes()}
@@ -460,9 +465,9 @@ class LatticeArm:
             if self.done(q, here, depth, discount)[0]:
                 reason = "goal"
                 break
-            action = int(self.greedy(q)[0])
+            action = int((self.greedy if choose is None else choose)(q)[0])
             nxt = self.successors_lattice(current, action)
-            if nxt.tobytes() in seen:
+            if choose is None and nxt.tobytes() in seen:
                 reason = "cycle"
                 break
             seen.add(nxt.tobytes())
@@ -565,15 +570,16 @@ class ArmDomain(LatticeArm):
         )
         return objects, (0.75, 0.0, 0.4, 0.6, top)
 
-    def demonstrate(self, rng: np.random.Generator):
-        """One demonstration of the task: the plan's skills in turn, each until it terminates.
+    def demonstrate(self, rng: np.random.Generator, choose=None):
+        """One demonstration of the task: the plan's skills in turn, each until it terminates (``choose``: a
+        noisy demonstrator's action choice, see :meth:`run_skill`).
 
         Returns ``(lattice (T + 1, 8), actions (T,), skills (T,))``."""
         current = self.to_lattice(self.reset(rng)[0])
         paths, actions, skills = [current[None]], [], []
         for skill in self.params.plan:
             k = self.skill_index(skill)
-            run = self.run_skill(current, self.true_weights[k])
+            run = self.run_skill(current, self.true_weights[k], choose=choose)
             paths.append(run.lattice[1:])
             actions.append(run.actions)
             skills.append(np.full(len(run), k, dtype=np.int64))
@@ -581,12 +587,14 @@ class ArmDomain(LatticeArm):
         return np.concatenate(paths), np.concatenate(actions), np.concatenate(skills)
 
     def simulate(self, num_trajectories: int | None = None, seed: int = 0,
-                 max_length: int | None = None) -> xr.Dataset:
+                 max_length: int | None = None, *, epsilon: float = 0.0, temperature: float | None = None,
+                 distractors: int = 0) -> xr.Dataset:
         """``num_trajectories`` (default 8, as many as the thesis's boat domain; it does not say how many
         arm demonstrations it used) demonstrations of the task (each as long as the planner takes, cut at
         ``max_length`` steps), as a Dataset: ``state`` (trajectory, time, 8), ``action``, ``true_skill``,
         ``reward`` (the true skill's reward of the state reached), ``length``, and ``lattice`` (trajectory,
-        step, 8), the lattice path including the final state."""
+        step, 8), the lattice path including the final state. ``epsilon`` / ``temperature`` make the
+        demonstrator noisy, ``distractors`` adds unused reward features (:func:`noisy_demonstrator`)."""
         num_trajectories = 8 if num_trajectories is None else num_trajectories
         if not _is_int(num_trajectories) or num_trajectories < 1:
             raise ConfigError(f"num_trajectories must be a positive integer, got {num_trajectories!r}")
@@ -594,14 +602,35 @@ class ArmDomain(LatticeArm):
             raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
         if max_length is not None and (not _is_int(max_length) or max_length < 1):
             raise ConfigError(f"max_length must be a positive integer, got {max_length!r}")
+        choose, finish = noisy_demonstrator(self, seed, epsilon, temperature, distractors)
         rngs = np.random.default_rng(int(seed)).spawn(int(num_trajectories))
         lattice, actions, skills = [], [], []
         for rng in rngs:
-            path, acts, sk = self.demonstrate(rng)
+            path, acts, sk = self.demonstrate(rng, choose)
             if max_length is not None:
                 path, acts, sk = path[: max_length + 1], acts[:max_length], sk[:max_length]
             lattice.append(path)
             actions.append(acts)
             skills.append(sk)
         attrs = {**self.base_attrs(), "seed": int(seed)}
-        return self._dataset(lattice, actions, skills, attrs)
+        return finish(self._dataset(lattice, actions, skills, attrs))
+
+
+def noisy_demonstrator(domain, seed: int, epsilon: float, temperature: float | None, distractors: int):
+    """(choose, finish) of a task domain's simulation: the noisy action choice (None for the greedy planner)
+    drawing from the noise stream of ``seed``, and a function completing the Dataset with the noise's
+    attributes and the distractor features (:mod:`npbrs.domains.experts`, :mod:`npbrs.domains.distractors`)."""
+    from npbrs.domains.distractors import add_distractors, check_distractors
+    from npbrs.domains.experts import check_noise, noise_attrs, noise_rng, noisy_chooser
+
+    epsilon, temperature = check_noise(epsilon, temperature)
+    distractors = check_distractors(distractors)
+    noisy = epsilon > 0.0 or temperature is not None
+    choose = noisy_chooser(epsilon, temperature, noise_rng(seed), None) if noisy else None
+
+    def finish(ds):
+        if noisy:
+            ds.attrs.update(noise_attrs(epsilon, temperature))
+        return add_distractors(ds, domain, distractors, seed) if distractors else ds
+
+    return choose, finish

@@ -68,6 +68,7 @@ __all__ = [
     "lookahead_tree",
     "params_json",
     "planner_actions",
+    "planner_values",
     "rollout",
     "simulate_switching",
     "world_rngs",
@@ -195,6 +196,13 @@ def planner_actions(model: LookaheadModel, states: np.ndarray, weights: np.ndarr
     int (m,)
     """
     from npbrs.domains.experts import greedy_policy
+
+    return greedy_policy(planner_values(model, states, weights, horizon, discount, rng))
+
+
+def planner_values(model: LookaheadModel, states: np.ndarray, weights: np.ndarray, horizon: int,
+                   discount: float, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Q_h(s, a) (m, A) of the depth-h planner with hard max backups (what :func:`planner_actions` maximises)."""
     from npbrs.model.planning import finite_horizon_q
 
     tree = lookahead_tree(model, states, horizon, rng)
@@ -202,7 +210,7 @@ def planner_actions(model: LookaheadModel, states: np.ndarray, weights: np.ndarr
     rewards = [np.einsum("mjf,mf->jm", f, weights) for f in tree.features]
     q = finite_horizon_q(rewards, [p.T for p in tree.prob], tree.num_actions, tree.num_successors, discount,
                          1.0, "max")
-    return greedy_policy(np.asarray(q).T)
+    return np.asarray(q).T
 
 
 def rollout(domain: ContinuousDomain, initial_states: np.ndarray, skills: np.ndarray,
@@ -235,14 +243,25 @@ def rollout(domain: ContinuousDomain, initial_states: np.ndarray, skills: np.nda
     return states, actions
 
 
-def expert_policy(domain: ContinuousDomain) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """The experts of the true skills: the depth-``expert_horizon`` hard-max planner of the true model."""
+def expert_policy(domain: ContinuousDomain, epsilon: float = 0.0, temperature: float | None = None,
+                  rng: np.random.Generator | None = None) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The experts of the true skills: the depth-``expert_horizon`` hard-max planner of the true model, acting
+    greedily, or noisily with ``epsilon`` / ``temperature`` and ``rng`` (:func:`npbrs.domains.experts.
+    noisy_action_probs`, Boltzmann over the planner's Q)."""
+    from npbrs.domains.experts import noisy_chooser
+
     weights = np.asarray(domain.true_weights, dtype=np.float64)
+    if epsilon == 0.0 and temperature is None:
+        def policy(states, skills):
+            return planner_actions(domain, states, weights[skills], domain.expert_horizon, domain.expert_discount)
 
-    def policy(states, skills):
-        return planner_actions(domain, states, weights[skills], domain.expert_horizon, domain.expert_discount)
+        return policy
+    choose = noisy_chooser(epsilon, temperature, rng, None)
 
-    return policy
+    def noisy(states, skills):
+        return choose(planner_values(domain, states, weights[skills], domain.expert_horizon, domain.expert_discount))
+
+    return noisy
 
 
 def world_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -251,12 +270,15 @@ def world_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.
 
 
 def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: int, switch_prob: float,
-                       seed: int) -> xr.Dataset:
+                       seed: int, *, epsilon: float = 0.0, temperature: float | None = None,
+                       distractors: int = 0) -> xr.Dataset:
     """Demonstrations of a continuous domain whose experts switch with a sticky skill sequence.
 
     z_0 uniform, then z_t = z_{t-1} with probability 1 - ``switch_prob``, else a uniformly drawn other
     skill; the agent acts with the planner expert of z_t (:func:`expert_policy`). The reward of step t is
-    r_{z_t}(s_{t+1}) = true_weights[z_t] . phi(s_{t+1}).
+    r_{z_t}(s_{t+1}) = true_weights[z_t] . phi(s_{t+1}). ``epsilon`` and ``temperature`` make the experts noisy
+    (:mod:`npbrs.domains.experts`); ``distractors`` adds that many unused reward features to the file
+    (:mod:`npbrs.domains.distractors`).
 
     Returns
     -------
@@ -266,7 +288,7 @@ def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: 
         ``domain``, ``domain_params`` (JSON), ``seed``, ``switch_prob``, ``num_actions`` and the
         comma-separated ``skill_names``, ``action_names``, ``feature_names``.
     """
-    from npbrs.domains.experts import _check_positive_int, _sticky_skills
+    from npbrs.domains.experts import _check_positive_int, _sticky_skills, check_noise, noise_attrs, noise_rng
 
     num_trajectories = _check_positive_int("num_trajectories", num_trajectories)
     length = _check_positive_int("length", length)
@@ -275,14 +297,17 @@ def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: 
         raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    epsilon, temperature = check_noise(epsilon, temperature)
+    noisy = epsilon > 0.0 or temperature is not None
     rng_world, rng_initial, rng_skill = world_rngs(seed)
     initial = domain.reset(rng_initial, num_trajectories)
     skills = _sticky_skills(rng_skill, num_trajectories, length, len(domain.skill_names), float(switch_prob))
-    states, actions = rollout(domain, initial, skills, expert_policy(domain), rng_world)
+    policy = expert_policy(domain, epsilon, temperature, noise_rng(seed) if noisy else None)
+    states, actions = rollout(domain, initial, skills, policy, rng_world)
     phi_next = domain.features(states[:, 1:].reshape(-1, states.shape[-1])).reshape(num_trajectories, length, -1)
     reward = np.einsum("ntf,ntf->nt", phi_next, np.asarray(domain.true_weights)[skills])
     dims = ("trajectory", "time")
-    return xr.Dataset(
+    ds = xr.Dataset(
         {
             "state": (dims + ("state_dim",), states[:, :-1]),
             "final_state": (("trajectory", "state_dim"), states[:, -1]),
@@ -303,6 +328,13 @@ def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: 
             "feature_names": ",".join(domain.feature_names),
         },
     )
+    if noisy:
+        ds.attrs.update(noise_attrs(epsilon, temperature))
+    if distractors:
+        from npbrs.domains.distractors import add_distractors
+
+        ds = add_distractors(ds, domain, distractors, seed)
+    return ds
 
 
 def params_json(params) -> str:

@@ -33,7 +33,7 @@ import math
 import numpy as np
 import xarray as xr
 
-from npbrs.domains.arm import NUM_JOINTS, OPEN, LatticeArm, _check_common, _is_int
+from npbrs.domains.arm import NUM_JOINTS, OPEN, LatticeArm, _check_common, _is_int, noisy_demonstrator
 from npbrs.errors import ConfigError
 
 __all__ = ["DRINKS", "DrinkTracker", "DrinksDomain", "DrinksParams", "INTENT_WEIGHTS"]
@@ -209,8 +209,9 @@ class DrinksDomain(LatticeArm):
                      ("A", ingredient), (move, ingredient), ("G", ingredient)]
         return plan
 
-    def teleoperate(self, drink: str, rng: np.random.Generator):
-        """One keyboard demonstration of ``drink``: ``(lattice (T + 1, 8), actions (T,), annotation (T,))``."""
+    def teleoperate(self, drink: str, rng: np.random.Generator, choose=None):
+        """One keyboard demonstration of ``drink``: ``(lattice (T + 1, 8), actions (T,), annotation (T,))``;
+        ``choose(q (1, A)) -> (1,)`` replaces the planned key (a noisy demonstrator) when given."""
         if drink not in DRINKS:
             raise ConfigError(f"unknown drink {drink!r}; drinks: {', '.join(DRINKS)}")
         p = self.params
@@ -250,7 +251,7 @@ class DrinksDomain(LatticeArm):
                     press(joint_key, k)
                     pending.append((joint_key ^ 1, int(rng.integers(1, 4))))
                 else:
-                    press(int(self.greedy(q)[0]), k)
+                    press(int((self.greedy if choose is None else choose)(q)[0]), k)
             for action, _ in pending:
                 press(action, k)
             if skill in "ACDE" and actions and labels[-1] == k and rng.random() < p.overshoot_prob:
@@ -261,10 +262,12 @@ class DrinksDomain(LatticeArm):
         return np.array(path), np.array(actions, dtype=np.int64), np.array(labels, dtype=np.int64)
 
     def simulate(self, num_trajectories: int | None = None, seed: int = 0,
-                 max_length: int | None = None) -> xr.Dataset:
+                 max_length: int | None = None, *, epsilon: float = 0.0, temperature: float | None = None,
+                 distractors: int = 0) -> xr.Dataset:
         """The teleoperated demonstrations of ``params.demonstrations`` (the first ``num_trajectories`` of
         them when given), as a Dataset like :meth:`npbrs.domains.arm.ArmDomain.simulate` with the
-        annotations as ``true_skill`` and the drink of each demonstration in ``drink``."""
+        annotations as ``true_skill`` and the drink of each demonstration in ``drink`` (``epsilon``,
+        ``temperature``, ``distractors``: :func:`npbrs.domains.arm.noisy_demonstrator`)."""
         drinks = [d for d, n in self.params.demonstrations for _ in range(n)]
         if num_trajectories is not None:
             if not _is_int(num_trajectories) or num_trajectories < 1:
@@ -272,10 +275,11 @@ class DrinksDomain(LatticeArm):
             drinks = [drinks[i % len(drinks)] for i in range(int(num_trajectories))]
         if not _is_int(seed) or seed < 0:
             raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+        choose, finish = noisy_demonstrator(self, seed, epsilon, temperature, distractors)
         rngs = np.random.default_rng(int(seed)).spawn(len(drinks))
         lattice, actions, labels = [], [], []
         for drink, rng in zip(drinks, rngs):
-            path, acts, lab = self.teleoperate(drink, rng)
+            path, acts, lab = self.teleoperate(drink, rng, choose)
             if max_length is not None:
                 path, acts, lab = path[: max_length + 1], acts[:max_length], lab[:max_length]
             lattice.append(path)
@@ -285,7 +289,7 @@ class DrinksDomain(LatticeArm):
                  "skill_meaning": ",".join(f"{k}={v}" for k, v in SKILL_MEANING.items())}
         ds = self._dataset(lattice, actions, labels, attrs)
         ds["drink"] = (("trajectory",), np.array(drinks, dtype=object).astype(str))
-        return ds
+        return finish(ds)
 
     def drink_made(self, lattice: np.ndarray) -> tuple[str, ...]:
         """The ingredients poured along a lattice path, in order."""

@@ -12,6 +12,14 @@ the lowest action index, so every expert is deterministic.
 Demonstrations (:func:`simulate_switching`) act at every step with the expert of the active skill, which
 is sticky: it is kept with probability 1 - switch_prob and otherwise replaced by one of the other skills,
 uniformly.
+
+Noisy and misspecified demonstrators (every domain's simulator takes the same two options):
+``temperature`` T replaces the greedy expert by a Boltzmann one, P(a | s) = exp(Q(s, a) / T) / sum_b
+exp(Q(s, b) / T) with the expert's own Q (here the optimal Q of value iteration); ``epsilon`` E then takes a
+uniformly random action with probability E: P(a | s) = (1 - E) P_expert(a | s) + E / A
+(:func:`noisy_action_probs`). Their random numbers come from a stream of their own (:func:`noise_rng`), so the
+world (exogenous paths, initial positions, skill sequences) is the one the same seed gives without noise,
+and with neither option the demonstrations are exactly those of the greedy experts.
 """
 
 from __future__ import annotations
@@ -24,7 +32,13 @@ from npbrs.domains import FactoredDomain, get_domain
 from npbrs.domains.tabular import TabularMDP
 from npbrs.errors import ConfigError
 
-__all__ = ["DEFAULT_DISCOUNT", "expert_policies", "greedy_policy", "simulate_switching", "value_iteration"]
+__all__ = ["DEFAULT_DISCOUNT", "check_noise", "expert_policies", "greedy_policy", "noise_rng", "noisy_action_probs",
+           "noisy_chooser", "simulate_switching", "value_iteration"]
+
+#: spawn keys of the SeedSequence children that seed the demonstrators' noise and the distractor features (far
+#: from the children 0, 1, 2, ... the simulators spawn for their worlds)
+NOISE_SPAWN_KEY = 2**31 - 2
+DISTRACTOR_SPAWN_KEY = 2**31 - 3
 
 #: discount of the experts' value iteration
 DEFAULT_DISCOUNT = 0.95
@@ -96,6 +110,48 @@ def expert_policies(domain: FactoredDomain, discount: float = DEFAULT_DISCOUNT) 
     return greedy_policy(q)
 
 
+def check_noise(epsilon, temperature) -> tuple[float, float | None]:
+    """(epsilon, temperature) checked: epsilon a probability, temperature None or positive; ConfigError."""
+    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float, np.floating)) or not 0.0 <= epsilon <= 1.0:
+        raise ConfigError(f"--epsilon must be a probability in [0, 1], got {epsilon!r}")
+    if temperature is not None and (isinstance(temperature, bool) or not isinstance(temperature, (int, float, np.floating))
+                                    or not np.isfinite(temperature) or not temperature > 0):
+        raise ConfigError(f"--temperature must be a positive number, got {temperature!r}")
+    return float(epsilon), None if temperature is None else float(temperature)
+
+
+def noise_rng(seed: int) -> np.random.Generator:
+    """The demonstrators' own random stream for ``seed`` (independent of the world's streams)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(NOISE_SPAWN_KEY,)))
+
+
+def noisy_action_probs(q: np.ndarray, epsilon: float = 0.0, temperature: float | None = None) -> np.ndarray:
+    """P(a | s) of a noisy expert from its Q (..., A) (module docstring): greedy (ties to the lowest action) or
+    Boltzmann exp(Q / T), mixed with the uniform policy with weight epsilon."""
+    q = np.asarray(q, dtype=np.float64)
+    num_actions = q.shape[-1]
+    if temperature is None:
+        probs = np.eye(num_actions)[greedy_policy(q)]
+    else:
+        logits = (q - q.max(axis=-1, keepdims=True)) / temperature
+        probs = np.exp(logits)
+        probs /= probs.sum(axis=-1, keepdims=True)
+    return (1.0 - epsilon) * probs + epsilon / num_actions
+
+
+def noisy_chooser(epsilon: float, temperature: float | None, rng: np.random.Generator | None, greedy):
+    """choose(q (m, A)) -> actions (m,): ``greedy(q)`` without noise (drawing no random number), else one draw
+    per row from :func:`noisy_action_probs` with ``rng``."""
+    if epsilon == 0.0 and temperature is None:
+        return greedy
+    from npbrs.domains import _sample_categorical
+
+    def choose(q):
+        return _sample_categorical(rng, noisy_action_probs(q, epsilon, temperature))
+
+    return choose
+
+
 def _check_positive_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -104,7 +160,8 @@ def _check_positive_int(name: str, value) -> int:
 
 def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, length: int, switch_prob: float,
                        seed: int, *, discount: float = DEFAULT_DISCOUNT,
-                       policies: np.ndarray | None = None) -> xr.Dataset:
+                       policies: np.ndarray | None = None, epsilon: float = 0.0,
+                       temperature: float | None = None, distractors: int = 0) -> xr.Dataset:
     """Demonstrations that switch between the experts of the true skills.
 
     Per trajectory: an exogenous path e_0..e_T, a uniform initial position and a uniform first skill z_0;
@@ -127,6 +184,11 @@ def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, leng
         The experts' discount (stored as an attribute so the experts can be rebuilt for replay).
     policies : int array (K, S), optional
         The experts, when already computed with :func:`expert_policies` (for ``domain`` and ``discount``).
+    epsilon, temperature : float
+        Noisy demonstrators (module docstring): a random action with probability epsilon, Boltzmann experts
+        exp(Q / temperature) instead of greedy ones (None).
+    distractors : int >= 0
+        Reward features the true rewards do not use, written into the file (:mod:`npbrs.domains.distractors`).
 
     Returns
     -------
@@ -148,7 +210,12 @@ def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, leng
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
     if isinstance(discount, bool) or not isinstance(discount, (int, float)) or not 0.0 <= discount < 1.0:
         raise ConfigError(f"discount must be in [0, 1), got {discount!r}")
-    if policies is None:
+    epsilon, temperature = check_noise(epsilon, temperature)
+    noisy = epsilon > 0.0 or temperature is not None
+    if noisy:  # the experts' Q, for Boltzmann and epsilon-greedy action probabilities
+        _, q = value_iteration(domain.mdp, domain.true_rewards, discount)
+        policies = noisy_action_probs(q, epsilon, temperature)
+    elif policies is None:
         policies = expert_policies(domain, discount)
     elif np.shape(policies) != (domain.num_skills, domain.num_states) \
             or not np.issubdtype(np.asarray(policies).dtype, np.integer):
@@ -159,7 +226,8 @@ def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, leng
     exogenous = domain.sample_exogenous(rng_exo, num_trajectories, length + 1)
     initial_position = domain.sample_initial_position(rng_position, num_trajectories)
     skills = _sticky_skills(rng_skill, num_trajectories, length, domain.num_skills, float(switch_prob))
-    path = domain.rollout(exogenous, initial_position, np.asarray(policies), skills)
+    path = domain.rollout(exogenous, initial_position, np.asarray(policies), skills,
+                          rng=noise_rng(seed) if noisy else None)
     reward = domain.true_rewards[skills, path.next_state_index]
 
     dims = ("trajectory", "time")
@@ -182,7 +250,19 @@ def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, leng
         "skill_names": ",".join(domain.skill_names),
         "action_names": ",".join(domain.action_names),
     }
-    return xr.Dataset(data_vars, attrs=attrs)
+    ds = xr.Dataset(data_vars, attrs=attrs)
+    if noisy:
+        ds.attrs.update(noise_attrs(epsilon, temperature))
+    if distractors:
+        from npbrs.domains.distractors import add_distractors
+
+        ds = add_distractors(ds, domain, distractors, seed)
+    return ds
+
+
+def noise_attrs(epsilon: float, temperature: float | None) -> dict:
+    """The attributes recording a noisy demonstrator (only written when there is noise)."""
+    return {"epsilon": float(epsilon), "temperature": "greedy" if temperature is None else float(temperature)}
 
 
 def _sticky_skills(rng: np.random.Generator, num_trajectories: int, length: int, num_skills: int,
