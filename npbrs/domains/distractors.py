@@ -67,6 +67,10 @@ def _names(num: int) -> tuple[str, ...]:
     return tuple(f"distractor{j}" for j in range(num))
 
 
+_PROTOCOL = ("name", "params", "state_names", "action_names", "skill_names", "expert_horizon", "expert_discount",
+             "num_actions", "num_successors", "params_json", "reset", "step", "successors", "planning_horizon")
+
+
 class WithDistractors:
     """A continuous (or task) domain, or a lookahead model, with distractor features appended to its own.
 
@@ -79,7 +83,14 @@ class WithDistractors:
         self.base = base
         self.centre = np.asarray(centre, dtype=np.float64)
         self.scale = np.asarray(scale, dtype=np.float64)
+        # the protocols' members as instance attributes: runtime protocol checks look them up statically
+        for attr in _PROTOCOL:
+            if hasattr(base, attr):
+                setattr(self, attr, getattr(base, attr))
         self.num_features = int(base.num_features) + self.centre.shape[0]
+        if hasattr(base, "learned_model"):  # the arm's own learned model, with the same distractors
+            self.learned_model = lambda dataset, **kw: WithDistractors(base.learned_model(dataset, **kw), centre,
+                                                                       scale)
         if hasattr(base, "feature_names"):
             self.feature_names = tuple(base.feature_names) + _names(self.centre.shape[0])
         if hasattr(base, "true_weights"):
@@ -103,9 +114,6 @@ class WithDistractors:
     def features(self, states) -> np.ndarray:
         base = np.asarray(self.base.features(states), dtype=np.float64)
         return np.concatenate([base, self.distractor_features(states)], axis=-1)
-
-    def learned_model(self, dataset, **kwargs):
-        return WithDistractors(self.base.learned_model(dataset, **kwargs), self.centre, self.scale)
 
 
 def apply_distractors(domain, dataset):
