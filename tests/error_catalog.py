@@ -31,29 +31,29 @@ class Case:
     call: Callable[[Path], object]  # given the case folder, does the bad thing
 
 
-def _demos(d: Path, **change) -> Path:
+def _demos(d: Path, name: str = "demos.nc", **change) -> Path:
     """A valid continuous demonstrations file in ``d``, with variables replaced or removed (None)."""
     rng = np.random.default_rng(0)
     ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), rng.normal(size=(2, 6, 2))),
                      "length": ("trajectory", np.array([6, 4])),
                      "true_skill": (("trajectory", "time"), np.zeros((2, 6), np.int64))})
-    for name, value in change.items():
+    for var, value in change.items():
         if value is None:
-            ds = ds.drop_vars(name)
+            ds = ds.drop_vars(var)
         elif callable(value):
             ds = value(ds)
         else:
-            ds[name] = value
-    path = d / "demos.nc"
+            ds[var] = value
+    path = d / name
     ds.to_netcdf(path, engine="h5netcdf")
     return path
 
 
-def _discrete(d: Path, state=None, action=None) -> Path:
+def _discrete(d: Path, state=None, action=None, name: str = "grid_demos.nc") -> Path:
     ds = xr.Dataset({"state_index": (("trajectory", "time"), np.array([[0, 1, 2, 3]]) if state is None else state),
                      "action": (("trajectory", "time"), np.array([[1, 1, 0, 3]]) if action is None else action),
                      "length": ("trajectory", np.array([4]))})
-    path = d / "grid_demos.nc"
+    path = d / name
     ds.to_netcdf(path, engine="h5netcdf")
     return path
 
@@ -339,7 +339,75 @@ CASES: list[Case] = [
     Case("Python API", "`import_sequences` of one path instead of a list", lambda d: _import("seq.txt")),
     Case("Python API", "`run` of something that is not a RunConfig", lambda d: _run_not_config(d)),
     Case("Python API", "`validate_mdp` with mismatched shapes", lambda d: _validate_mdp_mismatch()),
+    # held-out demonstrations (npbrs evaluate RUN --demos FILE, npbrs run --holdout FILE)
+    Case("held-out demonstrations", "another state dimension than the run's",
+         _cli_case("evaluate", lambda d: _ar_run(d), "--demos", lambda d: _demos(d, state=(
+             ("trajectory", "time", "state_dim"), np.zeros((2, 6, 3))), name="held.nc"))),
+    Case("held-out demonstrations", "an action the run's model does not have",
+         lambda d: _evaluate(_irl_run(d), _discrete(d, action=np.array([[1, 7, 0, 3]]), name="held.nc"))),
+    Case("held-out demonstrations", "missing the variable the run's model reads (`state_index`)",
+         lambda d: _evaluate(_irl_run(d), _demos(d, name="held.nc"))),
+    Case("held-out demonstrations", "from another domain than the run's",
+         lambda d: _evaluate(_irl_run(d), _held_with_attrs(d, domain="highway"))),
+    Case("held-out demonstrations", "`--tolerance` below 0",
+         _cli_case("evaluate", lambda d: _ar_run(d), "--demos", lambda d: _demos(d, name="held.nc"), "--tolerance", "-1")),
+    Case("held-out demonstrations", "`npbrs evaluate` of a folder that is not a run",
+         _cli_case("evaluate", lambda d: d, "--demos", lambda d: _demos(d))),
+    Case("noisy demonstrators", "`--epsilon` outside [0, 1]",
+         _cli_case("simulate", "highway", "--trajectories", "1", "--length", "5", "--epsilon", "1.5", "--out", "x.nc")),
+    Case("noisy demonstrators", "`--temperature` not positive",
+         _cli_case("simulate", "boat", "--trajectories", "1", "--length", "5", "--temperature", "0", "--out", "x.nc")),
+    Case("noisy demonstrators", "`--distractors` below 0",
+         _cli_case("simulate", "arm", "--trajectories", "1", "--distractors", "-2", "--out", "x.nc")),
+    Case("run options", "`--discount` with the ar emission",
+         _cli_case("run", lambda d: _demos(d), "--emission", "ar", "--discount", "0.9", "--out", "r")),
 ]
+
+
+def _fake_run(d: Path, cfg: dict, z, mask, theta: dict) -> Path:
+    """A finished run directory as the driver writes it (config, two thinned draws, gamma and kappa), without
+    running the sampler: what the held-out cases evaluate."""
+    run = d / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"chains": 1, "num_modes": 3, "z_thin": 1, **cfg}))
+    zs = np.broadcast_to(np.asarray(z, np.int32), (1, 2) + np.shape(z)).copy()
+    zds = xr.Dataset({"z": (("chain", "zdraw", "trajectory", "time"), zs), "mask": (("trajectory", "time"), mask)},
+                     attrs={"z_thin": 1, "time_offset": 0})
+    for name, arr in theta.items():
+        arr = np.broadcast_to(arr, (1, 2) + np.shape(arr)).copy()
+        zds[f"theta_{name}"] = (("chain", "thetadraw") + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 2)), arr)
+    zds.to_netcdf(run / "z_draws.nc", engine="h5netcdf")
+    post = xr.Dataset({"gamma": (("chain", "draw"), np.ones((1, 2))), "kappa": (("chain", "draw"), np.ones((1, 2)))})
+    xr.DataTree.from_dict({"posterior": post}).to_netcdf(run / "draws.nc", engine="h5netcdf")
+    return run
+
+
+def _ar_run(d: Path) -> Path:
+    _demos(d)
+    theta = {"A": np.stack([np.eye(2)] * 3), "Sigma": np.stack([np.eye(2)] * 3)}
+    return _fake_run(d, {"demos": "demos.nc", "emission": "ar"}, np.zeros((2, 5), int),
+                     np.array([[True] * 5, [True] * 3 + [False] * 2]), theta)
+
+
+def _irl_run(d: Path) -> Path:
+    _discrete(d)
+    _mdp(d)
+    theta = {"w": np.zeros((3, 9)), "tau": np.ones(3)}
+    return _fake_run(d, {"demos": "grid_demos.nc", "emission": "irl", "mdp": "mdp.nc"}, np.zeros((1, 4), int),
+                     np.ones((1, 4), bool), theta)
+
+
+def _held_with_attrs(d: Path, **attrs) -> Path:
+    path = _discrete(d, name="held.nc")
+    ds = xr.load_dataset(path, engine="h5netcdf").assign_attrs(**attrs)
+    ds.to_netcdf(path, engine="h5netcdf")
+    return path
+
+
+def _evaluate(run: Path, demos: Path):
+    from npbrs.analysis.heldout import evaluate_heldout
+
+    return evaluate_heldout(run, demos)
 
 
 def _pointmass(d: Path, length: int | None = None, **change) -> Path:

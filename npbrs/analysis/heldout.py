@@ -125,8 +125,11 @@ def _check_compatible(cfg, train: xr.Dataset, held: xr.Dataset, path: str, emiss
     for name in ("domain", "domain_params"):
         a, b = _attr(train, name), _attr(held, name)
         if a != b:
-            raise InputError(f"{path}: attribute {name!r} is {b!r} but the run's demonstrations {cfg.demos} have "
-                             f"{a!r}; held-out demonstrations must come from the same domain")
+            def said(v):
+                return "not set" if v is None else repr(v)
+
+            raise InputError(f"{path}: attribute {name!r} is {said(b)} but in the run's demonstrations {cfg.demos} "
+                             f"{said(a)}; held-out demonstrations must come from the same domain")
     if "feature" in train.dims and "features" in train and (
             "features" not in held or held["features"].shape[-1] != train["features"].shape[-1]):
         got = shape(held, "features") if "features" in held else "missing"
