@@ -169,3 +169,23 @@ def test_command_line_run_holdout_and_evaluate(tmp_path):
     proc = npbrs("evaluate", "r", "--demos", "wide.nc")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith("npbrs: error: wide.nc: variable 'state' has shape (2, 24, 2)")
+
+
+def test_compare_table_and_report_show_the_heldout_figures(highway_run):
+    from types import SimpleNamespace
+
+    from npbrs.analysis.compare import _table
+    from npbrs.analysis.report import _heldout_html
+
+    root, run, _, _ = highway_run
+    result = evaluate_heldout(run, root / "held.nc", write=False)
+    runs = [SimpleNamespace(summary={"hamming": 0.1, "heldout": result}, num_draws=4, num_chains=1, emission="irl"),
+            SimpleNamespace(summary={"hamming": 0.2}, num_draws=4, num_chains=1, emission="irl")]
+    diag = SimpleNamespace(quantities=[], ok=True)
+    table = _table(runs, ["a", "b"], [diag, diag])
+    assert table.loc["Held-out Hamming distance", "a"] == result["hamming"]
+    assert table.loc["Held-out action accuracy", "b"] is None
+    assert "Held-out log density per step (ar)" not in table.index  # no run has it
+    html = "\n".join(_heldout_html(result))
+    assert "Held-out demonstrations" in html and "change_point_f1" in html
+    assert "failed" in "\n".join(_heldout_html({"demos": "x.nc", "error": "x.nc: broken"}))

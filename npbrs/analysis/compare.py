@@ -5,7 +5,8 @@
 1. The thesis's table (Tables 3.1 and 3.2): per run, the reward per trajectory earned by replaying the
    inferred skills under the true rewards, the skill switches per trajectory and the number of skills found
    (:mod:`npbrs.analysis.evaluate`), the Hamming distance to the true segmentation when it is known, the wall
-   time and the emission; an ``Expert`` column holds the experts' own figures when the truth is known.
+   time and the emission; an ``Expert`` column holds the experts' own figures when the truth is known; the
+   held-out figures of runs evaluated on held-out demonstrations (``npbrs evaluate``, summary's ``heldout``).
 2. A predictive comparison: PSIS-LOO over *sequences* (``az.loo`` on each run's ``log_likelihood`` group
    after the burn-in, ``az.compare`` across runs), with its caveats written out in
    :attr:`LooComparison.caveats` and in the Markdown (:func:`to_markdown`).
@@ -38,6 +39,12 @@ LOO_MIN_DRAWS = 25
 
 _ROWS = ("Reward per trajectory", "Reward ratio", "Skill switches per trajectory", "Skills found",
          "Hamming distance", "Convergence", "Wall time (s)", "Sweeps x chains", "Emission")
+#: held-out figures of summary.json's ``heldout`` (npbrs.analysis.heldout), as rows: (key, row name)
+_HELDOUT_ROWS = (("action_log_lik_per_step", "Held-out action log-lik per step"),
+                 ("action_accuracy", "Held-out action accuracy"),
+                 ("state_log_density_per_step", "Held-out log density per step (ar)"),
+                 ("hamming", "Held-out Hamming distance"),
+                 ("change_point_f1", "Held-out change-point F1"))
 
 
 @dataclass(frozen=True)
@@ -113,7 +120,7 @@ def _table(runs: list[Run], names: list[str], diagnostics: list) -> pd.DataFrame
         s = with_truth[0]
         columns["Expert" if "Expert" not in names else "Expert (truth)"] = [s.get("expert_reward_per_trajectory"), 1.0 if "expert_reward_per_trajectory" in s
                              else None, s.get("true_switches_per_trajectory"), s.get("true_skills"), 0.0,
-                             None, None, None, "true segmentation"]
+                             None, None, None, "true segmentation"] + [None] * len(_HELDOUT_ROWS)
     for run, name, diag in zip(runs, names, diagnostics):
         s = run.summary
         verdict = ("chains disagree" if any(q.disagrees for q in diag.quantities) else
@@ -122,7 +129,9 @@ def _table(runs: list[Run], names: list[str], diagnostics: list) -> pd.DataFrame
                          s.get("switches_per_trajectory"), s.get("skills_found", s.get("n_skills")),
                          s.get("hamming"), verdict, s.get("wall_s"),
                          f"{s.get('sweeps', run.num_draws)} x {run.num_chains}", run.emission]
-    table = pd.DataFrame(columns, index=list(_ROWS), dtype=object)
+        heldout = s.get("heldout") if isinstance(s.get("heldout"), dict) else {}
+        columns[name] += [heldout.get(key) for key, _ in _HELDOUT_ROWS]
+    table = pd.DataFrame(columns, index=list(_ROWS) + [row for _, row in _HELDOUT_ROWS], dtype=object)
     return table[table[names].notna().any(axis=1)]  # rows no run has (rewards of non-simulated data) are left out
 
 

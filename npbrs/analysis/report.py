@@ -170,10 +170,11 @@ def _html(run: Run, diag: Diagnostics, images: dict) -> str:
         parts.append(f'<p class="note">Note: {html.escape(note)}</p>')
     parts.append("<h2>Summary</h2>")
     if s:
-        rows = [(k, v) for k, v in s.items() if k not in ("acceptance",)]
+        rows = [(k, v) for k, v in s.items() if k not in ("acceptance", "heldout")]
         parts.append(_table(("figure", "value"), rows, numeric=(1,)))
     else:
         parts.append("<p>No summary.json.</p>")
+    parts += _heldout_html(s.get("heldout"))
     parts.append("<h2>Convergence</h2>")
     parts.append(f'<div class="verdict {_verdict_class(diag.ok)}">{html.escape(diag.verdict)}</div>')
     parts.append(f"<p>The first {diag.burn_in} of {diag.draws} sweeps of every chain are discarded as burn-in "
@@ -202,6 +203,25 @@ def _html(run: Run, diag: Diagnostics, images: dict) -> str:
     return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
             f"<title>npbrs report: {html.escape(run.name)}</title><style>{_CSS}</style></head>"
             f"<body>\n{body}\n</body></html>\n")
+
+
+def _heldout_html(result) -> list[str]:
+    """The held-out section (npbrs.analysis.heldout), when the run was evaluated on held-out demonstrations."""
+    if not isinstance(result, dict):
+        return []
+    parts = ["<h2>Held-out demonstrations</h2>"]
+    if "error" in result:
+        return parts + [f'<p class="note">The held-out evaluation of <code>{html.escape(str(result.get("demos")))}'
+                        f'</code> failed: {html.escape(str(result["error"]))}</p>']
+    kind = ("action log-likelihood per step and the accuracy of the most probable action given the past"
+            if "action_accuracy" in result else "log predictive density of the observations per step (the ar "
+            "emission observes states, not actions)")
+    parts.append(f"<p>z of <code>{html.escape(str(result['demos']))}</code> inferred under the run's skills by "
+                 f"forward-backward, averaged over {result['draws']} of {result['kept_draws']} kept draws; the "
+                 f"{kind}. Segmentation figures need the file's true skills (Hamming after Hungarian alignment, "
+                 "change points within the tolerance, means over the draws).</p>")
+    parts.append(_table(("figure", "value"), [(k, v) for k, v in result.items() if k != "demos"], numeric=(1,)))
+    return parts
 
 
 def write_report(run_dir, out=None, burn_in: int | None = None) -> Path:
