@@ -38,6 +38,8 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
 
 import numpy as np  # noqa: E402
 
+from npbrs.analysis.heldout import HELDOUT_COLUMNS, heldout_columns  # noqa: E402
+
 __all__ = ["HIGHWAY", "METHODS", "QUADCOPTER", "THESIS", "Experiment", "main", "run_experiment"]
 
 REPO = Path(__file__).resolve().parent.parent
@@ -115,6 +117,9 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
                         help="directory of the table (.md) and the per-run figures (.csv)")
     parser.add_argument("--work", type=Path, default=None,
                         help=f"directory of the run directories (default runs/{experiment.name})")
+    parser.add_argument("--heldout-trajectories", type=int, default=0,
+                        help="also simulate this many held-out demonstrations per run (seed 1000 + r) and score "
+                             "every run on them (npbrs.analysis.heldout): held-out columns in the table")
     parser.add_argument("--reuse", action="store_true",
                         help="keep finished runs whose configuration is unchanged")
     args = parser.parse_args(argv)
@@ -143,13 +148,13 @@ def parse_options(parser: argparse.ArgumentParser, items) -> dict[str, dict]:
     return options
 
 
-def run_method(demos_path: Path, method: str, args, seed: int, out: Path) -> dict:
+def run_method(demos_path: Path, method: str, args, seed: int, out: Path, holdout: Path | None = None) -> dict:
     """One run of one method (or its finished run, with ``--reuse``): its summary."""
     from npbrs.inference.run import RunConfig, run
 
     cfg = RunConfig(demos=str(demos_path), emission=method, chains=args.chains, sweeps=args.sweeps,
                     time_limit=args.time_limit, seed=seed, num_modes=args.num_modes,
-                    emission_options=args.options[method])
+                    emission_options=args.options[method], holdout=None if holdout is None else str(holdout))
     summary_path = out / "summary.json"
     if args.reuse and summary_path.exists() and (out / "config.json").exists():
         if json.loads((out / "config.json").read_text()) == dataclasses.asdict(cfg):
@@ -169,12 +174,19 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
         demos_path = run_dir / "demos.nc"
         demos = simulate_switching(experiment.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
+        holdout = None
+        if getattr(args, "heldout_trajectories", 0):
+            holdout = run_dir / "heldout.nc"
+            save_demonstrations(simulate_switching(experiment.domain, args.heldout_trajectories, args.length,
+                                                   args.switch_prob, seed=1000 + r), holdout)
         for method in args.methods:
             if method != "irl" and args.comparator_runs is not None and r >= args.comparator_runs:
                 continue
             t0 = time.time()
-            summary = run_method(demos_path, method, args, seed=r, out=run_dir / method)
+            summary = run_method(demos_path, method, args, seed=r, out=run_dir / method, holdout=holdout)
             record = {"run": r, "method": method, **{k: summary.get(k) for k in _FIGURES}}
+            if holdout is not None:
+                record.update(heldout_columns(summary))
             records.append(record)
             print(f"[{experiment.name}] run {r} {METHODS[method]}: reward/traj "
                   f"{record['inferred_reward_per_trajectory']:.1f} (expert "
@@ -209,17 +221,20 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
     first = next(iter(by_method.values()))
     header = ["", "Runs", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
               "Thesis reward", "Thesis ratio", "Thesis switches", "Thesis skills"]
+    extra = [name for _, name in HELDOUT_COLUMNS if any(name in rec for rec in records)]
+    header += extra
     rows = [["Expert", str(len(first)), _stat([rec["expert_reward_per_trajectory"] for rec in first], 1), "1.000",
              _stat([rec["true_switches_per_trajectory"] for rec in first], 2),
              _stat([rec["true_skills"] for rec in first], 1), "0", "—",
-             *_reference(thesis, "Expert")]]
+             *_reference(thesis, "Expert"), *(["—"] * len(extra))]]
     for method, recs in by_method.items():
         row = METHODS[method]
         rows.append([row, str(len(recs)), _stat([rec["inferred_reward_per_trajectory"] for rec in recs], 1),
                      _stat([rec["reward_ratio"] for rec in recs], 3),
                      _stat([rec["switches_per_trajectory"] for rec in recs], 2),
                      _stat([rec["skills_found"] for rec in recs], 1), _stat([rec["hamming"] for rec in recs], 3),
-                     _stat([rec["wall_s"] for rec in recs], 0), *_reference(thesis, row)])
+                     _stat([rec["wall_s"] for rec in recs], 0), *_reference(thesis, row),
+                     *(_stat([rec.get(name) for rec in recs], 3) for name in extra)])
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     lines = [
         f"# {experiment.caption} (NPBRS and comparators)",
@@ -255,7 +270,8 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
 def write_csv(records: list[dict], path: Path) -> None:
     """Every run's figures, one row per run and method."""
     with open(path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["run", "method", *_FIGURES])
+        extra = [name for _, name in HELDOUT_COLUMNS if any(name in rec for rec in records)]
+        writer = csv.DictWriter(fh, fieldnames=["run", "method", *_FIGURES, *extra])
         writer.writeheader()
         writer.writerows(records)
 
