@@ -94,19 +94,26 @@ def simulate(
     length: int = typer.Option(500, "--length", help="steps per demonstration"),
     switch_prob: float = typer.Option(0.02, "--switch-prob", help="per-step chance of switching skill"),
     seed: int = typer.Option(0, "--seed"),
+    epsilon: float = typer.Option(0.0, "--epsilon", help="a uniformly random action with this probability per step"),
+    temperature: Optional[float] = typer.Option(
+        None, "--temperature", help="Boltzmann experts exp(Q/T) instead of greedy ones  [default: greedy]"),
+    distractors: int = typer.Option(0, "--distractors",
+                                    help="extra reward features the true rewards do not use, written into the file"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
     """Simulate experts switching between the true skills of a domain.
 
     The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
-    used) and --length is the most steps a demonstration keeps."""
+    used) and --length is the most steps a demonstration keeps. --epsilon, --temperature and --distractors
+    make noisy or misspecified demonstrators in every domain (the world is the one --seed gives without them)."""
     from npbrs.domains import TASK_DOMAIN_NAMES, get_domain
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
+    noise = dict(epsilon=epsilon, temperature=temperature, distractors=distractors)
     if domain in TASK_DOMAIN_NAMES:
-        ds = dom.simulate(trajectories, seed, max_length=length)
+        ds = dom.simulate(trajectories, seed, max_length=length, **noise)
         save_demonstrations(ds, out)
         typer.echo(f"wrote {out}: {ds.sizes['trajectory']} demonstrations of {domain}, "
                    f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
@@ -117,9 +124,9 @@ def simulate(
     if is_continuous_domain(dom):
         from npbrs.domains.continuous import simulate_switching as simulate_continuous
 
-        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed)
+        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed, **noise)
     else:
-        ds = simulate_switching(dom, trajectories, length, switch_prob, seed)
+        ds = simulate_switching(dom, trajectories, length, switch_prob, seed, **noise)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
 
@@ -143,6 +150,11 @@ def run(
     num_features: Optional[int] = typer.Option(
         None, "--num-features", help="radial basis functions of continuous demonstrations  [default: 0, automatic: "
                                       "min(16, max(4, 2 x state_dim))]"),
+    discount: Optional[float] = typer.Option(
+        None, "--discount", help="the reward emissions' planner discount (may differ from the demonstrator's)  "
+                                 "[default: the emission's, 0.95]"),
+    holdout: Optional[Path] = typer.Option(
+        None, "--holdout", help="held-out demonstrations scored at the end (heldout.json; a failure only warns)"),
     out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
@@ -159,7 +171,8 @@ def run(
         return
     cfg = load_config(config) if config else RunConfig()
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
-                     seed=seed, num_modes=num_modes, features=features, num_features=num_features)
+                     seed=seed, num_modes=num_modes, features=features, num_features=num_features,
+                     discount=discount, holdout=None if holdout is None else str(holdout))
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)
@@ -173,6 +186,31 @@ def run(
         raise ConfigError("no run directory given (--out RUN)")
     summary = run_chains(cfg, out, overwrite=overwrite, progress=not quiet)
     _print_summary(out, summary)
+
+
+@app.command()
+def evaluate(
+    run_dir: Path = typer.Argument(..., help="run directory written by `npbrs run`"),
+    demos: Path = typer.Option(..., "--demos", help="held-out demonstrations (netCDF) the run never saw"),
+    tolerance: int = typer.Option(5, "--tolerance", help="steps within which a change point counts as found"),
+    max_draws: int = typer.Option(20, "--max-draws", help="kept draws used at most (evenly spaced over the kept ones)"),
+):
+    """Score a run on held-out demonstrations: z inferred under the run's skills (forward-backward, averaged over
+    kept draws); action log-likelihood and accuracy (ar: log predictive density), and with true skills in the
+    file Hamming and change-point precision/recall/F1. Writes RUN/heldout.json and 'heldout' in summary.json."""
+    from npbrs.analysis.heldout import evaluate_heldout
+
+    result = evaluate_heldout(run_dir, demos, max_draws=max_draws, tolerance=tolerance)
+    typer.echo(f"wrote {Path(run_dir) / 'heldout.json'}: " + _heldout_line(result))
+
+
+def _heldout_line(result: dict) -> str:
+    keys = ("action_log_lik_per_step", "uniform_action_log_lik_per_step", "action_accuracy",
+            "state_log_density_per_step", "hamming", "change_point_precision", "change_point_recall",
+            "change_point_f1")
+    parts = [f"{result['trajectories']} trajectories, {result['steps']} steps, {result['draws']} draws"]
+    parts += [f"{k}={result[k]:.4g}" for k in keys if k in result]
+    return ", ".join(parts)
 
 
 @app.command()
@@ -282,6 +320,8 @@ def _print_summary(out, summary):
     parts = [f"{k}={summary[k]:.4g}" if isinstance(summary[k], float) else f"{k}={summary[k]}"
              for k in keys if k in summary]
     typer.echo(f"{out}: " + ", ".join(parts))
+    if isinstance(summary.get("heldout"), dict) and "error" not in summary["heldout"]:
+        typer.echo(f"held-out {summary['heldout']['demos']}: " + _heldout_line(summary["heldout"]))
     if "warning" in summary:
         typer.echo(f"warning: {summary['warning']}", err=True)
 
