@@ -21,3 +21,15 @@ import numpyro  # noqa: E402,F401  (numpyro before arviz, see docs)
 from npbrs._jaxsetup import configure_jax  # noqa: E402
 
 configure_jax(enable_x64=True)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_ar_demos(tmp_path_factory):
+    """The path of the suite's shared tiny AR demonstrations (tests/tiny.py): runs with ``tiny.RUN`` share one
+    compiled program."""
+    import tiny
+
+    return tiny.write(tmp_path_factory.mktemp("tiny") / "ar.nc")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tiny
 import xarray as xr
 
 from npbrs.analysis.heldout import evaluate_heldout, heldout_columns
@@ -141,13 +142,10 @@ def test_ar_run_reports_log_density_and_state_dimension_errors(tmp_path):
 def test_command_line_run_holdout_and_evaluate(tmp_path):
     """A tiny AR run with --holdout, then npbrs evaluate on another file, and a held-out file that fails: a
     warning for the run (status 0), a one-line error (status 2) for evaluate."""
-    rng = np.random.default_rng(1)
-    x = np.cumsum(rng.normal(size=(2, 24, 1)), axis=1)
-    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), x), "length": ("trajectory", np.array([24, 20])),
-                     "true_skill": (("trajectory", "time"), np.zeros((2, 24), np.int64))})
+    ds = tiny.dataset()  # the suite's shared run shape (tests/tiny.py): its program is compiled once
     save_demonstrations(ds, tmp_path / "demos.nc")
     save_demonstrations(ds.isel(trajectory=[1]), tmp_path / "held.nc")
-    save_demonstrations(ds.assign(state=(("trajectory", "time", "state_dim"), np.zeros((2, 24, 2)))),
+    save_demonstrations(ds.assign(state=(("trajectory", "time", "state_dim"), np.zeros((3, 40, 2)))),
                         tmp_path / "wide.nc")
     env = dict(os.environ, PYTHONPATH=str(REPO))
 
@@ -155,20 +153,20 @@ def test_command_line_run_holdout_and_evaluate(tmp_path):
         return subprocess.run([sys.executable, "-m", "npbrs", *map(str, args)], capture_output=True, text=True,
                               env=env, timeout=600, cwd=tmp_path)
 
-    proc = npbrs("run", "demos.nc", "--emission", "ar", "--chains", "1", "--sweeps", "4", "--num-modes", "3",
-                 "--holdout", "wide.nc", "--quiet", "--out", "r")
+    (tmp_path / "run.toml").write_text(tiny.toml("demos.nc", sweeps=4))
+    proc = npbrs("run", "--config", "run.toml", "--holdout", "wide.nc", "--quiet", "--out", "r")
     assert proc.returncode == 0, proc.stderr
-    assert "warning: held-out evaluation of wide.nc failed: wide.nc: variable 'state'" in proc.stderr
+    assert "warning: " in proc.stderr and "held-out evaluation of wide.nc failed: wide.nc: variable 'state'" in proc.stderr
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert "error" in summary["heldout"] and (tmp_path / "r" / "heldout.json").exists()
     proc = npbrs("evaluate", "r", "--demos", "held.nc")
     assert proc.returncode == 0, proc.stderr
     assert "state_log_density_per_step=" in proc.stdout and "hamming=" in proc.stdout
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
-    assert summary["heldout"]["trajectories"] == 1 and summary["heldout"]["steps"] == 19
+    assert summary["heldout"]["trajectories"] == 1 and summary["heldout"]["steps"] == 34  # 35 steps, AR order 1
     proc = npbrs("evaluate", "r", "--demos", "wide.nc")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
-    assert proc.stderr.startswith("npbrs: error: wide.nc: variable 'state' has shape (2, 24, 2)")
+    assert proc.stderr.startswith("npbrs: error: wide.nc: variable 'state' has shape (3, 40, 2)")
 
 
 def test_compare_table_and_report_show_the_heldout_figures(highway_run):

@@ -9,34 +9,20 @@ import time
 
 import numpy as np
 import pytest
+import tiny
 import xarray as xr
 
 from npbrs.errors import ConfigError
 from npbrs.inference.run import RunConfig, resume, run
-from npbrs.io import save_demonstrations
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    rng = np.random.default_rng(0)
-    N, T = 3, 40
-    A = [np.array([[0.95]]), np.array([[-0.6]])]
-    truth = (np.arange(T)[None, :] // 20 + np.arange(N)[:, None]) % 2
-    x = np.zeros((N, T, 1))
-    for i in range(N):
-        for t in range(1, T):
-            x[i, t] = A[truth[i, t]] @ x[i, t - 1] + 0.5 * rng.normal(size=1)
-    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), x),
-                     "length": ("trajectory", np.array([40, 35, 30])),
-                     "true_skill": (("trajectory", "time"), truth)})
-    path = tmp_path_factory.mktemp("demos") / "ar.nc"
-    save_demonstrations(ds, path)
-    return str(path)
+def demos(tiny_ar_demos):
+    return tiny_ar_demos
 
 
 def _cfg(demos, **kw):
-    base = dict(demos=demos, emission="ar", chains=2, sweeps=8, seed=3, num_modes=5, chunk=3, z_thin=2,
-                checkpoint_every=0.0)
+    base = dict(demos=demos, **tiny.RUN, sweeps=8, seed=3, z_thin=2, checkpoint_every=0.0)
     base.update(kw)
     return RunConfig(**base)
 
@@ -89,10 +75,7 @@ def test_resume_gives_the_same_draws(demos, tmp_path):
 def test_sigkill_then_resume_gives_the_same_draws(demos, tmp_path):
     """A run killed with SIGKILL (possibly inside a checkpoint write) resumes to an uninterrupted run's draws."""
     config = tmp_path / "run.toml"
-    config.write_text(
-        f'demos = "{demos}"\nemission = "ar"\nchains = 2\nsweeps = 100000\nseed = 3\nnum_modes = 5\n'
-        "chunk = 3\nz_thin = 2\ncheckpoint_every = 0.0\n"
-    )
+    config.write_text(tiny.toml(demos, sweeps=100000, seed=3, z_thin=2, checkpoint_every=0.0))
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     log = tmp_path / "stderr.log"

@@ -3,32 +3,19 @@ bad variants files refused, a failing run reported without stopping the others."
 
 import json
 
-import numpy as np
 import pytest
-import xarray as xr
 
 from npbrs.errors import ConfigError
 from npbrs.inference.sweep import load_variants
-from npbrs.io import save_demonstrations
 
 ray = pytest.importorskip("ray", reason="npbrs sweep needs the optional Ray extra (pip install 'npbrs[ray]')")
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    rng = np.random.default_rng(1)
-    N, T = 2, 30
-    truth = (np.arange(T)[None, :] // 15 + np.arange(N)[:, None]) % 2
-    a = np.array([0.9, -0.5])
-    x = np.zeros((N, T, 1))
-    for i in range(N):
-        for t in range(1, T):
-            x[i, t] = a[truth[i, t]] * x[i, t - 1] + 0.5 * rng.normal()
-    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), x), "length": ("trajectory", np.array([30, 26])),
-                     "true_skill": (("trajectory", "time"), truth)})
-    path = tmp_path_factory.mktemp("sweep") / "demos.nc"
-    save_demonstrations(ds, path)
-    return path
+def demos(tiny_ar_demos):
+    from pathlib import Path
+
+    return Path(tiny_ar_demos)  # the suite's shared run shape (tests/tiny.py)
 
 
 def _write(path, text):
@@ -57,13 +44,11 @@ def test_sweep_on_local_ray_gathers_runs_for_compare(demos, tmp_path, capsys):
 [base]
 emission = "ar"
 sweeps = 3
-chains = 1
-num_modes = 4
+chains = 2
 chunk = 3
-birth_death = false
-split_merge = false
 
-[variants.k4]
+[variants.k5]
+num_modes = 5
 
 [variants.broken]
 mdp = "/nonexistent/mdp.nc"
@@ -71,15 +56,15 @@ emission = "irl"
 """)
     out = tmp_path / "runs"
     rc = main(["sweep", str(demos), "--variants", str(grid), "--seed", "0", "--seed", "1", "--out", str(out),
-               "--num-cpus", "1"])
+               "--num-cpus", "2"])
     text = capsys.readouterr()
     assert rc == 2  # the broken variant fails, the others still run
     assert "2 run(s) failed: broken_s0, broken_s1" in text.err
     index = json.loads((out / "sweep.json").read_text())
-    assert sorted(index["runs"]) == ["broken_s0", "broken_s1", "k4_s0", "k4_s1"]
+    assert sorted(index["runs"]) == ["broken_s0", "broken_s1", "k5_s0", "k5_s1"]
     # the error names the user's file, not the task's private copy
     assert index["runs"]["broken_s0"]["error"].startswith(f"{demos}: the irl emission needs discrete")
-    for name in ("k4_s0", "k4_s1"):
+    for name in ("k5_s0", "k5_s1"):
         run_dir = out / name
         for f in ("config.json", "draws.nc", "summary.json", "segmentation.nc"):
             assert (run_dir / f).exists(), (name, f)
@@ -88,7 +73,7 @@ emission = "irl"
         assert cfg["seed"] == int(name[-1]) and cfg["num_modes"] == int(name[1])
         assert index["runs"][name]["summary"]["sweeps"] == 3
     # different seeds give different chains
-    lj = [json.loads((out / f"k4_s{s}" / "summary.json").read_text())["log_joint"] for s in (0, 1)]
+    lj = [json.loads((out / f"k5_s{s}" / "summary.json").read_text())["log_joint"] for s in (0, 1)]
     assert lj[0] != lj[1]
-    table, _ = compare_runs([out / "k4_s0", out / "k4_s1"])
+    table, _ = compare_runs([out / "k5_s0", out / "k5_s1"])
     assert table.shape[1] >= 2
