@@ -33,7 +33,7 @@ def setup():
 
 def test_full_sweep_gets_it_right(setup):
     sampler, data = setup
-    res = geweke_test(sampler, data, jax.random.key(0), num_forward=3000, num_chain=24000)
+    res = geweke_test(sampler, data, jax.random.key(0), num_forward=3000, num_chain=24000, chains=8)
     print(dict(zip(res.names, np.round(res.z, 2))))
     assert len(res.z) == 7 and np.all(np.isfinite(res.z))
     assert np.all(np.abs(res.z) < Z_MAX), dict(zip(res.names, res.z))
@@ -45,6 +45,6 @@ def test_sweep_without_hastings_corrections_fails(setup):
     """Negative control: with the log proposal ratios of births, deaths, splits and merges dropped
     (hastings=0) the chain samples the wrong joint, and the harness sees it."""
     sampler, data = setup
-    res = geweke_test(sampler, data, jax.random.key(1), num_forward=1000, num_chain=6000, hastings=0.0)
+    res = geweke_test(sampler, data, jax.random.key(1), num_forward=1000, num_chain=6000, hastings=0.0, chains=8)
     print(dict(zip(res.names, np.round(res.z, 2))))
     assert np.max(np.abs(res.z)) > Z_MAX, dict(zip(res.names, res.z))

@@ -20,7 +20,10 @@ def problem():
     ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), state),
                      "length": ("trajectory", np.array([40, 35, 30]))})
     em = ARGaussian.from_dataset(ds)
-    return BPHMMSampler(em, SamplerConfig(num_modes=5, num_split_merge=1)), em.prepare(ds)
+    # the adapter, not the moves, is under test here (they are in test_model_consistency and test_geweke):
+    # without birth/death and split-merge the sweep compiles in a third of the time
+    cfg = SamplerConfig(num_modes=5, birth_death=False, split_merge=False)
+    return BPHMMSampler(em, cfg), em.prepare(ds)
 
 
 @pytest.mark.parametrize("method", ["vectorized", "parallel"])
@@ -38,6 +41,7 @@ def test_mcmc_runs_the_kernel(problem, method):
     # the two chains are different chains
     assert not np.allclose(samples["log_joint"][0], samples["log_joint"][1])
     last = jax.tree.map(lambda x: x[0], mcmc.last_state)
-    lp, _ = numpyro.infer.util.log_density(kernel.model, (), {}, sampler.model_params(last.chain))
+    lp = jax.jit(lambda p: numpyro.infer.util.log_density(kernel.model, (), {}, p)[0])(
+        sampler.model_params(last.chain))
     np.testing.assert_allclose(lp, sampler.model_log_density(last.chain, data), rtol=1e-10)
     np.testing.assert_allclose(last.stats["log_joint"], sampler.log_joint(last.chain, data), rtol=1e-10)

@@ -134,6 +134,43 @@ def _run_chain(sampler: BPHMMSampler, carry, keys, hastings):
 _run_chain_jit = jax.jit(_run_chain, static_argnums=0)
 
 
+def _geweke_chains(sampler, data, key, num_forward, num_chain, thin, hastings, chunk, chains):
+    k_fwd, k_chain = jax.random.split(key)
+    hastings = jnp.asarray(hastings, jnp.result_type(float))
+    fwd, starts = [], []
+    # ``chains`` extra forward draws, the last ones, start the chains
+    total = num_forward + chains
+    for start in range(0, total, _FORWARD_CHUNK):
+        keys = jax.random.split(jax.random.fold_in(k_fwd, start), _FORWARD_CHUNK)
+        states, datas, stats, ok = _forward_many_jit(sampler, keys, data)
+        _check(ok)
+        fwd.append(np.asarray(stats))
+        starts.append((states, datas))
+    flat = jax.tree.map(lambda *xs: jnp.concatenate(xs), *starts)
+    carry = jax.tree.map(lambda x: x[num_forward:total], flat)
+    fwd = np.concatenate(fwd)[:num_forward]
+    steps = num_chain // chains
+    per_call = max(1, min(steps, chunk // chains))
+    keys = jax.random.split(k_chain, chains * -(-steps // per_call) * per_call).reshape(chains, -1)
+    chain = []
+    for start in range(0, steps, per_call):
+        carry, s = _run_chains_jit(sampler, carry, keys[:, start : start + per_call], hastings)
+        chain.append(np.asarray(s))
+    chain = np.concatenate(chain, axis=1)[:, :steps:thin]  # (chains, L, S)
+    se_f = fwd.std(0, ddof=1) / np.sqrt(len(fwd))
+    se_c = np.array([np.sqrt(sum(_batch_means_se(chain[c, :, j]) ** 2 for c in range(chains))) / chains
+                     for j in range(chain.shape[2])])
+    z = (fwd.mean(0) - chain.mean((0, 1))) / np.sqrt(se_f**2 + se_c**2)
+    return GewekeResult(STAT_NAMES, fwd, chain.reshape(-1, chain.shape[2]), z)
+
+
+def _run_chains(sampler, carry, keys, hastings):
+    return jax.vmap(lambda c, k: _run_chain(sampler, c, k, hastings))(carry, keys)
+
+
+_run_chains_jit = jax.jit(_run_chains, static_argnums=0)
+
+
 def _batch_means_se(x, batches=50):
     n = (len(x) // batches) * batches
     b = x[:n].reshape(batches, -1).mean(1)
@@ -141,17 +178,24 @@ def _batch_means_se(x, batches=50):
 
 
 def geweke_test(
-    sampler: BPHMMSampler, data, key, num_forward=2000, num_chain=20000, thin=1, hastings=1.0, chunk=2000
+    sampler: BPHMMSampler, data, key, num_forward=2000, num_chain=20000, thin=1, hastings=1.0, chunk=2000,
+    chains=1,
 ) -> GewekeResult:
     """Run both simulators and return the z-scores of the differences of the statistics' means.
 
     Parameters
     ----------
-    num_forward, num_chain : forward draws and successive-conditional steps
+    num_forward, num_chain : forward draws and successive-conditional steps (all chains together)
     thin : keep every ``thin``-th chain step
     hastings : Hastings scale of the sweep (1 is the exact sampler; other values must fail the test)
     chunk : chain steps per compiled call (every call has this shape: one compilation)
+    chains : independent successive-conditional chains, vectorised, each started at its own forward draw
+        (stationary from its first step) and running ``num_chain // chains`` steps; their standard errors
+        (batch means per chain) combine as independent. On a small problem a step of 8 chains costs about
+        four steps of one, so the same number of steps takes less than half the time.
     """
+    if chains > 1:
+        return _geweke_chains(sampler, data, key, num_forward, num_chain, thin, hastings, chunk, int(chains))
     k_fwd, k_chain = jax.random.split(key)
     hastings = jnp.asarray(hastings, jnp.result_type(float))
     fwd = []
