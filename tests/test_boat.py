@@ -125,7 +125,7 @@ def test_learned_lookahead_predicts_the_steering(small_demos):
 
 
 @pytest.mark.slow  # compiles a whole sweep (1 to 3 minutes on a loaded 2-core machine)
-def test_simulate_and_run_rhirl_end_to_end(tmp_path):
+def test_simulate_and_run_rhirl_end_to_end(tmp_path, capsys):
     from typer.testing import CliRunner
 
     from npbrs._app import app
@@ -144,10 +144,16 @@ def test_simulate_and_run_rhirl_end_to_end(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sweeps"] == 2 and summary["emission"] == "rhirl"
     assert summary["expert_reward_per_trajectory"] == pytest.approx(float(ds["reward"].sum("time").mean()))
-    assert summary["reward_ratio"] is not None and 1 <= summary["skills_found"] <= 4
+    assert summary["reward_ratio"] == pytest.approx(summary["inferred_reward_per_trajectory"]
+                                                    / summary["expert_reward_per_trajectory"], rel=1e-12)
+    assert 0.0 < summary["reward_ratio"] < 2.0 and 1 <= summary["skills_found"] <= 4
     # rhirl on discrete demonstrations is refused with a clear message
     hw = tmp_path / "hw.nc"
     assert runner.invoke(app, ["simulate", "highway", "--trajectories", "1", "--length", "5", "--out",
                                str(hw)]).exit_code == 0
-    result = runner.invoke(app, ["run", str(hw), "--emission", "rhirl", "--out", str(tmp_path / "r2")])
-    assert result.exit_code != 0 and "continuous demonstrations" in str(result.exception or result.output)
+    from npbrs.cli import main
+
+    assert main(["run", str(hw), "--emission", "rhirl", "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"npbrs: error: {hw}: the rhirl emission needs continuous demonstrations")
+    assert err.count("\n") == 1 and not (tmp_path / "r2").exists()

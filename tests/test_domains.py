@@ -109,7 +109,7 @@ def test_state_encoding_round_trips():
     np.testing.assert_array_equal(quadcopter.encode_state(*quadcopter.decode_state(s)), s)
     assert quadcopter.describe_state(quadcopter.encode_state(0, 2, [1, 2, 3, 4])) == {
         "row": 0, "col": 2, "hoops": (1, 2, 3, 4)}
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=f"{quadcopter.num_states}"):
         quadcopter.decode_state(quadcopter.num_states)
 
 
@@ -298,46 +298,47 @@ def test_registry():
     assert domain_from_dataset(ds).params == small.params
 
 
-@pytest.mark.parametrize("params", [
-    {"num_lanes": 1, "closing_prob": (1.0,)},
-    {"closing_prob": (1.0, 1.0)},
-    {"closing_prob": (0.0, 0.5, 1.0)},
-    {"spawn_min": 6},
-    {"num_distances": 1},
-    {"hit_reward": float("nan")},
-    {"num_lanes": 6, "closing_prob": (1.0,) * 6},
+@pytest.mark.parametrize(("params", "message"), [
+    ({"num_lanes": 1, "closing_prob": (1.0,)}, r"^highway num_lanes must be an integer >= 2, got 1"),
+    ({"closing_prob": (1.0, 1.0)}, r"^highway closing_prob must hold num_lanes = 3 probabilities in \(0, 1\], "
+                                   r"got \(1.0, 1.0\)"),
+    ({"closing_prob": (0.0, 0.5, 1.0)}, r"^highway closing_prob must hold .* got \(0.0, 0.5, 1.0\)"),
+    ({"spawn_min": 6}, r"^highway spawn_min must be an integer in \[0, num_distances\), got 6"),
+    ({"num_distances": 1}, r"^highway num_distances must be an integer >= 2, got 1"),
+    ({"hit_reward": float("nan")}, r"^highway hit_reward must be a finite number, got nan"),
+    ({"num_lanes": 6, "closing_prob": (1.0,) * 6}, r"6 lanes and 6 distances has 373248 states .* too large"),
 ])
-def test_bad_highway_params(params):
-    with pytest.raises(ConfigError):
+def test_bad_highway_params(params, message):
+    with pytest.raises(ConfigError, match=message):
         HighwayParams(**params)
 
 
-@pytest.mark.parametrize("params", [
-    {"hoops": ("##/##",)},
-    {"hoops": ("##x/##./...",)},
-    {"hoops": "##./##./..."},
-    {"lookahead": 0},
-    {"rows": 1},
-    {"corridor_length": -5},
-    {"lookahead": 9},
+@pytest.mark.parametrize(("params", "message"), [
+    ({"hoops": ("##/##",)}, r"hoop '##/##' must be 3 rows of 3 '#' or '.' characters joined by '/'"),
+    ({"hoops": ("##x/##./...",)}, r"hoop '##x/##./...' must be 3 rows"),
+    ({"hoops": "##./##./..."}, r"hoops must be a non-empty sequence of strings, got '##./##./...'"),
+    ({"lookahead": 0}, r"lookahead must be an integer >= 1, got 0"),
+    ({"rows": 1}, r"rows must be an integer >= 2, got 1"),
+    ({"corridor_length": -5}, r"corridor_length must be an integer >= 1, got -5"),
+    ({"lookahead": 9}, r"6 hoops and look-ahead 9 has 90699264 states: too large for tabular planning"),
 ])
-def test_bad_quadcopter_params(params):
-    with pytest.raises(ConfigError):
+def test_bad_quadcopter_params(params, message):
+    with pytest.raises(ConfigError, match=message):
         QuadcopterParams(**params)
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"num_trajectories": 0},
-    {"length": -1},
-    {"length": 0},
-    {"switch_prob": 1.5},
-    {"switch_prob": -0.1},
-    {"seed": -1},
-    {"discount": 1.0},
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"num_trajectories": 0}, r"^num_trajectories must be a positive integer, got 0$"),
+    ({"length": -1}, r"^length must be a positive integer, got -1$"),
+    ({"length": 0}, r"^length must be a positive integer, got 0$"),
+    ({"switch_prob": 1.5}, r"^switch_prob must be a probability in \[0, 1\], got 1.5$"),
+    ({"switch_prob": -0.1}, r"^switch_prob must be a probability in \[0, 1\], got -0.1$"),
+    ({"seed": -1}, r"^seed must be a non-negative integer, got -1$"),
+    ({"discount": 1.0}, r"^discount must be in \[0, 1\), got 1.0$"),
 ])
-def test_bad_simulation_params(kwargs):
+def test_bad_simulation_params(kwargs, message):
     args = {"num_trajectories": 2, "length": 5, "switch_prob": 0.1, "seed": 0, **kwargs}
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=message):
         simulate_switching("highway", **args)
 
 
@@ -351,10 +352,10 @@ def test_highway_env():
         obs, reward, terminated, truncated, info = env.step(2)
         assert reward == domain.true_rewards[1, obs]
         assert not terminated and truncated == (t == 4)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"^the episode has ended; call reset\(\)$"):
         env.step(0)
     env.reset()
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"action must be an integer in \[0, 3\) \(stay, left, right\), got 3"):
         env.step(3)
     with pytest.raises(ConfigError, match="collide"):
         HighwayEnv("fast")

@@ -221,6 +221,6 @@ def test_cli_learned_dynamics_without_transitions_is_one_line(tiny_demos, tmp_pa
     save_demonstrations(short, tmp_path / "short.nc")
     capsys.readouterr()
     assert main(["run", str(tmp_path / "short.nc"), "--emission", "irl", "--dynamics", "learned",
-                 "--out", str(tmp_path / "bad"), "--quiet"]) != 0
+                 "--out", str(tmp_path / "bad"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "no transition" in err and "Traceback" not in err

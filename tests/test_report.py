@@ -38,8 +38,9 @@ def report_html(runs):
 
 def test_report_is_self_contained_with_figures(report_html, capsys):
     html = report_html.read_text()
-    images = re.findall(r'<img [^>]*src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
-    assert len(images) >= 3
+    embedded = re.findall(r'<img alt="([a-z_]+)" src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
+    assert [name for name, _ in embedded] == list(FIGURES)  # every figure of an irl run, in order, once
+    images = [img for _, img in embedded]
     assert all(base64.b64decode(img)[:8] == b"\x89PNG\r\n\x1a\n" for img in images)
     assert not re.search(r'(src|href)="(https?:)?//', html), "the report must load nothing from outside"
     for name in FIGURES:

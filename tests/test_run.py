@@ -1,5 +1,6 @@
 """The run driver: run directory contents, resume equivalence (also after SIGKILL), time limit, refusals."""
 
+import itertools
 import json
 import os
 import signal
@@ -47,7 +48,16 @@ def test_run_directory_and_summary(demos, tmp_path):
     for key in ("sweeps", "wall_s", "log_joint", "best_log_joint", "n_skills", "hamming"):
         assert key in on_disk
     assert on_disk["sweeps"] == 8 and summary["sweeps"] == 8 and on_disk["precision"] == "float64"
-    assert 0.0 <= on_disk["hamming"] <= 1.0
+    # the summary's Hamming distance is the chosen segmentation's against the truth, recomputed here by hand
+    # (the best one-to-one relabelling of the found skills, by brute force over the 5 modes' assignments)
+    seg = xr.open_dataset(out / "segmentation.nc", engine="h5netcdf")
+    offset = int(seg.attrs["time_offset"])
+    mask = seg["mask"].values
+    found = seg["z"].values[mask]
+    truth = tiny.dataset()["true_skill"].values[:, offset:][mask]
+    best = max(sum(int(np.sum((found == k) & (truth == j))) for j, k in enumerate(perm))
+               for perm in itertools.permutations(range(5), 2))
+    assert on_disk["hamming"] == pytest.approx(1.0 - best / mask.sum(), abs=1e-12)
     post = _posterior(out)
     assert post["log_joint"].shape == (2, 8)
     assert np.all(np.isfinite(post["log_joint"]))

@@ -76,4 +76,7 @@ emission = "irl"
     lj = [json.loads((out / f"k5_s{s}" / "summary.json").read_text())["log_joint"] for s in (0, 1)]
     assert lj[0] != lj[1]
     table, _ = compare_runs([out / "k5_s0", out / "k5_s1"])
-    assert table.shape[1] >= 2
+    assert list(table.columns)[-2:] == ["k5_s0", "k5_s1"]  # one column per gathered run, named by its directory
+    for name in ("k5_s0", "k5_s1"):
+        summary = json.loads((out / name / "summary.json").read_text())
+        assert table.loc["Hamming distance", name] == pytest.approx(summary["hamming"])
