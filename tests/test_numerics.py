@@ -226,3 +226,81 @@ def test_float32_agrees_with_float64_on_a_reference_problem():
     np.testing.assert_allclose(f32["q"], f64["q"], rtol=1e-4, atol=1e-4)
     # and the comparison can fail: float64 differs from float32 in the digits float32 cannot hold
     assert f32["marginal"] != f64["marginal"]
+
+
+# --- the filter's log-space fallback and the inverse-CDF draw ---------------------------------------------
+def _underflow_problem():
+    """Two states that never switch (exact zeros off the diagonal) and log-likelihoods 1e4 apart: state 1 is
+    the better path, but after step 0 its filter weight exp(-1e4) is 0 in floating point, so at step 1 the
+    scaled normaliser is 0 (the old filter's marginal was -inf; the true one is log(1/2) - 1e4)."""
+    init = jnp.asarray([0.5, 0.5])
+    trans = jnp.eye(2)
+    log_lik = jnp.asarray([[0.0, -1e4], [-1e4, 0.0], [-1e4, 0.0], [-2e4, 0.0], [0.0, 0.0]])
+    return init, trans, log_lik, jnp.asarray([True, True, True, True, False])
+
+
+def test_filter_falls_back_to_log_space_when_its_normaliser_underflows():
+    init, trans, log_lik, mask = _underflow_problem()
+    from npbrs.inference.messages import _scaled_filter, log_marginal
+
+    assert float(_scaled_filter(init, trans, log_lik, mask)[0]) == -np.inf  # what the filter returned before
+    ref = float(_log_space_filter(init, trans, log_lik[:4]))
+    np.testing.assert_allclose(ref, np.log(0.5) - 1e4, rtol=1e-12)
+    log_z, filtered = jax.jit(forward_filter)(init, trans, log_lik, mask)
+    np.testing.assert_allclose(float(log_z), ref, rtol=1e-12)
+    np.testing.assert_allclose(float(jax.jit(log_marginal)(init, trans, log_lik, mask)), ref, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(filtered), [[1.0, 0.0], [0.5, 0.5]] + [[0.0, 1.0]] * 3, atol=1e-12)
+    z, lz = jax.jit(ffbs)(jax.random.key(0), init, trans, log_lik, mask)
+    np.testing.assert_allclose(float(lz), ref, rtol=1e-12)
+    np.testing.assert_array_equal(np.asarray(z)[:4], [1, 1, 1, 1])  # the only path with a finite joint
+
+
+def test_fallback_leaves_other_sequences_bit_identical():
+    """Batched with a sequence that underflows, a sequence that does not gets exactly the scaled recursion's
+    outputs (the fallback is a loop that skips it), and an impossible sequence (a step forbidding every state)
+    keeps its marginal of -inf."""
+    from npbrs.inference.messages import _scaled_filter, backward_sample
+
+    init, trans, bad_ll, mask = _underflow_problem()
+    rng = np.random.default_rng(4)
+    good_ll = jnp.asarray(rng.normal(-50.0, 30.0, size=bad_ll.shape))
+    impossible = good_ll.at[2].set(-jnp.inf)
+    trans_good = jnp.asarray([[0.9, 0.1], [0.3, 0.7]])
+    inits = jnp.stack([init] * 3)
+    transs = jnp.stack([trans, trans_good, trans_good])
+    lls = jnp.stack([bad_ll, good_ll, impossible])
+    masks = jnp.stack([mask] * 3)
+    keys = jax.random.split(jax.random.key(1), 3)
+    log_z, filtered = jax.jit(jax.vmap(forward_filter))(inits, transs, lls, masks)
+    z, log_z2 = jax.jit(jax.vmap(ffbs))(keys, inits, transs, lls, masks)
+    lz_ref, f_ref, under = _scaled_filter(init, trans_good, good_ll, mask)
+    assert not bool(under)
+    assert float(log_z[1]) == float(lz_ref) and float(log_z2[1]) == float(lz_ref)
+    np.testing.assert_array_equal(np.asarray(filtered[1]), np.asarray(f_ref))
+    np.testing.assert_array_equal(np.asarray(z[1]), np.asarray(backward_sample(keys[1], trans_good, f_ref, mask)))
+    assert np.isfinite(float(log_z[0])) and float(log_z[2]) == -np.inf and float(log_z2[2]) == -np.inf
+
+
+def test_inverse_cdf_never_returns_an_unowned_state():
+    """With no positive finite weight the draw returns K, an index that names no state (before: state 0,
+    which the sequence may not own), and the model's log joint of a path holding it is NaN, which the run's
+    guards catch; ordinary weights draw as before."""
+    from npbrs.inference.messages import _inverse_cdf
+
+    for u in (1e-9, 0.5, 1.0):
+        assert int(_inverse_cdf(jnp.zeros(3), u)) == 3
+        assert int(_inverse_cdf(jnp.asarray([jnp.nan, 1.0, 0.0]), u)) == 3
+        assert int(_inverse_cdf(jnp.asarray([0.0, 0.0, jnp.inf]), u)) == 3
+    assert [int(_inverse_cdf(jnp.asarray([0.0, 0.25, 0.0, 0.75]), u)) for u in (1e-9, 0.25, 0.26, 1.0)] == [1, 1, 3, 3]
+    # the sentinel makes the log joint non-finite (so a chain holding it is stopped, not silently wrong)
+    rng = np.random.default_rng(2)
+    ds = make_demonstrations(state=[rng.normal(size=(12, 1)).cumsum(0) for _ in range(2)])
+    emission = ARGaussian.from_dataset(ds)
+    data = emission.prepare(ds)
+    sampler = BPHMMSampler(emission, SamplerConfig(num_modes=3, init="unique"))
+    F0, z0 = sampler.initial_segmentation(data)
+    state = sampler.init(jax.random.key(0), data, F0, z0)
+    assert np.isfinite(float(sampler.log_joint(state, data)))
+    for t in (0, 5):
+        bad = state._replace(z=state.z.at[0, t].set(3))
+        assert not np.isfinite(float(sampler.log_joint(bad, data)))

@@ -25,7 +25,7 @@ from jax.scipy.special import gammaln, logsumexp
 from npbrs.inference.messages import (
     feature_transitions,
     ffbs,
-    forward_filter,
+    log_marginal,
     mask_log_likelihoods,
     path_log_joint,
 )
@@ -50,7 +50,7 @@ _NEG_INF = -jnp.inf
 
 def _seq_marginal(eta_i, f_i, ll_i, mask_i):
     init, trans = feature_transitions(eta_i, f_i)
-    return forward_filter(init, trans, mask_log_likelihoods(ll_i, f_i), mask_i)[0]
+    return log_marginal(init, trans, mask_log_likelihoods(ll_i, f_i), mask_i)
 
 
 def sequence_log_marginals(F, eta, log_lik, mask):
@@ -268,7 +268,7 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
             return f, init, trans, ll
 
         fs, inits, transs, lls = jax.vmap(restricted)(_OPTIONS)
-        marg = jax.vmap(lambda i0, tr, ll: forward_filter(i0, tr, ll, mask[l])[0])(inits, transs, lls)
+        marg = jax.vmap(lambda i0, tr, ll: log_marginal(i0, tr, ll, mask[l]))(inits, transs, lls)
         log_qc = marg - logsumexp(marg)
         c_sampled = jax.random.categorical(k_c, marg)
         c_target = jnp.where(F_target[l, k], jnp.where(F_target[l, kb], 2, 0), 1)
