@@ -87,3 +87,19 @@ def test_window_proposal_density_is_normalised_mixture():
     dens = np.exp(np.asarray(jax.vmap(lambda t: em.log_proposal(t, data, w))(th))).reshape(Ag.shape)
     total = np.trapezoid(np.trapezoid(dens * Sg, np.log(s), axis=1), a)
     np.testing.assert_allclose(total, 1.0, atol=2e-3)
+
+
+def test_prior_degrees_of_freedom_must_exceed_dim_plus_one():
+    """nu <= D + 1 leaves a mode without data with no posterior mean of Sigma (S0 / (nu - D - 1)), the
+    parameters split-merge allocates with, so every split used to be refused silently: it is refused up front."""
+    import pytest
+
+    from npbrs.errors import ConfigError
+
+    for nu in (3.0, 2.5, 1.0, -4.0, float("nan")):
+        with pytest.raises(ConfigError, match=r"ar emission: nu .* must be greater than D \+ 1 = 3 for 2-dimensional"):
+            ARGaussian(dim=2, nu=nu)
+    em = ARGaussian(dim=2, nu=3.01)
+    empty = em.suff_stats(em.prepare(_dataset(np.random.default_rng(0))), jnp.zeros((2, 29, 1)))
+    assert np.isfinite(np.asarray(em.point_estimate(empty).Sigma)).all()
+    assert ARGaussian(dim=2).nu == 4.0

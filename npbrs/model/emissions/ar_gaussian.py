@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import multigammaln
 
-from npbrs.errors import InputError
+from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
 
 __all__ = ["ARGaussian", "ARParams", "ARData", "ARStats"]
@@ -73,7 +73,7 @@ class ARGaussian(Emission):
     dim : int, D
     order : int, r >= 1
     S0 : (D, D) inverse-Wishart scale
-    nu : float, inverse-Wishart degrees of freedom (default D + 2)
+    nu : float, inverse-Wishart degrees of freedom, > D + 1 so that the prior mean of Sigma exists (default D + 2)
     col_precision : float, K = col_precision * I (default 0.5)
     """
 
@@ -90,6 +90,11 @@ class ARGaussian(Emission):
         self.P = self.dim * self.order
         self.S0 = np.eye(self.dim) if S0 is None else np.asarray(S0, dtype=float)
         self.nu = float(self.dim + 2 if nu is None else nu)
+        if not self.nu > self.dim + 1:  # also refuses NaN
+            # the posterior mean of Sigma, S_n / (nu_n - D - 1), which split-merge allocates with, needs it: at
+            # or below, a mode with no data has no mean, and every split was refused without a word
+            raise ConfigError(f"ar emission: nu (the inverse-Wishart degrees of freedom) must be greater than "
+                              f"D + 1 = {self.dim + 1} for {self.dim}-dimensional states, got {nu}")
         self.K0 = col_precision * np.eye(self.P)
         self.M0 = np.zeros((self.dim, self.P))
         if self.S0.shape != (self.dim, self.dim):
