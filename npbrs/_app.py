@@ -147,6 +147,9 @@ def run(
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    drop_failed_chains: bool = typer.Option(
+        False, "--drop-failed-chains", help="leave chains that go non-finite out of the outputs (with a warning) "
+                                            "instead of failing an exact run; with --resume, also for a finished run"),
 ):
     """Run C chains of the BP-AR-HMM sampler and write the run directory."""
     from npbrs.inference.run import RunConfig, load_config
@@ -154,7 +157,7 @@ def run(
     from npbrs.inference.run import run as run_chains
 
     if resume is not None:
-        summary = resume_run(resume, progress=not quiet, sweeps=sweeps)
+        summary = resume_run(resume, progress=not quiet, sweeps=sweeps, drop_failed_chains=drop_failed_chains or None)
         _print_summary(resume, summary)
         return
     cfg = load_config(config) if config else RunConfig()
@@ -167,6 +170,8 @@ def run(
         cfg.demos = str(demos)
     if mdp is not None:
         cfg.mdp = str(mdp)
+    if drop_failed_chains:
+        cfg.drop_failed_chains = True
     if not cfg.demos:
         raise ConfigError("no demonstrations file given (argument DEMOS or 'demos' in the config)")
     if out is None:

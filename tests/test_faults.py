@@ -87,7 +87,9 @@ def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_p
     run(_cfg(demos), clean, progress=False)
     _poison(monkeypatch, at_start=6, chains=(1,))
     sick = tmp_path / "sick"
-    summary = run(_cfg(demos), sick, progress=False)
+    with pytest.raises(NumericalError, match=r"chain 1 at sweep 7.*--drop-failed-chains"):  # the AR chains are exact
+        run(_cfg(demos), tmp_path / "exact", progress=False)
+    summary = run(_cfg(demos, drop_failed_chains=True), sick, progress=False)
     assert summary["failed_chains"] == [{"chain": 1, "sweep": 7}]
     assert summary["healthy_chains"] == [0]
     assert "chain 1 at sweep 7" in summary["warning"]
@@ -110,9 +112,9 @@ def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_p
 def test_nan_chain_survives_resume(demos, tmp_path, monkeypatch):
     _poison(monkeypatch, at_start=6, chains=(1,))
     full = tmp_path / "full"
-    run(_cfg(demos), full, progress=False)
+    run(_cfg(demos, drop_failed_chains=True), full, progress=False)
     part = tmp_path / "part"
-    run(_cfg(demos, sweeps=9), part, progress=False)
+    run(_cfg(demos, sweeps=9, drop_failed_chains=True), part, progress=False)
     summary = resume(part, progress=False, sweeps=12)
     assert summary["failed_chains"] == [{"chain": 1, "sweep": 7}]
     a, b = _posterior(full), _posterior(part)

@@ -172,3 +172,110 @@ def test_runs_in_one_process_release_their_compiled_programs(demos, tmp_path):
     growth = (counts[-1] - counts[1]) / 2
     assert growth < 300, f"memory maps per run: {growth:.0f} ({counts})"
     print(f"memory maps per run: {growth:.0f} ({counts})")
+
+
+# --- a finished run is never lost; a chain that goes non-finite in an exact run fails it -----------------
+def _poison_chain(monkeypatch, at_start, chain):
+    """The chunk that starts at sweep ``at_start`` begins with gamma = NaN in ``chain``."""
+    import jax.numpy as jnp
+
+    import npbrs.inference.run as run_mod
+
+    real = run_mod._make_chunk
+
+    def make(*args, **kwargs):
+        fn = real(*args, **kwargs)
+
+        def call(states, keys, start, n):
+            if int(start) == at_start:
+                states = states._replace(gamma=states.gamma.at[chain].set(jnp.nan))
+            return fn(states, keys, start, n)
+
+        return call
+
+    monkeypatch.setattr(run_mod, "_make_chunk", make)
+
+
+def test_a_non_finite_chain_fails_an_exact_run_unless_dropped(demos, tmp_path, monkeypatch, capsys):
+    """The AR emission samples exactly: a chain that goes NaN fails the command (exit 2, the checkpoint kept);
+    ``--resume RUN --drop-failed-chains`` then writes the healthy chain's outputs without sampling again."""
+    from npbrs.cli import main as cli_main
+
+    _poison_chain(monkeypatch, at_start=3, chain=1)
+    config = tmp_path / "run.toml"
+    config.write_text(f'demos = "{demos}"\nemission = "ar"\nchains = 2\nsweeps = 8\nseed = 3\nnum_modes = 5\n'
+                      f'chunk = 3\nz_thin = 2\ncheckpoint_every = 0.0\n')
+    out = tmp_path / "sick"
+    assert cli_main(["run", "--config", str(config), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "npbrs: error:" in err and "chain 1 at sweep 4" in err and "--drop-failed-chains" in err
+    assert (out / "checkpoint.npz").exists() and not (out / "summary.json").exists()
+    assert cli_main(["run", "--resume", str(out), "--drop-failed-chains", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed_chains"] == [{"chain": 1, "sweep": 4}] and summary["sweeps"] == 8
+    assert "chain 1 at sweep 4" in summary["warning"] and (out / "segmentation.nc").exists()
+    assert "chain 1 at sweep 4" in capsys.readouterr().err  # the warning on the command line
+
+
+def test_a_failing_evaluation_is_a_warning_not_a_lost_run(demos, tmp_path, monkeypatch):
+    import npbrs.inference.run as run_mod
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("replay exploded")
+
+    monkeypatch.setattr(run_mod, "_extend_summary", broken)
+    out = tmp_path / "r"
+    summary = run(_cfg(demos), out, progress=False)
+    on_disk = json.loads((out / "summary.json").read_text())
+    for s in (summary, on_disk):
+        assert s["evaluation_error"] == "RuntimeError: replay exploded"
+        assert "evaluation of the segmentation failed" in s["warning"] and s["sweeps"] == 8
+    for name in ("draws.nc", "z_draws.nc", "segmentation.nc", "checkpoint.npz"):
+        assert (out / name).exists(), name
+
+
+def test_an_unknown_domain_attribute_with_an_mdp_file_is_ignored_with_a_warning(tmp_path, capsys):
+    """The new user's run: a tabular demonstrations file whose attributes say domain = "tabular", run with
+    --mdp, sampled to the end and then lost to "unknown domain 'tabular'" from the evaluation step."""
+    from npbrs.cli import main as cli_main
+    from npbrs.domains.tabular import gridworld, save_mdp
+
+    mdp = gridworld(3, slip=0.0)
+    rng = np.random.default_rng(0)
+    states, actions = np.zeros((2, 16), np.int64), rng.integers(0, 4, size=(2, 16))
+    for i in range(2):
+        for t in range(1, 16):
+            states[i, t] = np.asarray(mdp.next_state)[states[i, t - 1], actions[i, t - 1], 0]
+    ds = xr.Dataset({"state_index": (("trajectory", "time"), states), "action": (("trajectory", "time"), actions),
+                     "length": ("trajectory", np.array([16, 12])),
+                     "true_skill": (("trajectory", "time"), (np.arange(16)[None, :] >= 8).repeat(2, 0).astype(int))},
+                    attrs={"domain": "tabular"})
+    save_demonstrations(ds, tmp_path / "demos.nc")
+    save_mdp(mdp, tmp_path / "mdp.nc")
+    out = tmp_path / "r"
+    status = cli_main(["run", str(tmp_path / "demos.nc"), "--mdp", str(tmp_path / "mdp.nc"), "--chains", "1",
+                       "--sweeps", "3", "--num-modes", "3", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert status == 0, err
+    assert "warning:" in err and "domain = 'tabular' names no domain npbrs knows; ignored" in err
+    for name in ("draws.nc", "z_draws.nc", "segmentation.nc", "checkpoint.npz", "summary.json"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert "names no domain npbrs knows" in summary["warning"] and 0.0 <= summary["hamming"] <= 1.0
+
+
+def test_the_python_api_runs_in_float64_whatever_the_caller_set(demos, tmp_path):
+    """run() from a process with JAX's default float32 runs in float64, as the command line does, with the
+    same draws, and leaves the caller's setting as it was."""
+    import jax
+
+    a = run(_cfg(demos, sweeps=3), tmp_path / "a", progress=False)
+    with jax.enable_x64(False):
+        b = run(_cfg(demos, sweeps=3), tmp_path / "b", progress=False)
+        assert jax.numpy.result_type(float) == jax.numpy.float32
+    assert a["precision"] == b["precision"] == "float64"
+    pa, pb = _posterior(tmp_path / "a"), _posterior(tmp_path / "b")
+    for k in pa:
+        np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+    with pytest.raises(ConfigError, match="precision must be 'float64' or 'float32'"):
+        run(_cfg(demos, precision="float16"), tmp_path / "c", progress=False)

@@ -8,7 +8,11 @@ checkpoint, finds the same failure and freezes the same chain). The other chains
 separately keyed), so their draws are exactly those of a run without the failed chain's trouble; the run's
 outputs (draws, z draws, segmentation, summary figures) are computed from the healthy chains only and the
 summary lists every failed chain with its first bad sweep. A run whose every chain failed ends with
-:class:`npbrs.errors.NumericalError` after writing its checkpoint.
+:class:`npbrs.errors.NumericalError` after writing its checkpoint, and so does an *exact* run (an emission whose
+update is an exact conditional draw, no annealing) with any failed chain, unless the run's option
+``drop_failed_chains`` (``--drop-failed-chains``) asks for the healthy chains' outputs: in an exact sampler a
+chain that goes non-finite is a fault, not noise to be averaged away. Point fits and annealed runs drop such
+chains with a warning.
 """
 
 from __future__ import annotations

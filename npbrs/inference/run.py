@@ -77,6 +77,12 @@ class RunConfig:
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
     pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
         lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
+    precision : float64 (default, from Python as on the command line) or float32, the floats the chains run in
+        (JAX's ``jax_enable_x64`` is set to match for the duration of :func:`run` and restored after it)
+    drop_failed_chains : a chain that goes non-finite (NaN or inf, see npbrs.inference.guards) fails the command
+        when the sampler is exact (an emission with ``exact_update`` and no annealing), since its draws can
+        then not be trusted to be a numerical accident; true leaves such chains out of the outputs with a
+        warning instead (always the case for point-fit emissions and annealed runs)
     """
 
     demos: str = ""
@@ -103,6 +109,8 @@ class RunConfig:
     num_features: int = 0
     init: str = "agglomerative"
     pad_time: bool = True
+    precision: str = "float64"
+    drop_failed_chains: bool = False
 
     def validate(self) -> "RunConfig":
         guards.check_config_types(self)
@@ -128,6 +136,8 @@ class RunConfig:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
+        if self.precision not in ("float64", "float32"):
+            raise ConfigError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
         if self.anneal and (len(self.anneal) != 2 or not 0 <= self.anneal[0] < self.anneal[1]):
             raise ConfigError(f"anneal must be [start, end] with 0 <= start < end, got {self.anneal}")
         return self
@@ -442,16 +452,24 @@ def _load_checkpoint(path: Path, template_states):
 
 # --- the driver ---------------------------------------------------------------------------------------
 def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _resume: bool = False) -> dict:
-    """Run the chains of ``cfg`` into directory ``out`` and return the summary."""
+    """Run the chains of ``cfg`` into directory ``out`` and return the summary.
+
+    The chains run in ``cfg.precision`` (float64 by default, as on the command line), whatever the calling
+    process's JAX setting, which is restored afterwards."""
     t_start = time.time()
     if not isinstance(cfg, RunConfig):
         raise ConfigError(f"run() needs a RunConfig, got {type(cfg).__name__}")
     cfg.validate()
-    out = Path(out)
+    with jax.enable_x64(cfg.precision == "float64"):
+        return _run(cfg, Path(out), overwrite, progress, _resume, t_start)
+
+
+def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, _resume: bool, t_start: float) -> dict:
     ckpt_path = out / "checkpoint.npz"
     from npbrs.io import load_demonstrations
 
     ds = load_demonstrations(cfg.demos)  # before the run directory is made: a bad file leaves nothing behind
+    ds, notes = _unknown_domain_ignored(cfg, ds)
     from npbrs.inference.shapes import CompileCounter
 
     compiled_before = CompileCounter.snapshot()
@@ -551,6 +569,12 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         raise NumericalError(f"{out}: every chain went non-finite (NaN or inf in the log joint or the "
                              f"hyperparameters): " + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}"
                                                                for f in failures))
+    exact = bool(getattr(emission, "exact_update", False)) and not cfg.anneal
+    if failures and exact and not cfg.drop_failed_chains:
+        raise NumericalError(f"{out}: chain(s) went non-finite (NaN or inf in the log joint or the hyperparameters) "
+                             "in an exact run: " + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures)
+                             + "; to keep the healthy chains' draws, run `npbrs run --resume "
+                             f"{out} --drop-failed-chains` (option drop_failed_chains; the checkpoint keeps every chain)")
     if failures:  # the outputs hold the healthy chains only; the checkpoint keeps them all
         pick = lambda x: x[healthy]
         states = jax.tree.map(lambda x: x[jnp.asarray(healthy)], states)
@@ -559,7 +583,7 @@ def run(cfg: RunConfig, out, overwrite: bool = False, progress: bool = True, _re
         cfg = dataclasses.replace(cfg, chains=int(healthy.size))
     summary = _write_outputs(out, cfg, ds, emission, data_out, sampler, states, records, z_draws, theta_draws,
                              truth, done, wall, stopped_by_time,
-                             _compile_summary(compiled_before, first_call_s, sweep_time, data.mask.shape))
+                             _compile_summary(compiled_before, first_call_s, sweep_time, data.mask.shape), notes)
     if failures:
         summary["failed_chains"] = failures
         summary["healthy_chains"] = [int(c) for c in healthy]
@@ -586,8 +610,10 @@ def _compile_summary(before, first_call, sweep_time, shape):
     return info
 
 
-def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
-    """Continue the run in ``out`` from its checkpoint with its saved configuration."""
+def resume(out, progress: bool = True, sweeps: int | None = None, drop_failed_chains: bool | None = None) -> dict:
+    """Continue the run in ``out`` from its checkpoint with its saved configuration (``sweeps`` and
+    ``drop_failed_chains`` replace the saved values when given: a finished exact run that failed for a
+    non-finite chain writes its healthy chains' outputs, without sampling again, with ``drop_failed_chains``)."""
     out = Path(out)
     try:
         raw = json.loads((out / "config.json").read_text())
@@ -603,6 +629,8 @@ def resume(out, progress: bool = True, sweeps: int | None = None) -> dict:
     cfg = RunConfig(**raw)
     if sweeps is not None:
         cfg.sweeps = sweeps
+    if drop_failed_chains is not None:
+        cfg.drop_failed_chains = bool(drop_failed_chains)
     return run(cfg, out, progress=progress, _resume=True)
 
 
@@ -627,7 +655,10 @@ def _hamming_draws(z_chunk, truth, mask):
 
 
 def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_draws, theta_draws, truth,
-                   done, wall, stopped_by_time, compile_info=None):
+                   done, wall, stopped_by_time, compile_info=None, notes=()):
+    """Write draws.nc, z_draws.nc and segmentation.nc, then evaluate the chosen segmentation (simulated domains)
+    and write summary.json. The sampled outputs are on disk before evaluation starts, and a failing evaluation
+    is a warning in the summary (``evaluation_error``), never a lost run. ``notes`` are warnings to report."""
     import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
@@ -705,10 +736,20 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     for name, arr in zip(names, theta_best):
         seg[f"theta_{name}"] = (("mode",) + tuple(f"{name}_dim{i}" for i in range(arr.ndim - 1)), arr)
     _write_netcdf(seg, out / "segmentation.nc", engine="h5netcdf")
+    warnings_ = list(notes)
     if summary["saturated_births"]:
-        summary["warning"] = (f"the truncation saturated: {summary['saturated_births']} births found all "
-                              f"{cfg.num_modes} feature slots in use; rerun with a larger --num-modes")
-    _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask)
+        warnings_.append(f"the truncation saturated: {summary['saturated_births']} births found all "
+                         f"{cfg.num_modes} feature slots in use; rerun with a larger --num-modes")
+    try:
+        _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask)
+    except Exception as exc:  # noqa: BLE001 - the draws are written: a failed evaluation must not lose the run
+        from npbrs.errors import NpbrsError
+
+        what = str(exc) if isinstance(exc, NpbrsError) else f"{type(exc).__name__}: {exc}"
+        summary["evaluation_error"] = what
+        warnings_.append(f"the evaluation of the segmentation failed, the draws and segmentation are written: {what}")
+    if warnings_:
+        summary["warning"] = "; ".join(warnings_)
     _atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
     return summary
 
@@ -723,6 +764,22 @@ def _draws_tree(az, posterior, stats, records, ds):
         },
         dims={"sequence": ["trajectory"], "length": ["trajectory"]},
     )
+
+
+def _unknown_domain_ignored(cfg: RunConfig, ds):
+    """(demonstrations, notes): with --mdp given, a ``domain`` attribute npbrs does not know is dropped (the
+    MDP file is the model; the run then has no simulated domain to evaluate in) and a note says so."""
+    from npbrs.domains import CONTINUOUS_DOMAIN_NAMES, DOMAIN_NAMES, TASK_DOMAIN_NAMES
+    from npbrs.domains.demonstrations import has_simulated_domain
+
+    known = DOMAIN_NAMES + CONTINUOUS_DOMAIN_NAMES + TASK_DOMAIN_NAMES
+    if not cfg.mdp or not has_simulated_domain(ds) or str(ds.attrs["domain"]) in known:
+        return ds, []
+    note = (f"{cfg.demos}: the file's attribute domain = {str(ds.attrs['domain'])!r} names no domain npbrs knows; "
+            f"ignored, since --mdp gives the model (no replay evaluation in a simulated domain)")
+    ds = ds.copy()
+    ds.attrs = {k: v for k, v in ds.attrs.items() if k not in ("domain", "domain_params")}
+    return ds, [note]
 
 
 def _extend_summary(summary, cfg, ds, emission, states, z_best, theta_best, names, mask):
