@@ -582,3 +582,90 @@ def test_collapsed_log_joint_is_the_model_by_the_candidates_formula(tiny):
             - float(log_omega_post)
         )
         np.testing.assert_allclose(got, ref, rtol=1e-10)
+
+
+# --- split-merge: detailed balance on every state of a tiny problem ---------------------------------------
+
+
+def _all_states(num_seq, steps):
+    """Every (F, z) with non-empty feature rows and z in the sequence's features: (F (S, N, K), z (S, N, T))."""
+    rows = [r for r in itertools.product([False, True], repeat=K) if any(r)]
+    Fs, zs = [], []
+    for F in itertools.product(rows, repeat=num_seq):
+        per_seq = [list(itertools.product(np.flatnonzero(f), repeat=steps)) for f in F]
+        for z in itertools.product(*per_seq):
+            Fs.append(F)
+            zs.append(z)
+    return np.array(Fs, bool), np.array(zs, np.int32)
+
+
+def _split_merge_pairs(num_seq, hastings, num_draws, seed):
+    """Draw x ~ pi(F, z) (the collapsed target, exactly, from the enumeration), apply one split-merge
+    proposal at each Hastings scale, and count the transitions: per scale (counts (S, S), accepted one-anchor
+    splits and merges), then pi (S,) and which draws had one anchor sequence."""
+    em = _emission()
+    data = _data(lengths=(4,) * num_seq, seed=seed)
+    Fs, zs = _all_states(num_seq, 3)
+    target = jax.jit(jax.vmap(lambda F, z: moves.collapsed_log_joint(F, z, data, em, ALPHA, GAMMA, KAPPA)))
+    log_pi = np.asarray(target(jnp.asarray(Fs), jnp.asarray(zs)))
+    assert np.isfinite(log_pi).all()
+    pi = np.exp(log_pi - logsumexp(log_pi))
+    rng = np.random.default_rng(seed)
+    start = rng.choice(len(pi), size=num_draws, p=pi)
+    base = _state(Fs[0], N=num_seq)
+
+    def one(key, F, z, h):
+        st = base._replace(F=F, z=z)
+        same = jax.random.randint(jax.random.fold_in(key, 1), (), 0, num_seq) == 0
+        return moves.split_merge(key, st, data, em, h) + (same,)
+
+    keys = jax.random.split(jax.random.key(seed), num_draws)
+    move = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))
+    code = lambda F, z: [bytes(np.packbits(f)) + bytes(np.asarray(zz, np.uint8)) for f, zz in zip(F, z)]
+    index = {c: n for n, c in enumerate(code(Fs, zs))}
+    out = []
+    for h in hastings:
+        F1, z1, sa, _, ma, _, same = move(keys, jnp.asarray(Fs[start]), jnp.asarray(zs[start]), jnp.asarray(h))
+        end = np.array([index[c] for c in code(np.asarray(F1), np.asarray(z1))])  # every proposal is a valid state
+        counts = np.zeros((len(pi), len(pi)))
+        np.add.at(counts, (start, end), 1)
+        same = np.asarray(same)
+        out.append((counts, int(np.sum(sa & same)), int(np.sum(ma & same))))
+    return out, pi, same
+
+
+def _balance_z(counts, min_pairs=10):
+    """Aggregate z-score of detailed balance: under pi(a) P(a -> b) = pi(b) P(b -> a) the counts of a -> b and
+    b -> a (a != b) are Binomial halves of their sum, so sum (c_ab - c_ba)^2 / (c_ab + c_ba) is chi-square with
+    one degree of freedom per pair."""
+    off = counts - np.diag(np.diag(counts))
+    iu = np.triu_indices_from(off, 1)
+    ab, ba = off[iu], off.T[iu]
+    n = ab + ba
+    keep = n >= min_pairs
+    chi2 = np.sum((ab[keep] - ba[keep]) ** 2 / n[keep])
+    dof = int(keep.sum())
+    return (chi2 - dof) / np.sqrt(2 * dof), dof
+
+
+@pytest.mark.parametrize("num_seq", [1, 2])
+def test_split_merge_satisfies_detailed_balance_with_one_or_two_anchor_sequences(num_seq):
+    """Every (F, z) of one sequence (T' = 3, K = 3) or two, enumerated with its collapsed target; pairs of
+    (start ~ pi, one split-merge proposal) have symmetric counts and the ends are distributed as pi. With one
+    sequence only one-anchor moves exist (before they did, the move never changed anything there), and with
+    two they mix with two-anchor moves. The negative control drops the Hastings factors (hastings = 0), and
+    the same statistic sees it."""
+    ((counts, splits, merges), (bad, _, _)), pi, same = _split_merge_pairs(num_seq, (1.0, 0.0), NUM_DRAWS, num_seq)
+    assert splits > 100 and merges > 100, (splits, merges)  # one-anchor moves are made and accepted
+    assert same.mean() == pytest.approx(1.0 / num_seq, abs=0.02)
+    z, dof = _balance_z(counts)
+    print(f"detailed balance: z = {z:.2f} over {dof} pairs; one-anchor splits {splits}, merges {merges}")
+    assert dof >= 20 and abs(z) < Z_MAX
+    ends = counts.sum(0)
+    expected = pi * NUM_DRAWS
+    big = expected >= 20
+    zs_end = (ends[big] - expected[big]) / np.sqrt(expected[big])
+    assert np.max(np.abs(zs_end)) < Z_MAX, np.max(np.abs(zs_end))
+    z_bad, _ = _balance_z(bad)
+    print(f"without Hastings factors: z = {z_bad:.2f}")
+    assert z_bad > 3 * Z_MAX

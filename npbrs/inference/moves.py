@@ -222,15 +222,18 @@ def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
 _OPTIONS = jnp.array([[True, False], [False, True], [True, True]])
 
 
-def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emission, gamma, kappa):
+def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, data, emission, gamma, kappa):
     r"""Sequential allocation of the owners of merged feature k between k (``a``) and kb (``b``).
 
-    Owners are visited in ``order`` (the two anchors first, forced to [10] and [01]); each other owner picks
+    Owners are visited in ``order`` (the two anchors first, forced to [10] and [01]; when both anchors are one
+    sequence, ``same``, it comes first alone, forced to [11]); each other owner picks
     [10], [01] or [11] with probability proportional to its marginal likelihood under the restricted model (steps
     not in k keep their modes; steps in k may take a or b as the option allows; parameters are the posterior
     means of the data allocated so far; transitions the posterior means of the merged counts, kb's copied from
-    k's), then its steps in k are drawn by restricted FFBS. With ``sample`` False the given (F_target, z_target)
-    are scored instead. Returns (log q, F, z).
+    k's), then its steps in k are drawn by restricted FFBS. A lone anchor has no data allocated before it, so its
+    parameters are seeded from its own steps in k, the first half of them for a and the rest for b (a function
+    of the merged state alone, the same in both directions). With ``sample`` False the given
+    (F_target, z_target) are scored instead. Returns (log q, F, z).
     """
     N, K = F_m.shape
     mask = data.mask
@@ -243,6 +246,13 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
     empty_stats = emission.suff_stats(
         jax.tree.map(lambda x: x[:1], data), jnp.zeros((1, mask.shape[1], 1), dtype)
     )
+    anchor = order[0]
+    in_k0 = (z_m[anchor] == k) & mask[anchor]
+    rank = jnp.cumsum(in_k0)
+    halves = jnp.stack([in_k0 & (2 * rank <= in_k0.sum()), in_k0 & (2 * rank > in_k0.sum())], -1)
+    seeds = emission.suff_stats(jax.tree.map(lambda x: x[anchor][None], data), halves[None].astype(dtype))
+    seed_a = jax.tree.map(lambda x: x[:1], seeds)
+    seed_b = jax.tree.map(lambda x: x[1:], seeds)
 
     def body(carry, inputs):
         stats_a, stats_b, F_out, z_out, log_q = carry
@@ -250,8 +260,9 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
         l = order[p]
         k_c, k_z = jax.random.split(kk)
         data_l = jax.tree.map(lambda x: x[l][None], data)
-        theta_a = emission.point_estimate(stats_a)
-        theta_b = emission.point_estimate(stats_b)
+        seeded = same & (p == 0)
+        theta_a = emission.point_estimate(jax.tree.map(lambda u, v: jnp.where(seeded, u, v), seed_a, stats_a))
+        theta_b = emission.point_estimate(jax.tree.map(lambda u, v: jnp.where(seeded, u, v), seed_b, stats_b))
         ll_a = emission.log_likelihood(theta_a, data_l)[0, :, 0]
         ll_b = emission.log_likelihood(theta_b, data_l)[0, :, 0]
         z_l = z_m[l]
@@ -272,7 +283,7 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
         log_qc = marg - logsumexp(marg)
         c_sampled = jax.random.categorical(k_c, marg)
         c_target = jnp.where(F_target[l, k], jnp.where(F_target[l, kb], 2, 0), 1)
-        forced = jnp.where(p == 0, 0, jnp.where(p == 1, 1, -1))
+        forced = jnp.where(p == 0, jnp.where(same, 2, 0), jnp.where((p == 1) & ~same, 1, -1))
         c = jnp.where(forced >= 0, forced, jnp.where(sample, c_sampled, c_target))
         z_new, _ = ffbs(k_z, inits[c], transs[c], lls[c], mask[l])
         z_new = jnp.where(sample, z_new, z_target[l]).astype(z_m.dtype)
@@ -296,17 +307,22 @@ def _allocate(key, F_m, z_m, k, kb, order, sample, F_target, z_target, data, emi
 def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip=20.0):
     r"""One split-merge proposal (Hughes, Fox and Sudderth 2012) on (F, z) with theta, eta, omega integrated out.
 
-    Two distinct anchor sequences i, j are drawn uniformly and k_i uniformly among i's features; k_j is drawn
-    among j's features by :func:`_partner_log_probs` (a similar feature is likely, k_j = k_i has weight 1).
+    The anchor sequences (i, j) are an ordered pair drawn uniformly among all N^2: the same sequence with
+    probability 1/N (always when N = 1), else two distinct ones. k_i is drawn uniformly among i's features and
+    k_j among j's by :func:`_partner_log_probs` (a similar feature is likely, k_j = k_i has weight 1).
     If k_i = k_j the feature is split: a free slot kb (uniform among E) receives j's part, the other owners
-    are allocated sequentially (:func:`_allocate`); otherwise k_j is merged into k_i (refused when an anchor
-    owns both, since the reverse split could not produce it). Accepted with
+    are allocated sequentially (:func:`_allocate`); with one anchor sequence, it keeps both halves ([11]) and
+    its steps are divided between them, so that a feature owned by a single sequence can be split. Otherwise
+    k_j is merged into k_i; for distinct anchors this is refused when an anchor owns both (the reverse split,
+    which gives them [10] and [01], could not produce it), and for one anchor it is the reverse of its split.
+    Accepted with
 
     .. math:: \log\rho = \log p(X, z', F') - \log p(X, z, F) + \log q(\text{reverse}) - \log q(\text{forward}),
 
-    where q includes the choice of k_j (in the state each direction starts from), a split's 1/E and allocation
-    probability, and for a merge the probability 1/(E+1) times that of the allocation regenerating the
-    current state. Returns (F, z, accepted split, tried split, accepted merge, tried merge).
+    where q includes the choice of k_i (1 / number of i's features, which a one-anchor move changes) and of k_j
+    (in the state each direction starts from), a split's 1/E and allocation probability, and for a merge the
+    probability 1/(E+1) times that of the allocation regenerating the current state. Returns (F, z, accepted
+    split, tried split, accepted merge, tried merge).
     """
     F, z = state.F, state.z
     N, K = F.shape
@@ -315,6 +331,10 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip
     i = jax.random.randint(k_i, (), 0, N)
     j = jax.random.randint(k_j, (), 0, N - 1)
     j = jnp.where(j >= i, j + 1, j)
+    # one anchor sequence with probability 1/N, from a key of its own: the distinct-anchor proposals (and so
+    # the draws of every move where they are made) are those of the sampler before one-anchor moves existed
+    same = jax.random.randint(jax.random.fold_in(key, 1), (), 0, N) == 0
+    j = jnp.where(same, i, j)
     ki = jax.random.categorical(k_fi, jnp.where(F[i], 0.0, _NEG_INF))
     onehot = lambda zz: jax.nn.one_hot(zz, K, dtype=dtype)
     stats = emission.suff_stats(data, onehot(z))
@@ -327,10 +347,11 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip
     F_merged = jnp.where(is_split, F, F.at[:, ki].set(F[:, ki] | F[:, kj]).at[:, kj].set(False))
     z_merged = jnp.where(is_split, z, jnp.where(z == kj, ki, z)).astype(z.dtype)
     rest = jax.random.permutation(k_perm, N)
-    rest = rest[jnp.argsort((rest == i) | (rest == j), stable=True)][: N - 2] if N > 2 else rest[:0]
-    order = jnp.concatenate([jnp.array([i, j]), rest]).astype(jnp.int32)
+    rest = rest[jnp.argsort((rest == i) | (rest == j), stable=True)]  # the anchors last (one anchor: i last)
+    order = jnp.where(same, jnp.concatenate([jnp.array([i]), rest])[:N],
+                      jnp.concatenate([jnp.array([i, j]), rest[: max(N - 2, 0)]])[:N]).astype(jnp.int32)
     log_q_alloc, F_split, z_split = _allocate(
-        k_alloc, F_merged, z_merged, ki, kb, order, is_split, F, z, data, emission, state.gamma, state.kappa
+        k_alloc, F_merged, z_merged, ki, kb, order, same, is_split, F, z, data, emission, state.gamma, state.kappa
     )
     F_new = jnp.where(is_split, F_split, F_merged)
     z_new = jnp.where(is_split, z_split, z_merged)
@@ -341,10 +362,12 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip
                                                     state.kappa, st_)
     d_target = target(F_new, z_new, stats_new) - target(F, z, stats)
     Ef = E.astype(dtype)
+    # the choice of k_i among i's features: the same count before and after a two-anchor move (0 here)
+    log_pick_i = jnp.log(F[i].sum().astype(dtype)) - jnp.log(jnp.maximum(F_new[i].sum(), 1).astype(dtype))
     log_hastings = sel_rev - sel_fwd[kj] + jnp.where(
         is_split, jnp.log(jnp.maximum(Ef, 1.0)) - log_q_alloc, log_q_alloc - jnp.log(Ef + 1.0)
-    )
-    valid = jnp.where(is_split, E > 0, ~F[i, kj] & ~F[j, ki])
+    ) + log_pick_i
+    valid = jnp.where(is_split, E > 0, same | (~F[i, kj] & ~F[j, ki]))
     log_r = d_target + hastings * log_hastings
     acc = valid & (jnp.log(jax.random.uniform(k_acc, dtype=dtype)) < log_r)
     F_out = jnp.where(acc, F_new, F)
