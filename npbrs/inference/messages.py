@@ -9,8 +9,9 @@ Per sequence, in scaled probability space (about twice as fast as log space on C
 where :math:`c_t` is the normaliser of step t. States that a sequence does not own must carry log-likelihood
 ``-inf`` (see :func:`mask_log_likelihoods`); a filter run on an impossible configuration returns a marginal of
 ``-inf`` rather than NaN, so moves reject it. A sequence whose normaliser underflows although its marginal is
-finite is filtered again in log space (:func:`forward_filter`), at no cost to the others. Unscored steps (``step_mask`` False, padding at the end of a
-sequence) neither emit nor transition. Functions here are unbatched; callers vmap over sequences.
+finite is filtered again in log space (:func:`forward_filter`), at no cost to the others. Unscored steps
+(``step_mask`` False, padding at the end of a sequence) neither emit nor transition. Functions here are
+unbatched; callers vmap over sequences.
 """
 
 from __future__ import annotations

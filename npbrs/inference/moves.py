@@ -231,25 +231,32 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
     not in k keep their modes; steps in k may take a or b as the option allows; parameters are the posterior
     means of the data allocated so far; transitions the posterior means of the merged counts, kb's copied from
     k's), then its steps in k are drawn by restricted FFBS. A lone anchor has no data allocated before it, so its
-    parameters are seeded from its own steps in k, the first half of them for a and the rest for b (a function
-    of the merged state alone, the same in both directions). With ``sample`` False the given
+    parameters are seeded from its own steps in k cut in two at a uniformly drawn one of them (those before the
+    cut for a, the rest for b), and a and b do not count each other's transitions (the merged counts would make
+    them swap at every step). The cut's distribution depends on the merged state alone, the same in both
+    directions, so it is an auxiliary choice of the move. With ``sample`` False the given
     (F_target, z_target) are scored instead. Returns (log q, F, z).
     """
     N, K = F_m.shape
     mask = data.mask
     dtype = jnp.result_type(float)
     counts = transition_counts(z_m, mask, K)
+    states = jnp.arange(K)
     counts = counts.at[:, kb, :].set(counts[:, k, :])
     counts = counts.at[:, :, kb].set(counts[:, :, k])
+    pair = (states == k) | (states == kb)
+    cross = same & pair[:, None] & pair[None, :] & (states[:, None] != states[None, :])  # a -> b and b -> a
+    counts = jnp.where(cross[None], 0, counts)
     conc = gamma + kappa * jnp.eye(K, dtype=dtype)
-    states = jnp.arange(K)
     empty_stats = emission.suff_stats(
         jax.tree.map(lambda x: x[:1], data), jnp.zeros((1, mask.shape[1], 1), dtype)
     )
     anchor = order[0]
     in_k0 = (z_m[anchor] == k) & mask[anchor]
     rank = jnp.cumsum(in_k0)
-    halves = jnp.stack([in_k0 & (2 * rank <= in_k0.sum()), in_k0 & (2 * rank > in_k0.sum())], -1)
+    n0 = in_k0.sum()
+    cut = 1 + jnp.floor(jax.random.uniform(jax.random.fold_in(key, 1), dtype=dtype) * jnp.maximum(n0 - 1, 1))
+    halves = jnp.stack([in_k0 & (rank <= cut), in_k0 & (rank > cut)], -1)
     seeds = emission.suff_stats(jax.tree.map(lambda x: x[anchor][None], data), halves[None].astype(dtype))
     seed_a = jax.tree.map(lambda x: x[:1], seeds)
     seed_b = jax.tree.map(lambda x: x[1:], seeds)

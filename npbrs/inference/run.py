@@ -571,10 +571,11 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, _resume: bo
                                                                for f in failures))
     exact = bool(getattr(emission, "exact_update", False)) and not cfg.anneal
     if failures and exact and not cfg.drop_failed_chains:
+        where = ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures)
         raise NumericalError(f"{out}: chain(s) went non-finite (NaN or inf in the log joint or the hyperparameters) "
-                             "in an exact run: " + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures)
-                             + "; to keep the healthy chains' draws, run `npbrs run --resume "
-                             f"{out} --drop-failed-chains` (option drop_failed_chains; the checkpoint keeps every chain)")
+                             f"in an exact run: {where}; to keep the healthy chains' draws, run `npbrs run --resume "
+                             f"{out} --drop-failed-chains` (option drop_failed_chains; the checkpoint keeps every "
+                             "chain)")
     if failures:  # the outputs hold the healthy chains only; the checkpoint keeps them all
         pick = lambda x: x[healthy]
         states = jax.tree.map(lambda x: x[jnp.asarray(healthy)], states)
