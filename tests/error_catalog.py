@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -574,6 +575,16 @@ def _validate_mdp_mismatch():
     return validate_mdp(TabularMDP(np.zeros((2, 2, 1), np.int64), np.ones((2, 2, 2)) / 2, np.zeros((2, 3))))
 
 
+def mask_library_numbers(message: str) -> str:
+    """``message`` with the numbers that a library's own text carries (HDF5's ``eof = 2832``, ``stored_eof =
+    8496``: byte counts that vary with the HDF5 build and the file's layout) shown as N, so that the document
+    does not change from one machine to another. npbrs's own part of the message is kept as it is."""
+    start = min((i for i in (message.find("OSError: "), message.find("[Errno")) if i >= 0), default=-1)
+    if start < 0:
+        return message
+    return message[:start] + re.sub(r"(\w) = \d+", r"\1 = N", message[start:])
+
+
 def run_case(case: Case, folder: Path) -> tuple[str, str]:
     """Run one case in ``folder``; (error type, message with ``folder`` shown as DIR). Raises AssertionError if
     the case does not end with a user error."""
@@ -587,7 +598,7 @@ def run_case(case: Case, folder: Path) -> tuple[str, str]:
     except (NpbrsError, CommandLineError) as err:
         kind = "stderr, exit status 2" if isinstance(err, CommandLineError) else type(err).__name__
         message = str(err).replace(str(folder.resolve()), "DIR").replace(str(folder), "DIR")
-        return kind, message
+        return kind, mask_library_numbers(message)
     except Exception as err:  # noqa: BLE001
         raise AssertionError(f"{case.area} / {case.bad}: {type(err).__name__} instead of a user error: {err}") from err
     finally:

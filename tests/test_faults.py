@@ -14,6 +14,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tiny
 import xarray as xr
 
 import npbrs.inference.run as run_mod
@@ -21,31 +22,17 @@ from npbrs.cli import main as cli_main
 from npbrs.errors import ConfigError, InputError, NumericalError
 from npbrs.inference import guards
 from npbrs.inference.run import RunConfig, resume, run
-from npbrs.io import save_demonstrations
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    rng = np.random.default_rng(1)
-    N, T = 3, 30
-    truth = (np.arange(T)[None, :] // 15 + np.arange(N)[:, None]) % 2
-    x = np.zeros((N, T, 1))
-    for i in range(N):
-        for t in range(1, T):
-            x[i, t] = (0.9 if truth[i, t] else -0.5) * x[i, t - 1] + 0.5 * rng.normal(size=1)
-    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), x),
-                     "length": ("trajectory", np.array([30, 28, 25])),
-                     "true_skill": (("trajectory", "time"), truth)})
-    path = tmp_path_factory.mktemp("demos") / "ar.nc"
-    save_demonstrations(ds, path)
-    return str(path)
+def demos(tiny_ar_demos):
+    return tiny_ar_demos  # the suite's shared run shape (tests/tiny.py): one compiled program for every run here
 
 
 def _cfg(demos, **kw):
-    base = dict(demos=demos, emission="ar", chains=2, sweeps=12, seed=5, num_modes=4, chunk=3, z_thin=3,
-                checkpoint_every=0.0)
+    base = dict(demos=demos, **tiny.RUN, sweeps=12, seed=5, z_thin=3, checkpoint_every=0.0)
     base.update(kw)
     return RunConfig(**base)
 
@@ -81,7 +68,6 @@ def _poison(monkeypatch, at_start: int, chains: tuple[int, ...]):
 
 
 # --- a chain that goes NaN ------------------------------------------------------------------------------
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_path, monkeypatch):
     clean = tmp_path / "clean"
     run(_cfg(demos), clean, progress=False)
@@ -108,7 +94,6 @@ def test_nan_chain_is_frozen_reported_and_does_not_touch_the_others(demos, tmp_p
     assert np.isfinite(lj[0]).all() and np.isfinite(lj[1, :6]).all() and np.isnan(lj[1, 6:]).all()
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_nan_chain_survives_resume(demos, tmp_path, monkeypatch):
     _poison(monkeypatch, at_start=6, chains=(1,))
     full = tmp_path / "full"
@@ -122,14 +107,13 @@ def test_nan_chain_survives_resume(demos, tmp_path, monkeypatch):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_every_chain_failing_is_an_error_on_the_command_line(demos, tmp_path, monkeypatch, capsys):
     _poison(monkeypatch, at_start=3, chains=(0, 1))
     with pytest.raises(NumericalError, match="every chain went non-finite.*chain 0 at sweep 4.*chain 1 at sweep 4"):
         run(_cfg(demos, sweeps=6), tmp_path / "dead", progress=False)
     assert (tmp_path / "dead" / "checkpoint.npz").exists()
     cfg = tmp_path / "run.toml"
-    cfg.write_text(f'demos = "{demos}"\nchains = 2\nsweeps = 6\nnum_modes = 4\nchunk = 3\nseed = 5\n')
+    cfg.write_text(tiny.toml(demos, sweeps=6, seed=5))
     assert cli_main(["run", "--config", str(cfg), "--out", str(tmp_path / "dead2"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("npbrs: error:") and "every chain went non-finite" in err and "Traceback" not in err
@@ -164,7 +148,6 @@ def _enospc_after(monkeypatch, calls_ok: int):
     monkeypatch.setattr(np, "savez", savez)
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_full_disk_during_a_checkpoint_is_reported_and_the_last_checkpoint_survives(demos, tmp_path, monkeypatch):
     out = tmp_path / "full"
     _enospc_after(monkeypatch, calls_ok=2)
@@ -182,14 +165,13 @@ def test_full_disk_during_a_checkpoint_is_reported_and_the_last_checkpoint_survi
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_full_disk_while_writing_the_draws(demos, tmp_path, monkeypatch, capsys):
     def to_netcdf(self, *args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(xr.DataTree, "to_netcdf", to_netcdf)
     cfg = tmp_path / "run.toml"
-    cfg.write_text(f'demos = "{demos}"\nchains = 2\nsweeps = 3\nnum_modes = 4\nchunk = 3\n')
+    cfg.write_text(tiny.toml(demos, sweeps=3))
     assert cli_main(["run", "--config", str(cfg), "--out", str(tmp_path / "r"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "draws.nc: could not write (No space left on device)" in err and "Traceback" not in err
@@ -243,7 +225,6 @@ def _copy_run(src, dst):
 )
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_corrupt_run_directories(finished, tmp_path, corrupt, error, words):
     d = _copy_run(finished, tmp_path / "copy")
     corrupt(d)
@@ -253,7 +234,6 @@ def test_corrupt_run_directories(finished, tmp_path, corrupt, error, words):
         assert w in str(info.value)
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_checkpoint_of_another_configuration_is_refused(demos, finished, tmp_path):
     d = _copy_run(finished, tmp_path / "copy")
     cfg = json.loads((d / "config.json").read_text())
@@ -278,7 +258,6 @@ def test_no_pickles_anywhere():
     assert not offenders, offenders
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_checkpoint_with_an_object_array_is_refused(finished, tmp_path):
     d = _copy_run(finished, tmp_path / "copy")
     with np.load(d / "checkpoint.npz") as f:
@@ -313,11 +292,9 @@ _PAUSING_RUN = textwrap.dedent("""
 """)
 
 
-@pytest.mark.slow  # whole runs (compiling the sweep): minutes on a loaded machine
 def test_sigkill_inside_a_checkpoint_write_then_resume(demos, tmp_path):
     config = tmp_path / "run.toml"
-    config.write_text(f'demos = "{demos}"\nemission = "ar"\nchains = 2\nsweeps = 30\nseed = 5\nnum_modes = 4\n'
-                      "chunk = 3\nz_thin = 3\ncheckpoint_every = 0.0\n")
+    config.write_text(tiny.toml(demos, sweeps=30, seed=5, z_thin=3, checkpoint_every=0.0))
     out = tmp_path / "killed"
     marker = tmp_path / "paused"
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -15,6 +15,7 @@ import xarray as xr
 
 from npbrs.errors import ConfigError
 from npbrs.inference.run import RunConfig, resume, run
+from npbrs.io import save_demonstrations
 
 
 @pytest.fixture(scope="module")
