@@ -10,7 +10,6 @@ import pytest
 
 from error_catalog import CASES, DOC, render, run_case
 
-pytestmark = pytest.mark.slow  # about 80 cases, a few of them whole command-line calls: minutes on a loaded machine
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -67,7 +67,6 @@ def _assert_input_error(call, *words):
 
 
 # --- demonstrations ---------------------------------------------------------------------------------------
-@pytest.mark.slow  # hundreds of netCDF files written and read
 @settings(max_examples=15, **SETTINGS)
 @given(ds=demonstrations())
 def test_demonstrations_round_trip(tmp_path, ds):
@@ -85,7 +84,6 @@ _STEP_CORRUPTIONS = {
 }
 
 
-@pytest.mark.slow  # hundreds of netCDF files written and read
 @settings(max_examples=30, **SETTINGS)
 @given(ds=demonstrations(), data=st.data())
 def test_corrupted_demonstration_values_name_the_variable(tmp_path, ds, data):
@@ -122,7 +120,6 @@ _STRUCTURAL = [
 ]
 
 
-@pytest.mark.slow  # hundreds of netCDF files written and read
 @settings(max_examples=20, **SETTINGS)
 @given(ds=demonstrations(), which=st.integers(0, len(_STRUCTURAL) - 1))
 def test_structural_corruptions_are_named(tmp_path, ds, which):
@@ -186,7 +183,6 @@ def test_a_file_that_sends_hdf5_into_an_endless_loop_is_reported(monkeypatch):
 
 
 # --- tabular MDPs -----------------------------------------------------------------------------------------
-@pytest.mark.slow  # hundreds of netCDF files written and read
 @settings(max_examples=15, **SETTINGS)
 @given(mdp=mdps())
 def test_mdp_round_trip(tmp_path, mdp):
@@ -201,7 +197,6 @@ _MDP_CORRUPTIONS = ["next_state_high", "next_state_negative", "prob_scaled", "pr
                     "features_nan", "features_inf", "features_rows", "drop_prob", "float_next_state"]
 
 
-@pytest.mark.slow  # hundreds of netCDF files written and read
 @settings(max_examples=30, **SETTINGS)
 @given(mdp=mdps(), which=st.sampled_from(_MDP_CORRUPTIONS), data=st.data())
 def test_corrupted_mdp_files_name_the_variable(tmp_path, mdp, which, data):
