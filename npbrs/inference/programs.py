@@ -13,7 +13,9 @@ classes and attributes of the sampler's configuration and emission, arrays by co
 callables by identity. An object it cannot read (an attribute of an unknown kind) makes the run build its
 own programs, as before. Only the last :data:`MAX_PROGRAMS` programs are kept, so a process that loops over
 runs of many shapes keeps a bounded number of compiled programs (each holds memory maps; see the run
-driver's note on pmap). Sharing changes no draw: the same program is the same computation.
+driver's note on pmap). Sharing changes no draw: the same program is the same computation. What the
+fingerprint cannot see is code: a function of npbrs replaced at run time (a monkeypatched move, in a test)
+is not traced into a program already shared; :func:`clear` forgets them.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ class _Unknown(Exception):
     pass
 
 
-def fingerprint(obj, _depth: int = 0, _seen=None):
+def fingerprint(obj):
     """A hashable value equal for objects that trace to the same program (raises ``TypeError`` when ``obj``
     holds something that cannot be read, such as an open file)."""
     try:
