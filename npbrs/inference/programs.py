@@ -29,8 +29,9 @@ import numpy as np
 
 __all__ = ["MAX_PROGRAMS", "fingerprint", "shared", "clear"]
 
-#: how many jitted functions (each with its compiled programs) the process keeps between runs
-MAX_PROGRAMS = 4
+#: how many jitted functions (each with its compiled programs) the process keeps between runs (a run uses
+#: two, its chunk of sweeps and its initialisation)
+MAX_PROGRAMS = 8
 
 _lock = threading.Lock()
 _programs: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
