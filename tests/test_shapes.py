@@ -119,15 +119,22 @@ def test_nearby_lengths_share_one_compilation(tmp_path, fresh_cache):
                         seed=seed, num_modes=4, birth_death=False, split_merge=False, z_thin=2, **kw)
         return run(cfg, tmp_path / name, progress=False)
 
+    def sweeps_compiled():  # the persistent cache's entries of the run driver's chunk of sweeps
+        return {p.name for p in (tmp_path / "cache").iterdir() if p.name.startswith("jit_one_chain-")}
+
     first = go("a", 40, 0)   # 39 scored steps (AR(1)): bucket 48
+    after_first = sweeps_compiled()
     second = go("b", 44, 1)  # 43 scored steps, other data: the same bucket
+    after_second = sweeps_compiled()
     control = go("c", 44, 1, pad_time=False)  # unpadded: a shape not compiled before
     assert first["compile"]["padded_shape"] == second["compile"]["padded_shape"] == [3, 48]
     assert control["compile"]["padded_shape"] == [3, 43]
-    assert first["compile"]["cache_misses"] > 0
-    assert second["compile"]["cache_misses"] == 0 and second["compile"]["cache_hits"] > 0
-    assert control["compile"]["cache_misses"] > 0
+    assert len(after_first) == 1 and first["compile"]["cache_misses"] > 0
+    # the second data set's sweep is the first's program, from the cache (a few eager operations on the unpadded
+    # data, milliseconds of compilation, are not shared)
+    assert after_second == after_first and second["compile"]["cache_hits"] > 0
+    assert len(sweeps_compiled() - after_second) == 1 and control["compile"]["cache_misses"] > 0
     # outputs have the data's own length, not the bucket's
     z = xr.open_dataset(tmp_path / "b" / "z_draws.nc", engine="h5netcdf")["z"]
     assert z.shape[-1] == 43
-    assert 0.0 <= second["hamming"] <= 1.0
+    assert second["sweeps"] == 4
