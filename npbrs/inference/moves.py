@@ -101,6 +101,24 @@ def _window_weights(key, mask, i, window):
     return jnp.zeros(mask.shape, bool).at[i].set(row).astype(jnp.result_type(float))
 
 
+def _birth_death_log_hastings(birth, U, E, log_q_star, log_q_old, lp0_new, lp0_old):
+    r"""log q(reverse) - log q(forward) of a birth (``birth``) or a death, for a sequence with U unique
+    features and E free slots before the move: a birth is chosen with probability 1/2 (1 when U = 0), its
+    slot with 1/E and theta* with density q*; the reverse death is chosen with 1/2, its feature with 1/(U + 1),
+    and the slot's old parameters come back from p0. A death's ratio is the mirror image (its feature 1/U,
+    the reverse birth's slot 1/(E + 1) and density q of the parameters it removes). Every term a mutation
+    test of the sampler breaks lives here (tests/test_geweke.py)."""
+    dtype = jnp.result_type(float)
+    log_half = jnp.log(0.5)
+    Uf, Ef = U.astype(dtype), E.astype(dtype)
+    log_pb = lambda u: jnp.where(u == 0, 0.0, log_half)
+    q_fwd_birth = log_pb(U) - jnp.log(jnp.maximum(Ef, 1.0)) + log_q_star
+    q_rev_birth = log_half - jnp.log(Uf + 1.0) + lp0_old
+    q_fwd_death = log_half - jnp.log(jnp.maximum(Uf, 1.0)) + lp0_new
+    q_rev_death = log_pb(U - 1) - jnp.log(Ef + 1.0) + log_q_old
+    return jnp.where(birth, q_rev_birth - q_fwd_birth, q_rev_death - q_fwd_death)
+
+
 def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, config: SamplerConfig, hastings):
     r"""Reversible-jump birth/death of features unique to one sequence, with z and omega integrated out.
 
@@ -121,7 +139,6 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
     dtype = log_lik.dtype
     ll0 = sequence_log_marginals(state.F, state.eta, log_lik, mask)
     log_a = jnp.log(state.alpha / K)
-    log_half = jnp.log(0.5)
 
     # Everything a proposal needs that does not depend on the state is drawn first, for all N sequences at
     # once (an IRL window fit then runs batched instead of N times in the scan); the scan below is the same
@@ -155,14 +172,8 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
         ll_i_new = ll_all[i].at[:, k].set(col_new[i])
         f_new = f_i.at[k].set(birth)
         ll_new = _seq_marginal(state.eta[i], f_new, ll_i_new, mask[i])
-        Uf, Ef = U.astype(dtype), E.astype(dtype)
-        log_pb = lambda u: jnp.where(u == 0, 0.0, log_half)
-        q_fwd_birth = log_pb(U) - jnp.log(jnp.maximum(Ef, 1.0)) + log_q_star_i
-        q_rev_birth = log_half - jnp.log(Uf + 1.0) + lp0_old
-        q_fwd_death = log_half - jnp.log(jnp.maximum(Uf, 1.0)) + lp0_new
-        q_rev_death = log_pb(U - 1) - jnp.log(Ef + 1.0) + log_q_old
         log_prior_f = jnp.where(birth, log_a - jnp.log(N), jnp.log(N) - log_a)
-        log_hastings = jnp.where(birth, q_rev_birth - q_fwd_birth, q_rev_death - q_fwd_death)
+        log_hastings = _birth_death_log_hastings(birth, U, E, log_q_star_i, log_q_old, lp0_new, lp0_old)
         log_r = ll_new - ll[i] + log_prior_f + lp0_new - lp0_old + hastings * log_hastings
         valid = jnp.where(birth, E > 0, (U > 0) & (K_i > 1))
         acc = valid & (jnp.log(jax.random.uniform(k_acc_i, dtype=dtype)) < log_r)
@@ -311,6 +322,20 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
     return log_q, F_out, z_out
 
 
+def _split_merge_log_hastings(is_split, log_sel_fwd, log_sel_rev, log_q_alloc, E, n_i, n_i_new):
+    r"""log q(reverse) - log q(forward) of a split (``is_split``) or a merge: the partner choices
+    (``log_sel_fwd`` of k_j in the current state, ``log_sel_rev`` of the reverse move's partner in the
+    proposed one), a split's free slot 1/E and allocation probability (a merge: 1/(E + 1) and the allocation
+    that regenerates the current state), and the choice of k_i among the n_i (then n_i_new) features of
+    sequence i, which only a one-anchor move changes."""
+    dtype = jnp.result_type(float)
+    Ef = E.astype(dtype)
+    log_pick_i = jnp.log(n_i.astype(dtype)) - jnp.log(jnp.maximum(n_i_new, 1).astype(dtype))
+    return log_sel_rev - log_sel_fwd + jnp.where(
+        is_split, jnp.log(jnp.maximum(Ef, 1.0)) - log_q_alloc, log_q_alloc - jnp.log(Ef + 1.0)
+    ) + log_pick_i
+
+
 def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip=20.0):
     r"""One split-merge proposal (Hughes, Fox and Sudderth 2012) on (F, z) with theta, eta, omega integrated out.
 
@@ -368,12 +393,8 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings, clip
     target = lambda F_, z_, st_: collapsed_log_joint(F_, z_, data, emission, state.alpha, state.gamma,
                                                     state.kappa, st_)
     d_target = target(F_new, z_new, stats_new) - target(F, z, stats)
-    Ef = E.astype(dtype)
-    # the choice of k_i among i's features: the same count before and after a two-anchor move (0 here)
-    log_pick_i = jnp.log(F[i].sum().astype(dtype)) - jnp.log(jnp.maximum(F_new[i].sum(), 1).astype(dtype))
-    log_hastings = sel_rev - sel_fwd[kj] + jnp.where(
-        is_split, jnp.log(jnp.maximum(Ef, 1.0)) - log_q_alloc, log_q_alloc - jnp.log(Ef + 1.0)
-    ) + log_pick_i
+    log_hastings = _split_merge_log_hastings(is_split, sel_fwd[kj], sel_rev, log_q_alloc, E, F[i].sum(),
+                                             F_new[i].sum())
     valid = jnp.where(is_split, E > 0, same | (~F[i, kj] & ~F[j, ki]))
     log_r = d_target + hastings * log_hastings
     acc = valid & (jnp.log(jax.random.uniform(k_acc, dtype=dtype)) < log_r)
@@ -430,6 +451,18 @@ def _log_gamma_prior(x, shape, rate):
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(x) - rate * x
 
 
+def _gamma_kappa_log_target(lg, lk, hyper, n_diag, s_diag, n_off, s_off):
+    r"""The log density of (log gamma, log kappa) given the owned entries of eta: Gamma priors, the Jacobian
+    log gamma + log kappa of the log transform, and n_diag (n_off) owned diagonal (off-diagonal) entries with
+    log sums s_diag (s_off) of their Ga(gamma + kappa, 1) (Ga(gamma, 1)) densities, up to a constant."""
+    g, k = jnp.exp(lg), jnp.exp(lk)
+    lp = _log_gamma_prior(g, hyper.gamma_shape, hyper.gamma_rate) + lg
+    lp += _log_gamma_prior(k, hyper.kappa_shape, hyper.kappa_rate) + lk
+    lp += (g + k - 1.0) * s_diag - n_diag * gammaln(g + k)
+    lp += (g - 1.0) * s_off - n_off * gammaln(g)
+    return lp
+
+
 def sample_gamma_kappa(key, F, eta, gamma, kappa, config: SamplerConfig):
     r"""(gamma, kappa) | owned eta by random-walk MH on (log gamma, log kappa), the unowned entries integrated
     out; then the unowned entries of eta are redrawn from their prior given the new values.
@@ -449,12 +482,7 @@ def sample_gamma_kappa(key, F, eta, gamma, kappa, config: SamplerConfig):
     s_off = jnp.sum(jnp.where(owned, log_eta, 0.0) * (1 - eye))
 
     def log_target(lg, lk):
-        g, k = jnp.exp(lg), jnp.exp(lk)
-        lp = _log_gamma_prior(g, h.gamma_shape, h.gamma_rate) + lg
-        lp += _log_gamma_prior(k, h.kappa_shape, h.kappa_rate) + lk
-        lp += (g + k - 1.0) * s_diag - n_diag * gammaln(g + k)
-        lp += (g - 1.0) * s_off - n_off * gammaln(g)
-        return lp
+        return _gamma_kappa_log_target(lg, lk, h, n_diag, s_diag, n_off, s_off)
 
     k_steps, k_prior = jax.random.split(key)
 
