@@ -23,22 +23,25 @@ from jax.flatten_util import ravel_pytree
 from numpyro import handlers
 
 from npbrs.inference.sampler import BPHMMSampler
-from npbrs.inference.state import BPHMMState
+from npbrs.inference.state import BPHMMState, SweepInfo
 from npbrs.model.bp_hmm import bp_hmm_model
 
-__all__ = ["GewekeResult", "forward_draw", "geweke_test", "joint_statistics"]
+__all__ = ["GewekeResult", "STAT_NAMES", "forward_draw", "geweke_test", "joint_statistics"]
 
 _MAX_TRIES = 1000
 _FORWARD_CHUNK = 512  # forward draws per compiled call
 
 
 class GewekeResult(NamedTuple):
-    """names: statistic names; forward, chain: (M, S) draws; z: (S,) z-scores of the mean differences."""
+    """names: statistic names; forward, chain: (M, S) draws; z: (S,) z-scores of the mean differences;
+    info: the chain's :class:`SweepInfo` counts summed over all its sweeps (every chain), so that a test can
+    check that each move was tried and accepted."""
 
     names: tuple
     forward: np.ndarray
     chain: np.ndarray
     z: np.ndarray
+    info: SweepInfo
 
 
 def _forward_one(sampler: BPHMMSampler, key, data):
@@ -105,30 +108,50 @@ def forward_draw(sampler: BPHMMSampler, key, data):
     return state, new_data
 
 
+_FIRST = ("active_features", "total_F", "switches", "alpha", "gamma", "kappa", "log_joint")
+# products of pairs the model couples: alpha sets the number of features, kappa the switches, the log joint
+# moves with the feature count; with the squares they test second moments, which a move that draws from a
+# distribution of the right mean and the wrong spread (or the wrong dependence) can only fail
+_PAIRS = ((0, 3), (2, 5), (4, 5), (0, 6))
+
+
 def joint_statistics(sampler: BPHMMSampler, state: BPHMMState, data):
-    """Label-invariant statistics: active features, total of F, switches, alpha, gamma, kappa, log joint."""
+    """Label-invariant statistics (:data:`STAT_NAMES`): active features, total of F, switches, alpha, gamma,
+    kappa and the log joint, then their squares and the products of four coupled pairs. (S,) with S = 18."""
     m = data.mask
     switches = jnp.sum((state.z[:, 1:] != state.z[:, :-1]) & m[:, 1:] & m[:, :-1])
-    return jnp.stack([
+    first = jnp.stack([
         sampler.active_features(state).astype(float), state.F.sum().astype(float), switches.astype(float),
         state.alpha, state.gamma, state.kappa, sampler.log_joint(state, data),
     ])
+    pairs = jnp.stack([first[a] * first[b] for a, b in _PAIRS])
+    return jnp.concatenate([first, first**2, pairs])
 
 
-STAT_NAMES = ("active_features", "total_F", "switches", "alpha", "gamma", "kappa", "log_joint")
+STAT_NAMES = _FIRST + tuple(f"{n}^2" for n in _FIRST) + tuple(f"{_FIRST[a]}*{_FIRST[b]}" for a, b in _PAIRS)
 
 
 def _run_chain(sampler: BPHMMSampler, carry, keys, hastings):
-    """Successive-conditional steps, one per key: a sweep, then X | latents. Returns (carry, stats (L, S))."""
+    """Successive-conditional steps, one per key: a sweep, then X | latents. Returns (carry, (stats (L, S),
+    the sweeps' info summed over the L steps))."""
 
     def step(c, kk):
-        st, d = c
+        st, d, tot = c
         k_s, k_x = jax.random.split(kk)
-        st, _ = sampler.sweep(k_s, st, d, hastings)
+        st, info = sampler.sweep(k_s, st, d, hastings)
         d = sampler.emission.simulate(k_x, st.theta, st.z, d)
-        return (st, d), joint_statistics(sampler, st, d)
+        tot = jax.tree.map(lambda a, b: a + b.astype(a.dtype), tot, info)
+        return (st, d, tot), joint_statistics(sampler, st, d)
 
-    return jax.lax.scan(step, carry, keys)
+    st, d = carry
+    zero = SweepInfo(*(jnp.zeros((), jnp.int32) for _ in SweepInfo._fields))
+    (st, d, tot), stats = jax.lax.scan(step, (st, d, zero), keys)
+    return (st, d), (stats, tot)
+
+
+def _total(infos):
+    """The sum of a list of (possibly per-chain) SweepInfo counts, as Python ints."""
+    return SweepInfo(*(int(sum(np.sum(np.asarray(x)) for x in xs)) for xs in zip(*infos)))
 
 
 _run_chain_jit = jax.jit(_run_chain, static_argnums=0)
@@ -152,16 +175,17 @@ def _geweke_chains(sampler, data, key, num_forward, num_chain, thin, hastings, c
     steps = num_chain // chains
     per_call = max(1, min(steps, chunk // chains))
     keys = jax.random.split(k_chain, chains * -(-steps // per_call) * per_call).reshape(chains, -1)
-    chain = []
+    chain, infos = [], []
     for start in range(0, steps, per_call):
-        carry, s = _run_chains_jit(sampler, carry, keys[:, start : start + per_call], hastings)
+        carry, (s, tot) = _run_chains_jit(sampler, carry, keys[:, start : start + per_call], hastings)
         chain.append(np.asarray(s))
+        infos.append(tot)
     chain = np.concatenate(chain, axis=1)[:, :steps:thin]  # (chains, L, S)
     se_f = fwd.std(0, ddof=1) / np.sqrt(len(fwd))
     se_c = np.array([np.sqrt(sum(_batch_means_se(chain[c, :, j]) ** 2 for c in range(chains))) / chains
                      for j in range(chain.shape[2])])
     z = (fwd.mean(0) - chain.mean((0, 1))) / np.sqrt(se_f**2 + se_c**2)
-    return GewekeResult(STAT_NAMES, fwd, chain.reshape(-1, chain.shape[2]), z)
+    return GewekeResult(STAT_NAMES, fwd, chain.reshape(-1, chain.shape[2]), z, _total(infos))
 
 
 def _run_chains(sampler, carry, keys, hastings):
@@ -210,12 +234,13 @@ def geweke_test(
     fwd = np.concatenate(fwd)[:num_forward]
 
     keys = jax.random.split(k_chain, -(-num_chain // chunk) * chunk)
-    chain = []
+    chain, infos = [], []
     for start in range(0, num_chain, chunk):
-        carry, s = _run_chain_jit(sampler, carry, keys[start : start + chunk], hastings)
+        carry, (s, tot) = _run_chain_jit(sampler, carry, keys[start : start + chunk], hastings)
         chain.append(np.asarray(s))
+        infos.append(tot)
     chain = np.concatenate(chain)[:num_chain:thin]
     se_f = fwd.std(0, ddof=1) / np.sqrt(len(fwd))
     se_c = np.array([_batch_means_se(chain[:, j]) for j in range(chain.shape[1])])
     z = (fwd.mean(0) - chain.mean(0)) / np.sqrt(se_f**2 + se_c**2)
-    return GewekeResult(STAT_NAMES, fwd, chain, z)
+    return GewekeResult(STAT_NAMES, fwd, chain, z, _total(infos))

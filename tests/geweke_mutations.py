@@ -1,0 +1,157 @@
+"""The Geweke test's problems and its mutants: samplers with one term of one move broken, for
+tests/test_geweke.py and benchmarks/geweke_power.py (which tabulates the test's power against each).
+
+A mutant replaces one private function of :mod:`npbrs.inference.moves` by a wrapper of the original that
+breaks one term, inside :func:`applied` (a ``pytest.MonkeyPatch`` context). The sweep looks these functions up
+when it is traced, and the compiled chain is cached per sampler object, so every mutant needs a sampler of its
+own (:func:`problem` makes a fresh one), traced while the patch is in place; ``hastings = 0`` is the one
+mutant that is an argument of the compiled chain.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import xarray as xr
+
+from npbrs.inference import moves
+from npbrs.inference.sampler import BPHMMSampler
+from npbrs.inference.state import SamplerConfig
+from npbrs.model.bp_hmm import HyperPrior
+from npbrs.model.emissions.ar_gaussian import ARGaussian
+
+__all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem"]
+
+# the moves whose acceptance the Geweke configuration must exercise (SweepInfo's <move>_accepted / _tried)
+MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
+
+
+def problem(dim=1):
+    """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K = 4,
+    every move on, one split-merge proposal and five (gamma, kappa) steps a sweep. A new sampler every call."""
+    rng = np.random.default_rng(0)
+    ds = xr.Dataset({
+        "state": (("trajectory", "time", "state_dim"), rng.normal(size=(3, 7, dim))),
+        "length": ("trajectory", [7, 7, 5]),
+    })
+    em = ARGaussian(dim=dim, order=1, S0=np.eye(dim), nu=dim + 3.0, col_precision=1.0)
+    cfg = SamplerConfig(
+        num_modes=4, hyper=HyperPrior(2.0, 2.0, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
+        hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
+    )
+    sampler = BPHMMSampler(em, cfg)
+    assert cfg.flips and cfg.birth_death and cfg.split_merge and cfg.sample_hypers and em.conjugate
+    return sampler, em.prepare(ds)
+
+
+class Mutant(NamedTuple):
+    """name: a short label; what: the broken term in words; attr: the function of ``moves`` it replaces
+    (None: the mutant is ``hastings``); breaks: the original function -> its broken wrapper; hastings: the
+    Hastings scale it runs with."""
+
+    name: str
+    what: str
+    attr: str | None
+    breaks: Callable | None
+    hastings: float = 1.0
+
+
+def _unique_off_by_one(f):
+    # the reverse death of a birth picks among U unique features instead of U + 1
+    def broken(birth, U, E, *rest):
+        fix = jnp.log(U + 1.0) - jnp.log(jnp.maximum(U, 1).astype(jnp.result_type(float)))
+        return f(birth, U, E, *rest) + jnp.where(birth, fix, 0.0)
+
+    return broken
+
+
+def _birth_slot_dropped(f):
+    # a birth's choice of slot (1/E) and its death's reverse (1/(E + 1)) left out of the ratio
+    def broken(birth, U, E, *rest):
+        Ef = E.astype(jnp.result_type(float))
+        return f(birth, U, E, *rest) - jnp.where(birth, jnp.log(jnp.maximum(Ef, 1.0)), -jnp.log(Ef + 1.0))
+
+    return broken
+
+
+def _birth_density_dropped(f):
+    # the data-driven proposal's density q(theta*) left out of births and deaths
+    def broken(birth, U, E, log_q_star, log_q_old, lp0_new, lp0_old):
+        return f(birth, U, E, 0.0 * log_q_star, 0.0 * log_q_old, lp0_new, lp0_old)
+
+    return broken
+
+
+def _partner_dropped(f):
+    # the split-merge partner choice treated as symmetric: q(k_j) of the reverse move taken equal to the forward
+    def broken(is_split, log_sel_fwd, log_sel_rev, *rest):
+        return f(is_split, log_sel_fwd, log_sel_fwd, *rest)
+
+    return broken
+
+
+def _split_slot_dropped(f):
+    # a split's choice of free slot (1/E) and a merge's reverse (1/(E + 1)) left out
+    def broken(is_split, log_sel_fwd, log_sel_rev, log_q_alloc, E, *rest):
+        Ef = E.astype(jnp.result_type(float))
+        drop = jnp.where(is_split, jnp.log(jnp.maximum(Ef, 1.0)), -jnp.log(Ef + 1.0))
+        return f(is_split, log_sel_fwd, log_sel_rev, log_q_alloc, E, *rest) - drop
+
+    return broken
+
+
+def _jacobian_dropped(f):
+    # the random walk on (log gamma, log kappa) without the Jacobian log gamma + log kappa
+    def broken(lg, lk, *rest):
+        return f(lg, lk, *rest) - lg - lk
+
+    return broken
+
+
+def _eta_transposed(f):
+    # eta_i | z, F with the transition counts transposed (n_kj for n_jk): z and its mask read backwards
+    def broken(key, F, z, mask, gamma, kappa):
+        return f(key, F, z[:, ::-1], mask[:, ::-1], gamma, kappa)
+
+    return broken
+
+
+def _eta_prior(f):
+    # eta_i | F without the transition counts: a draw from the prior, as if z had no transitions
+    def broken(key, F, z, mask, gamma, kappa):
+        return f(key, F, z, jnp.zeros_like(mask), gamma, kappa)
+
+    return broken
+
+
+MUTANTS = (
+    Mutant("no_hastings", "births, deaths, splits and merges without their proposal ratios (hastings = 0)",
+           None, None, 0.0),
+    Mutant("unique_U", "birth: the reverse death's 1/(U + 1) as 1/U", "_birth_death_log_hastings",
+           _unique_off_by_one),
+    Mutant("birth_log_E", "birth/death: the slot choice 1/E (1/(E + 1)) missing", "_birth_death_log_hastings",
+           _birth_slot_dropped),
+    Mutant("birth_q", "birth/death: the proposal density q(theta*) missing", "_birth_death_log_hastings",
+           _birth_density_dropped),
+    Mutant("partner", "split-merge: the partner-choice ratio q_rev(k_j) / q_fwd(k_j) missing",
+           "_split_merge_log_hastings", _partner_dropped),
+    Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing", "_split_merge_log_hastings",
+           _split_slot_dropped),
+    Mutant("jacobian", "gamma/kappa: the Jacobian log gamma + log kappa of the log random walk missing",
+           "_gamma_kappa_log_target", _jacobian_dropped),
+    Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "sample_eta", _eta_transposed),
+    Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "sample_eta", _eta_prior),
+)
+
+
+@contextlib.contextmanager
+def applied(mutant: Mutant):
+    """The mutant's function in place of the original while the context lasts."""
+    with pytest.MonkeyPatch.context() as mp:
+        if mutant.attr is not None:
+            mp.setattr(moves, mutant.attr, mutant.breaks(getattr(moves, mutant.attr)))
+        yield
