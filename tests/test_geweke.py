@@ -1,50 +1,80 @@
 """Getting it right: the full sweep (flips, birth/death, split-merge, hyperparameters) leaves the model's joint
-invariant on a tiny problem, and the same harness catches a sweep without its Hastings corrections."""
+invariant on a tiny problem, with every move tried and accepted, on first and second moments of label-invariant
+statistics; and the same harness catches a sweep with one term of one move broken (tests/geweke_mutations.py,
+whose power table is docs/results/geweke_power.md)."""
 
 import jax
 import numpy as np
 import pytest
-import xarray as xr
 
-from npbrs.inference.geweke import geweke_test
-from npbrs.inference.sampler import BPHMMSampler
-from npbrs.inference.state import SamplerConfig
-from npbrs.model.bp_hmm import HyperPrior
-from npbrs.model.emissions.ar_gaussian import ARGaussian
+import geweke_mutations as gm
+from npbrs.inference.geweke import STAT_NAMES, geweke_test
 
 Z_MAX = 4.5
+SIZE = dict(num_forward=3000, num_chain=24000, chains=8)
+
+
+def _zs(res):
+    return dict(zip(res.names, np.round(res.z, 2)))
+
+
+def _assert_every_move_accepted(res):
+    for move in gm.MOVES:
+        acc, tried = getattr(res.info, f"{move}_accepted"), getattr(res.info, f"{move}_tried")
+        assert 0 < acc <= tried, (move, acc, tried)
 
 
 @pytest.fixture(scope="module")
 def setup():
-    rng = np.random.default_rng(0)
-    ds = xr.Dataset(
-        {"state": (("trajectory", "time", "state_dim"), rng.normal(size=(3, 7, 1))), "length": ("trajectory", [7, 7, 5])}
-    )
-    em = ARGaussian(dim=1, order=1, S0=np.eye(1), nu=4.0, col_precision=1.0)
-    cfg = SamplerConfig(
-        num_modes=4, hyper=HyperPrior(2.0, 2.0, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
-        hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
-    )
-    sampler = BPHMMSampler(em, cfg)
-    assert cfg.flips and cfg.birth_death and cfg.split_merge and cfg.sample_hypers and em.conjugate
-    return sampler, em.prepare(ds)
+    return gm.problem()
 
 
-def test_full_sweep_gets_it_right(setup):
+@pytest.fixture(scope="module")
+def real(setup):
+    """The real sampler at the test's size, key 0 (the mutants below run the same forward draws)."""
     sampler, data = setup
-    res = geweke_test(sampler, data, jax.random.key(0), num_forward=3000, num_chain=24000, chains=8)
-    print(dict(zip(res.names, np.round(res.z, 2))))
-    assert len(res.z) == 7 and np.all(np.isfinite(res.z))
-    assert np.all(np.abs(res.z) < Z_MAX), dict(zip(res.names, res.z))
-    # every move actually ran: the chain visits several feature counts
+    return geweke_test(sampler, data, jax.random.key(0), **SIZE)
+
+
+def test_full_sweep_gets_it_right(real):
+    res = real
+    print(_zs(res))
+    assert len(res.z) == len(STAT_NAMES) == 18 and np.all(np.isfinite(res.z))
+    assert np.all(np.abs(res.z) < Z_MAX), _zs(res)
+    # every move actually ran, and moved: the chain visits several feature counts
     assert len(np.unique(res.chain[:, 1])) >= 5
+    _assert_every_move_accepted(res)
+    assert res.info.saturated == 0 or res.info.saturated < res.info.birth_tried // 10
 
 
 def test_sweep_without_hastings_corrections_fails(setup):
-    """Negative control: with the log proposal ratios of births, deaths, splits and merges dropped
-    (hastings=0) the chain samples the wrong joint, and the harness sees it."""
+    """Negative control at no compile cost (the Hastings scale is an argument of the compiled chain): with the
+    log proposal ratios of births, deaths, splits and merges dropped (hastings=0) the chain samples the wrong
+    joint, and the harness sees it."""
     sampler, data = setup
     res = geweke_test(sampler, data, jax.random.key(1), num_forward=1000, num_chain=6000, hastings=0.0, chains=8)
-    print(dict(zip(res.names, np.round(res.z, 2))))
-    assert np.max(np.abs(res.z)) > Z_MAX, dict(zip(res.names, res.z))
+    print(_zs(res))
+    assert np.max(np.abs(res.z)) > Z_MAX, _zs(res)
+
+
+@pytest.mark.slow
+def test_two_dimensional_states_get_it_right():
+    """D = 2: matrix-valued AR coefficients and a 2 x 2 inverse-Wishart covariance through every move."""
+    sampler, data = gm.problem(dim=2)
+    res = geweke_test(sampler, data, jax.random.key(2), **SIZE)
+    print(_zs(res))
+    assert np.all(np.isfinite(res.z)) and np.all(np.abs(res.z) < Z_MAX), _zs(res)
+    _assert_every_move_accepted(res)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mutant", [m for m in gm.MUTANTS if m.attr is not None], ids=lambda m: m.name)
+def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, real):
+    """Each mutant (one term of one move broken, a chain compiled of its own) fails the test that the real
+    sampler passes, on the same forward draws and the same size."""
+    assert np.max(np.abs(real.z)) < Z_MAX, _zs(real)
+    with gm.applied(mutant):
+        sampler, data = gm.problem()
+        res = geweke_test(sampler, data, jax.random.key(0), hastings=mutant.hastings, **SIZE)
+    print(mutant.name, _zs(res))
+    assert np.max(np.abs(res.z)) > Z_MAX, (mutant.what, _zs(res))

@@ -66,8 +66,8 @@ def _state(F, theta=None, seed=1, N=2):
     )
 
 
-def _model_args(em, data):
-    return (em, data, K, HYPER, em.sample_prior(jax.random.key(0), 1))
+def _model_args(em, data, num_modes=K):
+    return (em, data, num_modes, HYPER, em.sample_prior(jax.random.key(0), 1))
 
 
 def _params(state, z):
@@ -78,13 +78,13 @@ def _params(state, z):
     )
 
 
-def _all_paths(mask):
+def _all_paths(mask, num_modes=K):
     """Every joint path over the scored steps (padding held at state 0): (M, N, T)."""
     mask = np.asarray(mask)
     per_seq = []
     for m in mask:
         S = int(m.sum())
-        p = np.array(list(itertools.product(range(K), repeat=S)), dtype=np.int32)
+        p = np.array(list(itertools.product(range(num_modes), repeat=S)), dtype=np.int32)
         per_seq.append(np.concatenate([p, np.zeros((len(p), len(m) - S), np.int32)], 1))
     joint = [np.stack(c) for c in itertools.product(*per_seq)]
     return jnp.asarray(np.stack(joint))
@@ -93,9 +93,9 @@ def _all_paths(mask):
 class _Model:
     """log_density of bp_hmm_model, and its log marginal with z summed over every path."""
 
-    def __init__(self, em, data):
-        args = _model_args(em, data)
-        self.paths = _all_paths(data.mask)
+    def __init__(self, em, data, num_modes=K):
+        args = _model_args(em, data, num_modes)
+        self.paths = _all_paths(data.mask, num_modes)
         self._ld = jax.jit(lambda params: log_density(bp_hmm_model, args, {}, params)[0])
         self._ld_paths = jax.jit(
             jax.vmap(lambda params, z: log_density(bp_hmm_model, args, {}, {**params, "z": z})[0], (None, 0))
@@ -126,7 +126,7 @@ class _Model:
         With a = alpha / K and omega_k = u^(1/a), the Beta(a, 1) prior is uniform in u, which removes the
         integrable singularity at 0; the model's density is evaluated as it stands and the Jacobian added.
         """
-        a = float(state.alpha) / K
+        a = float(state.alpha) / state.F.shape[1]
         ref = self.log_marginal_z(state)
 
         def integrand(u):
@@ -488,7 +488,8 @@ class _FixedProposal(ARGaussian):
 
 
 def _row0_slot2(em, state, data, key):
-    cfg = SamplerConfig(num_modes=K, hyper=HYPER, window=(2, 4))
+    """f_02 after one birth/death pass, and the births tried, for NUM_DRAWS keys."""
+    cfg = SamplerConfig(num_modes=state.F.shape[1], hyper=HYPER, window=(2, 4))
     log_lik = em.log_likelihood(state.theta, data)
 
     def one(kk):
@@ -528,6 +529,80 @@ def test_birth_and_death_acceptance_frequencies_match_the_model(tiny):
     p_off = 0.5 * p_death
     z = ((1 - on.mean()) - p_off) / np.sqrt(p_off * (1 - p_off) / NUM_DRAWS)
     assert abs(z) < Z_MAX, (1 - on.mean(), p_off, z)
+
+
+K5 = 5
+F_COUNTS = np.array([[1, 1, 0, 0, 0], [1, 0, 0, 0, 0]], bool)  # sequence 0: U = 1 unique feature, E = 3 free slots
+
+
+@pytest.fixture(scope="module")
+def counting():
+    """K = 5, shorter sequences (T' = 3 and 2, 5^5 paths); sequence 0 owns a shared and a unique feature."""
+    em = _emission()
+    data = _data(lengths=(4, 3))
+    rng = np.random.default_rng(2)
+    theta = ARParams(A=jnp.array([0.8, 0.0, -0.6, 0.4, -0.2]).reshape(K5, 1, 1),
+                     Sigma=jnp.array([0.6, 1.0, 1.8, 1.3, 0.9]).reshape(K5, 1, 1))
+    state = BPHMMState(
+        F=jnp.asarray(F_COUNTS), z=jnp.zeros((2, 4), jnp.int32),
+        eta=jnp.asarray(rng.gamma(GAMMA + KAPPA * np.eye(K5), size=(2, K5, K5))), theta=theta,
+        log_omega=jnp.log(jnp.array([0.5, 0.6, 0.4, 0.3, 0.45])), alpha=jnp.asarray(ALPHA),
+        gamma=jnp.asarray(GAMMA), kappa=jnp.asarray(KAPPA),
+    )
+    born = _born(state)
+    model = _Model(em, data, K5)
+    target = model.log_marginal_z_omega(born, 2) - model.log_marginal_z_omega(state, 2)
+    return em, data, state, born, target
+
+
+def _counting_z(counting, direction, broken=None):
+    """The z-score of the frequency of a birth (f_02 on from F_COUNTS) or of a death (f_02 off from its born
+    state) in :func:`test_birth_and_death_acceptance_frequencies_count_unique_features_and_free_slots`, with
+    moves._birth_death_log_hastings replaced by ``broken(original)`` when given."""
+    em, data, state, born, target = counting
+    lp0_old = float(em.log_prior(state.theta)[2])
+    p_acc = 0.6
+    with pytest.MonkeyPatch.context() as mp:
+        if broken is not None:
+            mp.setattr(moves, "_birth_death_log_hastings", broken(moves._birth_death_log_hastings))
+        if direction == "birth":
+            log_q = target + np.log(3 / 2) + lp0_old - np.log(p_acc)
+            on, tried = _row0_slot2(_FixedProposal(log_q), state, data, jax.random.key(22))
+            assert tried.min() >= 1
+            freq, p = on.mean(), p_acc / 2 / 3
+        else:
+            log_q = np.log(p_acc) + target + lp0_old - np.log(2 / 3)
+            on, _ = _row0_slot2(_FixedProposal(log_q), born, data, jax.random.key(23))
+            freq, p = 1 - on.mean(), p_acc / 2 / 2
+    return (freq - p) / np.sqrt(p * (1 - p) / NUM_DRAWS)
+
+
+def test_birth_and_death_acceptance_frequencies_count_unique_features_and_free_slots(counting):
+    """As above with K = 5 and the counting terms away from log 1: sequence 0 of F_COUNTS has U = 1 unique
+    feature and E = 3 free slots, so it tries a birth with probability 1/2 and picks slot 2 with 1/3; the reverse
+    death (U = 2, E = 2) is chosen with 1/2 and picks slot 2 with 1/2, its reverse birth slot 2 with 1/3. So
+
+        log rho_birth = T + log(3/2) + log p0(theta_old) - log q*,
+        log rho_death = -T + log(2/3) + log q* - log p0(theta_old),
+
+    with log q* chosen for acceptance probabilities 0.6 each: f_02 turns on with frequency 0.6 / 6 and off
+    with 0.6 / 4."""
+    z = [_counting_z(counting, d) for d in ("birth", "death")]
+    print("birth, death z:", np.round(z, 2))
+    assert np.all(np.abs(z) < Z_MAX), z
+
+
+def test_birth_frequency_catches_a_broken_count(counting):
+    """The exact test has power against the Geweke test's counting mutants (tests/geweke_mutations.py): with
+    the reverse death's 1/(U + 1) as 1/U the birth's acceptance probability rises from 0.6 to 1, with its 1/E
+    left out it falls to 0.2; either frequency is off by many standard errors."""
+    import geweke_mutations as gm
+
+    for name in ("unique_U", "birth_log_E"):
+        mutant = next(m for m in gm.MUTANTS if m.name == name)
+        z = _counting_z(counting, "birth", mutant.breaks)
+        print(name, "birth z:", round(float(z), 1))
+        assert abs(z) > 3 * Z_MAX, (name, z)
 
 
 # --- the collapsed joint of split-merge: theta, eta, omega integrated -------------------------------------
