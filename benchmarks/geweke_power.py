@@ -4,7 +4,7 @@ keys. Writes a markdown table (mutant, max |z| and the statistic that gave it pe
 test's threshold) to ``--out`` and prints it.
 
     python benchmarks/geweke_power.py [--keys 0 1] [--forward 3000] [--chain 24000] [--only partner jacobian]
-        [--dim 1] [--out docs/results/geweke_power.md]
+        [--dim 1] [--modes 4] [--alpha 2 2] [--out docs/results/geweke_power.md]
 
 Every mutant compiles a chain of its own (a new sampler traced under the patch); the forward draws are one
 program for all of them. Runs on the CPU in float64 with the test suite's XLA flags.
@@ -42,7 +42,7 @@ Z_MAX = 4.5  # tests/test_geweke.py
 
 def _run(mutant, key, args):
     with gm.applied(mutant):
-        sampler, data = gm.problem(args.dim)
+        sampler, data = gm.problem(args.dim, args.modes, tuple(args.alpha))
         res = geweke_test(sampler, data, jax.random.key(key), num_forward=args.forward, num_chain=args.chain,
                           hastings=mutant.hastings, chains=8)
     j = int(np.argmax(np.abs(res.z)))
@@ -55,6 +55,8 @@ def main(argv=None):
     p.add_argument("--forward", type=int, default=3000)
     p.add_argument("--chain", type=int, default=24000)
     p.add_argument("--dim", type=int, default=1)
+    p.add_argument("--modes", type=int, default=4, help="K")
+    p.add_argument("--alpha", type=float, nargs=2, default=[2.0, 2.0], help="shape and rate of alpha's prior")
     p.add_argument("--only", nargs="+", default=None, help="mutant names (the real sampler always runs)")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "geweke_power.md")
     args = p.parse_args(argv)
@@ -80,7 +82,7 @@ def main(argv=None):
         "# Power of the Geweke test",
         "",
         f"The getting-it-right test of `tests/test_geweke.py` (N = 3 AR(1) sequences of 7, 7, 5 frames, D = {args.dim}, "
-        f"K = 4, every move on; {args.forward} forward draws against {args.chain} successive-conditional steps in "
+        f"K = {args.modes}, alpha ~ Ga({args.alpha[0]:g}, {args.alpha[1]:g}), every move on; {args.forward} forward draws against {args.chain} successive-conditional steps in "
         f"8 vectorised chains; {len(STAT_NAMES)} statistics: 7 label-invariant ones, their squares and 4 "
         f"products) on the real sampler and on mutants that break one term of one move "
         f"(`tests/geweke_mutations.py`). A run fails when some |z| > {Z_MAX}; the cell gives max |z| and its "

@@ -30,9 +30,11 @@ __all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem"]
 MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
 
 
-def problem(dim=1):
-    """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K = 4,
-    every move on, one split-merge proposal and five (gamma, kappa) steps a sweep. A new sampler every call."""
+def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0)):
+    """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K =
+    ``num_modes``, alpha ~ Ga(``alpha_prior``), every move on, one split-merge proposal and five (gamma, kappa)
+    steps a sweep. A new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that
+    already has unique features common, where the counting terms of birth/death matter most.)"""
     rng = np.random.default_rng(0)
     ds = xr.Dataset({
         "state": (("trajectory", "time", "state_dim"), rng.normal(size=(3, 7, dim))),
@@ -40,7 +42,7 @@ def problem(dim=1):
     })
     em = ARGaussian(dim=dim, order=1, S0=np.eye(dim), nu=dim + 3.0, col_precision=1.0)
     cfg = SamplerConfig(
-        num_modes=4, hyper=HyperPrior(2.0, 2.0, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
+        num_modes=num_modes, hyper=HyperPrior(*alpha_prior, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
         hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
     )
     sampler = BPHMMSampler(em, cfg)

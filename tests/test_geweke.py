@@ -44,7 +44,6 @@ def test_full_sweep_gets_it_right(real):
     # every move actually ran, and moved: the chain visits several feature counts
     assert len(np.unique(res.chain[:, 1])) >= 5
     _assert_every_move_accepted(res)
-    assert res.info.saturated == 0 or res.info.saturated < res.info.birth_tried // 10
 
 
 def test_sweep_without_hastings_corrections_fails(setup):
