@@ -593,12 +593,13 @@ def test_birth_and_death_acceptance_frequencies_count_unique_features_and_free_s
 
 
 def test_birth_frequency_catches_a_broken_count(counting):
-    """The exact test has power against the Geweke test's counting mutants (tests/geweke_mutations.py): with
-    the reverse death's 1/(U + 1) as 1/U the birth's acceptance probability rises from 0.6 to 1, with its 1/E
-    left out it falls to 0.2; either frequency is off by many standard errors."""
+    """The exact test has power against the Geweke test's birth mutants (tests/geweke_mutations.py), two of
+    which the Geweke test's size cannot see (docs/results/geweke_power.md): with the reverse death's 1/(U + 1)
+    as 1/U the birth's acceptance probability rises from 0.6 to 1, with its 1/E left out it falls to 0.2, and
+    without the proposal density q* it is another number; each frequency is off by many standard errors."""
     import geweke_mutations as gm
 
-    for name in ("unique_U", "birth_log_E"):
+    for name in ("unique_U", "birth_log_E", "birth_q"):
         mutant = next(m for m in gm.MUTANTS if m.name == name)
         z = _counting_z(counting, "birth", mutant.breaks)
         print(name, "birth z:", round(float(z), 1))
