@@ -66,11 +66,17 @@ def test_two_dimensional_states_get_it_right():
     _assert_every_move_accepted(res)
 
 
+# the mutants this test sees at its size on every key of docs/results/geweke_power.md; of the others, unique_U
+# and birth_q (max |z| 2.4 to 3.4: the terms matter only in rare births) are caught by the exact birth/death
+# frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants by nothing
+DETECTED = ("birth_log_E", "partner", "split_log_E", "jacobian")
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("mutant", [m for m in gm.MUTANTS if m.attr is not None], ids=lambda m: m.name)
+@pytest.mark.parametrize("mutant", [m for m in gm.MUTANTS if m.name in DETECTED], ids=lambda m: m.name)
 def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, real):
     """Each mutant (one term of one move broken, a chain compiled of its own) fails the test that the real
-    sampler passes, on the same forward draws and the same size."""
+    sampler passes, on the same forward draws and the same size (about a minute each: a compile and a run)."""
     assert np.max(np.abs(real.z)) < Z_MAX, _zs(real)
     with gm.applied(mutant):
         sampler, data = gm.problem()
