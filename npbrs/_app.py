@@ -155,6 +155,9 @@ def run(
                                  "[default: the emission's, 0.95]"),
     holdout: Optional[Path] = typer.Option(
         None, "--holdout", help="held-out demonstrations scored at the end (heldout.json; a failure only warns)"),
+    init_spread: Optional[str] = typer.Option(
+        None, "--init-spread", help="overdispersed (every chain from its own start, chain 0 from the usual one) | "
+                                    "same (every chain from one start)  [default: overdispersed]"),
     out: Optional[Path] = typer.Option(None, "--out", help="run directory"),
     resume: Optional[Path] = typer.Option(None, "--resume", help="continue the run in this directory"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing run directory"),
@@ -175,7 +178,7 @@ def run(
     cfg = load_config(config) if config else RunConfig()
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
                      seed=seed, num_modes=num_modes, features=features, num_features=num_features,
-                     discount=discount, holdout=None if holdout is None else str(holdout))
+                     discount=discount, holdout=None if holdout is None else str(holdout), init_spread=init_spread)
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)

@@ -38,7 +38,8 @@ _OBSERVES = {"irl": "actions given states", "single": "actions given states", "s
 LOO_MIN_DRAWS = 25
 
 _ROWS = ("Reward per trajectory", "Reward ratio", "Skill switches per trajectory", "Skills found",
-         "Hamming distance", "Convergence", "Wall time (s)", "Sweeps x chains", "Emission")
+         "Hamming distance", "Convergence", "z co-assignment distance between chains (max)",
+         "Hamming to consensus (worst chain)", "Parameter updates", "Wall time (s)", "Sweeps x chains", "Emission")
 #: held-out figures of summary.json's ``heldout`` (npbrs.analysis.heldout), as rows: (key, row name)
 _HELDOUT_ROWS = (("action_log_lik_per_step", "Held-out action log-lik per step"),
                  ("action_accuracy", "Held-out action accuracy"),
@@ -120,14 +121,17 @@ def _table(runs: list[Run], names: list[str], diagnostics: list) -> pd.DataFrame
         s = with_truth[0]
         columns["Expert" if "Expert" not in names else "Expert (truth)"] = [s.get("expert_reward_per_trajectory"), 1.0 if "expert_reward_per_trajectory" in s
                              else None, s.get("true_switches_per_trajectory"), s.get("true_skills"), 0.0,
-                             None, None, None, "true segmentation"] + [None] * len(_HELDOUT_ROWS)
+                             None, None, None, None, None, None, "true segmentation"] + [None] * len(_HELDOUT_ROWS)
     for run, name, diag in zip(runs, names, diagnostics):
         s = run.summary
-        verdict = ("chains disagree" if any(q.disagrees for q in diag.quantities) else
+        # the verdict on what is valid for the run's mode (a map run's log joint is left out, see diagnose)
+        verdict = ("chains disagree" if diag.verdict.startswith("chains disagree") else
                    {True: "chains agree", False: "few effective draws", None: "not judged"}[diag.ok])
+        z = diag.z
         columns[name] = [s.get("inferred_reward_per_trajectory"), s.get("reward_ratio"),
                          s.get("switches_per_trajectory"), s.get("skills_found", s.get("n_skills")),
-                         s.get("hamming"), verdict, s.get("wall_s"),
+                         s.get("hamming"), verdict, None if z is None or z.chains < 2 else z.max_distance,
+                         None if z is None else max(z.hamming), diag.mode, s.get("wall_s"),
                          f"{s.get('sweeps', run.num_draws)} x {run.num_chains}", run.emission]
         heldout = s.get("heldout") if isinstance(s.get("heldout"), dict) else {}
         columns[name] += [heldout.get(key) for key, _ in _HELDOUT_ROWS]

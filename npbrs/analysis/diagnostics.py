@@ -19,12 +19,32 @@ threshold of Vehtari et al.) and is *well sampled* when both ESS are >= ``ess_mi
 quantity that never moves is judged directly: constant at the same value in every chain agrees (R-hat is
 undefined there), constant at different values per chain is the clearest possible disagreement.
 
-The acceptance rate of every move (flips, births, deaths, splits, merges, hyperparameter updates) comes
-from ``sample_stats``: accepted / tried over the kept sweeps, pooled and per chain.
+The segmentation z itself is judged from the thinned draws of ``z_draws.nc`` after the burn-in
+(:func:`npbrs.analysis.metrics.z_convergence`), with measures that need no label alignment between chains:
+
+- the co-assignment matrix of every chain (how often each pair of steps shares a skill) and the distance
+  between the chains' matrices, the mean absolute difference over pairs of steps (one minus the Rand index
+  for single segmentations); z *agrees* across two chains when their distance exceeds the chains' own Monte
+  Carlo noise (the mean distance between the first and second half of each one's draws) by at most
+  ``coassign_max`` (default 0.02: 2% of the pairs);
+- ``hamming_to_consensus`` per draw: the Hamming distance of every kept draw to the run's chosen (Dahl
+  least-squares) segmentation, a scalar per draw judged like the quantities above (R-hat, ESS), except that
+  chains whose mean distances to the consensus are all within ``hamming_tol`` (default 0.02) agree even
+  when each is stuck at its own tiny value (a map run's z stops moving);
+- the number of skills per chain.
+
+Which quantities the verdict uses depends on how the run updated the skills' parameters (``Diagnostics.mode``,
+from summary.json's ``emission_mode``): exact conditional draws (``ar``, ``subgoal``: "exact") or MALA draws
+(``mode = "sample"`` of irl and rhirl: "sample") make the chain a posterior sampler, and every quantity
+counts. MAP point fits (``mode = "map"``, the default of irl and rhirl, and the ``single`` emission) keep
+sharpening after z has stopped moving, so the log joint and the log likelihood rise without converging (4,500
+nats over 30 quadcopter sweeps after z was stable): their R-hat is reported and left out of the verdict, which
+then rests on z (co-assignment, Hamming to the consensus, skills, features) and the hyperparameters.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from dataclasses import dataclass, field
@@ -45,7 +65,16 @@ __all__ = [
     "Diagnostics",
     "diagnose",
     "default_burn_in",
+    "ZConvergence",
+    "THETA_DEPENDENT",
+    "run_mode",
 ]
+
+#: quantities that point fits of the skills' parameters keep moving after z is stable (left out of the verdict
+#: of map-mode runs)
+THETA_DEPENDENT = ("log_joint", "log_likelihood")
+#: the emissions whose ``mode`` option chooses between MAP fits and MALA draws
+_MODE_EMISSIONS = ("irl", "rhirl", "single")
 
 #: the label-invariant quantities of ``draws.nc``'s posterior group, in the order they are reported
 LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
@@ -219,8 +248,35 @@ class MoveAcceptance:
 
 
 @dataclass(frozen=True)
+class ZConvergence:
+    """Convergence of the segmentation z across chains (module docstring), over the kept thinned draws.
+
+    ``distance`` (C x C nested tuples) is the co-assignment distance between chains, ``within`` (C,) the
+    distance between the halves of each chain's draws, ``hamming`` (C,) and ``n_skills`` (C,) per-chain means
+    of the Hamming distance to the consensus segmentation and of the skills used. ``status`` is agree,
+    disagree or one-chain; ``ok`` True, False or None.
+    """
+
+    chains: int
+    draws: int
+    distance: tuple
+    max_distance: float
+    within: tuple
+    hamming: tuple
+    n_skills: tuple
+    coassign_max: float
+    ok: bool | None
+    status: str
+    verdict: str
+
+
+@dataclass(frozen=True)
 class Diagnostics:
-    """What :func:`diagnose` found: per quantity, per move, and an overall verdict in words."""
+    """What :func:`diagnose` found: per quantity, per move, and an overall verdict in words.
+
+    ``mode`` is how the run updated the skills' parameters (map, sample or exact; see the module docstring),
+    ``verdict_uses`` the quantities (and ``z_co_assignment``) the overall verdict rests on, ``z`` the
+    convergence of z (None without z draws, e.g. for a bare DataTree)."""
 
     chains: int
     draws: int
@@ -233,6 +289,14 @@ class Diagnostics:
     ess_min: float
     saturated: int = 0
     notes: tuple = field(default_factory=tuple)
+    mode: str = "exact"
+    verdict_uses: tuple = ()
+    z: ZConvergence | None = None
+
+    @property
+    def point_fit(self) -> bool:
+        """The skills' parameters were MAP point fits: the log joint is no convergence measure."""
+        return self.mode == "map"
 
     def table(self) -> list[dict]:
         """One row per quantity: name, mean, sd, rhat, ess_bulk, ess_tail, mcse_mean, status, verdict."""
@@ -321,8 +385,76 @@ def _acceptance(stats: xr.Dataset) -> tuple:
     return tuple(out)
 
 
-def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: float = 100.0) -> Diagnostics:
-    """Convergence diagnostics of a run's label-invariant quantities across its chains (module docstring).
+def run_mode(run) -> str:
+    """How the run updated the skills' parameters: "map" (point fits), "sample" (MALA draws) or "exact"
+    (draws from the conditional): summary.json's ``emission_mode``, else read from the configuration."""
+    summary = run.summary if isinstance(run, Run) else {}
+    if summary.get("emission_mode") in ("map", "sample", "exact"):
+        return summary["emission_mode"]
+    config = run.config if isinstance(run, Run) else {}
+    emission = config.get("emission", "")
+    if emission not in _MODE_EMISSIONS:
+        return "exact"
+    mode = (config.get("emission_options") or {}).get("mode", "map")
+    return "map" if emission == "single" else str(mode)
+
+
+def _kept_z(run: Run, burn_in: int) -> np.ndarray:
+    """The thinned z draws after the burn-in, per chain: (C, S, N, T) (the last draw when none is later)."""
+    z = np.asarray(run.z_draws["z"].values)
+    thin = int(run.z_draws.attrs.get("z_thin", 1))
+    keep = [j for j in range(z.shape[1]) if (j + 1) * thin > burn_in] or [z.shape[1] - 1]
+    return z[:, keep].astype(np.int64)
+
+
+def _z_convergence(run: Run, burn_in: int, rhat_max: float, ess_min: float, coassign_max: float,
+                   hamming_tol: float):
+    """(ZConvergence, QuantityDiagnostics of hamming_to_consensus) of a run with z draws."""
+    from npbrs.analysis.metrics import z_convergence
+
+    z = _kept_z(run, burn_in)
+    mask = np.asarray(run.z_draws["mask"].values, dtype=bool)
+    consensus = np.asarray(run.segmentation["z"].values).astype(np.int64)
+    if consensus.shape != mask.shape:  # a segmentation of another shape: judge against the last pooled draw
+        consensus = z[0, -1]
+    zc = z_convergence(z, mask, consensus)
+    C = z.shape[0]
+    D = zc["distance"]
+    max_d = float(D.max()) if C > 1 else 0.0
+    ham = zc["hamming"].mean(1)
+    # the excess of each pair's distance over the chains' own Monte Carlo noise (their halves' distance)
+    within = np.nan_to_num(zc["within"], nan=0.0)
+    excess = D - (within[:, None] + within[None, :]) / 2
+    np.fill_diagonal(excess, 0.0)
+    if C == 1:
+        ok, status, verdict = None, "one-chain", "only one chain: no distance between chains"
+    elif excess.max() > coassign_max:
+        a, b = np.unravel_index(np.argmax(excess), excess.shape)
+        ok, status = False, "disagree"
+        verdict = (f"chains disagree on z: chains {a} and {b} put {D[a, b]:.1%} of the pairs of steps together "
+                   f"differently ({excess[a, b]:.1%} more than their own halves differ; at most "
+                   f"{coassign_max:.0%} agrees): run longer or more chains")
+    else:
+        ok, status = True, "agree"
+        verdict = f"chains agree on z (co-assignment distance at most {max_d:.3f})"
+    summary = ZConvergence(C, int(zc["draws"]), tuple(tuple(float(x) for x in row) for row in D), max_d,
+                           tuple(float(x) for x in zc["within"]), tuple(float(x) for x in ham),
+                           tuple(float(x) for x in zc["n_skills"].mean(1)), coassign_max, ok, status, verdict)
+    values = xr.DataArray(zc["hamming"], dims=("chain", "draw"))
+    # z is thinned, so its ESS is shown and not required (n_skills, every sweep, carries z's ESS)
+    q = _diagnose_quantity("hamming_to_consensus", values, rhat_max, 0.0)
+    if q.status == "disagree" and np.all(np.isfinite(ham)) and ham.max() <= hamming_tol:
+        q = dataclasses.replace(q, ok=True, status="agree",
+                                verdict=f"every chain within {hamming_tol:.0%} of the consensus segmentation "
+                                        f"on average (R-hat " + ("n/a" if q.rhat is None else f"{q.rhat:.2f}")
+                                        + " measures differences too small to matter)")
+    return summary, q
+
+
+def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: float = 100.0,
+             coassign_max: float = 0.02, hamming_tol: float = 0.02) -> Diagnostics:
+    """Convergence diagnostics of a run's label-invariant quantities and of z across its chains (module
+    docstring).
 
     Parameters
     ----------
@@ -334,6 +466,11 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
         Largest R-hat at which chains count as agreeing.
     ess_min : float
         Smallest bulk and tail ESS at which a quantity counts as well sampled.
+    coassign_max : float
+        Largest co-assignment distance between two chains at which they agree on z.
+    hamming_tol : float
+        Chains whose mean Hamming distances to the consensus are all at most this agree on it whatever its
+        R-hat.
 
     Returns
     -------
@@ -359,22 +496,32 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
         acceptance = _acceptance(stats)
         if "saturated" in stats:
             saturated = int(np.asarray(stats["saturated"].values).sum())
-    verdict, ok = _overall(quantities, chains)
+    zconv = None
+    if isinstance(run, Run) and "z" in run.z_draws and run.z_draws.sizes.get("zdraw", 0) > 0:
+        zconv, q = _z_convergence(run, burn_in, rhat_max, ess_min, coassign_max, hamming_tol)
+        quantities = quantities + (q,)
+    mode = run_mode(run)
+    judged = tuple(q for q in quantities if not (mode == "map" and q.name in THETA_DEPENDENT))
+    verdict, ok = _overall(judged, chains, zconv)
+    uses = tuple(q.name for q in judged) + (("z_co_assignment",) if zconv is not None else ())
     notes = []
     if saturated:
         notes.append(f"{saturated} births after the burn-in found every feature slot in use: the truncation "
                      "saturated; rerun with a larger --num-modes")
     return Diagnostics(chains, draws, int(burn_in), quantities, acceptance, verdict, ok, rhat_max, ess_min,
-                       saturated, tuple(notes))
+                       saturated, tuple(notes), mode, uses, zconv)
 
 
-def _overall(quantities, chains: int) -> tuple[str, bool | None]:
-    """The overall verdict in words and whether the run can be trusted (None: cannot tell)."""
+def _overall(quantities, chains: int, z: ZConvergence | None = None) -> tuple[str, bool | None]:
+    """The overall verdict in words and whether the run can be trusted (None: cannot tell), from the judged
+    quantities and the chains' co-assignment distance."""
     bad = [q for q in quantities if q.disagrees]
-    if bad:
-        parts = [f"{q.name} (R-hat {q.rhat:.2f})" if q.rhat is not None else
-                 f"{q.name} (non-finite values)" if "non-finite" in q.verdict else
-                 f"{q.name} (stuck at a different value in each chain)" for q in bad]
+    parts = [f"{q.name} (R-hat {q.rhat:.2f})" if q.rhat is not None else
+             f"{q.name} (non-finite values)" if "non-finite" in q.verdict else
+             f"{q.name} (stuck at a different value in each chain)" for q in bad]
+    if z is not None and z.status == "disagree":
+        parts.append(f"z (co-assignment distance {z.max_distance:.3f} between chains)")
+    if parts:
         return f"chains disagree on {', '.join(parts)}: run longer or more chains", False
     if any(q.status == "too-few-draws" for q in quantities):
         return next(q.verdict for q in quantities if q.status == "too-few-draws"), None

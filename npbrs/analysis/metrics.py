@@ -33,6 +33,8 @@ __all__ = [
     "change_point_scores",
     "co_assignment",
     "least_squares_segmentation",
+    "co_assignment_distance",
+    "z_convergence",
 ]
 
 
@@ -280,6 +282,75 @@ def least_squares_segmentation(
     mean = _mean_co_assignment(pooled)
     distances = [np.square((labels[:, None] == labels[None, :]) - mean).sum() for labels in pooled]
     return int(np.argmin(distances))
+
+
+def co_assignment_distance(P: np.ndarray, Q: np.ndarray) -> float:
+    r"""Mean absolute difference of two (M, M) co-assignment matrices over the pairs of distinct steps,
+    :math:`\frac{1}{M(M-1)} \sum_{u \neq v} |P_{uv} - Q_{uv}|`, in [0, 1]: 0 when they agree on every pair;
+    for two single segmentations it is one minus their Rand index."""
+    M = P.shape[0]
+    if M < 2:
+        return 0.0
+    return float(np.abs(P - Q).sum() / (M * (M - 1)))  # the diagonal is 1 in both
+
+
+def z_convergence(z_draws: np.ndarray, mask: np.ndarray, consensus: np.ndarray, max_steps: int | None = 1000,
+                  max_draws: int = 200, rng: np.random.Generator | None = None) -> dict:
+    r"""Label-invariant convergence figures of the segmentation z across chains.
+
+    For the kept draws of every chain c, its co-assignment matrix
+    :math:`P^{(c)}_{uv} = \frac{1}{S} \sum_s [z^{(c,s)}_u = z^{(c,s)}_v]` (:func:`co_assignment`), and
+
+    - ``distance`` (C, C): :func:`co_assignment_distance` between the chains' matrices (0 when two chains
+      put the same pairs of steps together equally often);
+    - ``within`` (C,): the same distance between the first and the second half of each chain's draws (the
+      Monte Carlo noise of one chain's matrix, for scale; nan with fewer than 2 draws);
+    - ``hamming`` (C, S): the Hamming distance (:func:`hamming_distance`, Hungarian alignment) of every draw
+      to ``consensus`` (the run's chosen segmentation, Dahl's least-squares draw);
+    - ``n_skills`` (C, S): skills used by every draw (:func:`count_skills`).
+
+    Parameters
+    ----------
+    z_draws : int array (C, S, N, T), S >= 1 kept draws per chain
+    mask : bool array (N, T)
+    consensus : int array (N, T)
+    max_steps : int, optional
+        The matrices are computed on at most this many pooled steps (drawn with ``rng``, the same for every
+        chain; default 1000).
+    max_draws : int
+        At most this many draws per chain, evenly spaced, enter the figures.
+    rng : numpy.random.Generator, optional
+        Required when the steps are subsampled (default: a generator seeded 0).
+
+    Returns
+    -------
+    dict with ``distance``, ``within``, ``hamming``, ``n_skills`` and ``draws`` (the draws used per chain)
+    """
+    z_draws = np.asarray(z_draws)
+    C, S = z_draws.shape[:2]
+    if S > max_draws:
+        z_draws = z_draws[:, np.unique(np.linspace(0, S - 1, max_draws).round().astype(int))]
+        S = z_draws.shape[1]
+    pooled = _pooled_draws(z_draws.reshape((C * S,) + z_draws.shape[2:]), mask)
+    steps = _subsample(pooled.shape[1], max_steps, np.random.default_rng(0) if rng is None else rng)
+    pooled = pooled[:, steps].reshape(C, S, -1)
+    K = int(pooled.max()) + 1
+
+    def matrix(labels):  # (S', M) -> (M, M), through one-hot products
+        Y = np.zeros((labels.shape[1], labels.shape[0] * K), np.float32)
+        Y[np.arange(labels.shape[1])[:, None], np.arange(labels.shape[0])[None, :] * K + labels.T] = 1.0
+        return (Y @ Y.T) / labels.shape[0]
+
+    P = [matrix(pooled[c]) for c in range(C)]
+    distance = np.zeros((C, C))
+    for a in range(C):
+        for b in range(a + 1, C):
+            distance[a, b] = distance[b, a] = co_assignment_distance(P[a], P[b])
+    within = np.array([co_assignment_distance(matrix(pooled[c, : S // 2]), matrix(pooled[c, S // 2 :]))
+                       if S >= 2 else np.nan for c in range(C)])
+    hamming = np.array([[hamming_distance(z_draws[c, s], consensus, mask) for s in range(S)] for c in range(C)])
+    n_skills = np.array([[count_skills(z_draws[c, s], mask) for s in range(S)] for c in range(C)])
+    return dict(distance=distance, within=within, hamming=hamming, n_skills=n_skills, draws=int(S))
 
 
 def _labels_and_mask(z: np.ndarray, mask: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from npbrs.analysis import plots
 from npbrs.analysis.diagnostics import Diagnostics, Run, diagnose, load_run
 from npbrs.errors import ConfigError, InputError, NpbrsError
 
-__all__ = ["run_figures", "write_report", "summary_table", "DEMO", "run_demo"]
+__all__ = ["run_figures", "write_report", "summary_table", "mode_sentence", "DEMO", "run_demo"]
 
 _CSS = """
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1150px;
@@ -183,9 +183,12 @@ def _html(run: Run, diag: Diagnostics, images: dict) -> str:
                  f"{diag.rhat_max:g}; it is well sampled when its bulk and tail effective sample sizes are at "
                  f"least {diag.ess_min:g}. Only label-invariant quantities are diagnosed, because skill labels "
                  f"switch between chains.</p>")
+    parts.append(f"<p>{html.escape(mode_sentence(diag))}</p>")
     parts.append(_table(("quantity", "mean", "sd", "R-hat", "bulk ESS", "tail ESS", "MCSE of mean", "verdict"),
-                        [(q.name, q.mean, q.sd, q.rhat, q.ess_bulk, q.ess_tail, q.mcse_mean, q.verdict)
+                        [(q.name, q.mean, q.sd, q.rhat, q.ess_bulk, q.ess_tail, q.mcse_mean,
+                          q.verdict if q.name in diag.verdict_uses else f"not in the verdict ({q.verdict})")
                          for q in diag.quantities], numeric=(1, 2, 3, 4, 5, 6)))
+    parts += _z_html(diag)
     if diag.acceptance:
         parts.append("<h3>Acceptance rates (kept sweeps)</h3>")
         parts.append(_table(("move", "tried", "accepted", "rate", "rate per chain"),
@@ -203,6 +206,47 @@ def _html(run: Run, diag: Diagnostics, images: dict) -> str:
     return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
             f"<title>npbrs report: {html.escape(run.name)}</title><style>{_CSS}</style></head>"
             f"<body>\n{body}\n</body></html>\n")
+
+
+_MODES = {
+    "map": "map: every skill's parameters are MAP point fits, which keep sharpening after z has stopped moving, "
+           "so the log joint and the log likelihood rise without converging and their R-hat is no convergence "
+           "measure",
+    "sample": "sample: the skills' parameters are drawn by MALA, so the chains are posterior samplers and every "
+              "quantity, the log joint included, is a convergence measure",
+    "exact": "exact: the skills' parameters are drawn from their conditionals, so the chains are posterior "
+             "samplers and every quantity, the log joint included, is a convergence measure",
+}
+
+
+def mode_sentence(diag: Diagnostics) -> str:
+    """Which mode the run's parameter updates ran in and which quantities the verdict uses, in a sentence."""
+    uses = ", ".join(diag.verdict_uses) or "nothing"
+    return f"Parameter updates in mode {_MODES.get(diag.mode, diag.mode)}. The verdict uses: {uses}."
+
+
+def _z_html(diag: Diagnostics) -> list[str]:
+    """The table of z's convergence per chain (co-assignment distances, Hamming to the consensus, skills)."""
+    z = diag.z
+    if z is None:
+        return []
+    parts = ["<h3>Convergence of the segmentation z</h3>",
+             f'<div class="verdict {_verdict_class(z.ok)}">{html.escape(z.verdict)}</div>',
+             f"<p>Over {z.draws} kept thinned draws per chain. Co-assignment distance: the mean absolute "
+             f"difference, over pairs of time steps, of how often two chains put the pair in one skill (0: the "
+             f"same pairs together equally often); within the chain, the same between its first and second half "
+             f"(its Monte Carlo noise); two chains agree when their distance exceeds their mean noise by at most "
+             f"{z.coassign_max:g}. Hamming to the consensus: of each draw "
+             f"to the chosen segmentation (least-squares co-assignment draw), mean over the draws. None of these "
+             f"needs the chains' labels to match.</p>"]
+    rows = []
+    for c in range(z.chains):
+        others = [d for j, d in enumerate(z.distance[c]) if j != c]
+        rows.append((c, z.n_skills[c], z.hamming[c], max(others) if others else None, z.within[c]))
+    parts.append(_table(("chain", "skills (mean)", "Hamming to consensus", "co-assignment distance to the "
+                         "farthest other chain", "co-assignment distance within the chain"), rows,
+                        numeric=(1, 2, 3, 4)))
+    return parts
 
 
 def _heldout_html(result) -> list[str]:
@@ -269,13 +313,17 @@ def summary_table(run: Run, diagnostics: Diagnostics):
         ("reward_ratio", "reward ratio"), ("wall_s", "wall s")) if s.get(key) is not None)
     table = Table(title=f"{run.name} ({run.emission}, {diagnostics.chains} chain(s), {diagnostics.draws} sweeps, "
                         f"burn-in {diagnostics.burn_in})" + (f"\n{headline}" if headline else ""),
-                  caption=f"[{style[diagnostics.ok]}]{diagnostics.verdict}[/]")
+                  caption=f"[{style[diagnostics.ok]}]{diagnostics.verdict}[/]\n{mode_sentence(diagnostics)}"
+                          + (f"\n{diagnostics.z.verdict}; Hamming to consensus per chain "
+                             f"{_fmt(list(diagnostics.z.hamming), 3)}; skills per chain "
+                             f"{_fmt(list(diagnostics.z.n_skills), 3)}" if diagnostics.z is not None else ""))
     for col in ("quantity", "mean", "R-hat", "bulk ESS", "tail ESS", "MCSE"):
         table.add_column(col, justify="left" if col == "quantity" else "right")
     table.add_column("status")
     for q in diagnostics.quantities:
         table.add_row(q.name, _fmt(q.mean), _fmt(q.rhat, 3), _fmt(q.ess_bulk, 3), _fmt(q.ess_tail, 3),
-                      _fmt(q.mcse_mean, 3), f"[{style[q.ok]}]{q.status}[/]")
+                      _fmt(q.mcse_mean, 3), f"[{style[q.ok]}]{q.status}[/]" if q.name in diagnostics.verdict_uses
+                      else f"[dim]{q.status} (not judged)[/]")
     return table
 
 

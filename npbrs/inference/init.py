@@ -9,6 +9,26 @@ windows greedily, always the pair whose union has the largest collapsed marginal
 log m(X_a + X_b) - log m(X_a) - log m(X_b), until no merge gains or at most ``max_fraction`` of the K slots
 remain in use. The clusters become the features (F) and the modes (z). The chain then corrects the start;
 it only decides where the sampler begins, never what it targets.
+
+Chains of one run start apart (:func:`chain_segmentations`, ``init_spread = "overdispersed"``, the default) or
+all from the same segmentation (``"same"``, the behaviour before per-chain starts; then only theta and eta
+differ). Chain 0 always starts from the configured segmentation above, exactly as before, so a one-chain run is
+unchanged by the option. Chain c >= 1 starts from its own segmentation, drawn with numpy's generator seeded by
+(seed, c):
+
+1. its base: for the agglomerative start, the agglomeration rerun with a window of round(window * 2^u) steps,
+   u ~ U(-1, 1), a random phase (every sequence's first window is 1..window steps long) and a limit of
+   max_fraction ~ U(0.3, 0.8) of the K slots (so the base differs in its cuts and in its number of skills);
+   for the unique start, the unique segmentation;
+2. random merges: the base's B skills are mapped onto m ~ U{ceil(B/2), ..., B} groups at random (every group
+   keeps at least one skill);
+3. random splits: every group, with probability 1/2 and while fewer than K - 1 slots are in use, is split: each
+   of its runs (maximal stretches of one sequence in it) of two or more steps is cut at a uniform point and
+   its later piece moves to a new skill.
+
+So the starts differ in which steps share a skill and in how many skills there are, across the range a chain
+could plausibly be in, and R-hat across chains of the label-invariant quantities (and the distances between
+the chains' segmentations, :mod:`npbrs.analysis.diagnostics`) can see chains that stay where they began.
 """
 
 from __future__ import annotations
@@ -19,7 +39,11 @@ import numpy as np
 
 from npbrs.model.emissions.base import Emission
 
-__all__ = ["agglomerative_segmentation", "unique_segmentation"]
+__all__ = ["SPREADS", "agglomerative_segmentation", "chain_segmentations", "perturb_segmentation",
+           "unique_segmentation"]
+
+#: the values of ``init_spread``: every chain from its own start, or all from one
+SPREADS = ("overdispersed", "same")
 
 
 def unique_segmentation(mask: np.ndarray, num_modes: int):
@@ -32,15 +56,19 @@ def unique_segmentation(mask: np.ndarray, num_modes: int):
 
 
 def agglomerative_segmentation(emission: Emission, data, num_modes: int, window: int = 10,
-                               max_fraction: float = 0.6):
-    """F (N, K) and z (N, T) from greedy Bayesian agglomeration of windows (see the module docstring)."""
+                               max_fraction: float = 0.6, phase=None):
+    """F (N, K) and z (N, T) from greedy Bayesian agglomeration of windows (see the module docstring).
+
+    ``phase`` (N,) ints in [0, window), optional: sequence i's first window is ``window - phase[i]`` steps
+    long (default 0: windows start at step 0)."""
     mask = np.asarray(data.mask)
     N, T = mask.shape
     labels = -np.ones((N, T), np.int64)
     w = 0
     for i in range(N):
         n = int(mask[i].sum())
-        starts = list(range(0, n, window))
+        first = window - int(phase[i]) if phase is not None else window
+        starts = [0] + list(range(first, n, window)) if n > 0 else []
         if len(starts) > 1 and n - starts[-1] < window // 2:  # fold a short tail into its neighbour
             starts.pop()
         for a, b in zip(starts, starts[1:] + [n]):
@@ -90,3 +118,71 @@ def _merge_rows(x, a, b):
     x[a] = x[a] + x[b]
     x[b] = 0
     return x
+
+
+def features_of(z: np.ndarray, mask: np.ndarray, num_modes: int) -> np.ndarray:
+    """F (N, K): sequence i owns the modes its scored steps use."""
+    F = np.zeros((z.shape[0], num_modes), bool)
+    for i in range(z.shape[0]):
+        F[i, np.unique(z[i][mask[i]])] = True
+    return F
+
+
+def perturb_segmentation(z: np.ndarray, mask: np.ndarray, num_modes: int, rng: np.random.Generator):
+    """(F, z) from ``z`` (N, T) by random merges, then random splits (steps 2 and 3 of the module docstring)."""
+    z = np.asarray(z).astype(np.int32).copy()
+    used = np.unique(z[mask])
+    B = used.size
+    m = int(rng.integers(-(-B // 2), B + 1))
+    groups = np.concatenate([np.arange(m), rng.integers(0, m, B - m)])  # every group keeps a skill
+    rng.shuffle(groups)
+    relabel = np.arange(max(num_modes, int(z.max()) + 1), dtype=np.int32)
+    relabel[used] = groups
+    z = relabel[z]
+    in_use = m
+    for g in range(m):
+        if in_use >= num_modes - 1 or rng.random() >= 0.5:  # a free slot stays for births
+            continue
+        new, in_use = in_use, in_use + 1
+        for i in range(z.shape[0]):
+            steps = np.flatnonzero(mask[i] & (z[i] == g))
+            if steps.size == 0:
+                continue
+            for run in np.split(steps, np.flatnonzero(np.diff(steps) > 1) + 1):
+                if run.size >= 2:
+                    cut = int(rng.integers(1, run.size))
+                    z[i, run[cut:]] = new
+    return features_of(z, mask, num_modes), z
+
+
+def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, seed: int, base: str = "agglomerative",
+                        window: int = 10, spread: str = "overdispersed"):
+    """The starting segmentations of ``chains`` chains: F (C, N, K) and z (C, N, T) (module docstring).
+
+    Chain 0's is the ``base`` start (``agglomerative`` for conjugate emissions, else ``unique``); with
+    ``spread = "same"`` every chain's is; with ``"overdispersed"`` chain c >= 1 has its own, drawn from
+    ``numpy.random.default_rng([seed, c])``.
+    """
+    if spread not in SPREADS:
+        raise ValueError(f"spread must be one of {SPREADS}, got {spread!r}")
+    mask = np.asarray(data.mask)
+    agglomerate = base == "agglomerative" and emission.conjugate
+    F0, z0 = (agglomerative_segmentation(emission, data, num_modes, window=window) if agglomerate
+              else unique_segmentation(mask, num_modes))
+    Fs, zs = [F0], [z0]
+    for c in range(1, chains if spread == "overdispersed" else 0):
+        rng = np.random.default_rng([seed, c])
+        if agglomerate:
+            w = max(2, int(round(window * 2.0 ** rng.uniform(-1.0, 1.0))))
+            _, zb = agglomerative_segmentation(emission, data, num_modes, window=w,
+                                               max_fraction=float(rng.uniform(0.3, 0.8)),
+                                               phase=rng.integers(0, w, mask.shape[0]))
+        else:
+            zb = z0
+        F, z = perturb_segmentation(zb, mask, num_modes, rng)
+        Fs.append(F)
+        zs.append(z)
+    while len(Fs) < chains:
+        Fs.append(F0)
+        zs.append(z0)
+    return np.stack(Fs), np.stack(zs).astype(np.int32)

@@ -35,6 +35,7 @@ import xarray as xr
 
 from npbrs.errors import ConfigError, InputError, NumericalError
 from npbrs.inference import guards, programs
+from npbrs.inference.init import SPREADS
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import HyperPrior
@@ -75,6 +76,11 @@ class RunConfig:
     num_features : the number of radial basis functions of continuous demonstrations (k-means centres); 0, the
         default, for min(16, max(4, 2 state_dim))
     init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
+    init_spread : overdispersed (the default: chain 0 starts from ``init``'s segmentation, every other chain from
+        its own, a randomly varied agglomeration or random merges and splits of the start, so that R-hat across
+        chains can see chains that stay where they began) or same (every chain from ``init``'s segmentation,
+        only theta and eta differ: the behaviour before per-chain starts); see npbrs.inference.init. A one-chain
+        run is the same under both
     pad_time : pad the time axis to a shape bucket (npbrs.inference.shapes), so that data sets of nearby
         lengths share one compilation of the sweep (padded steps are unscored; outputs have the data's length)
     discount : the discount of the reward emissions' planner (irl, single, subgoal: soft value iteration;
@@ -113,6 +119,7 @@ class RunConfig:
     features: str = "auto"
     num_features: int = 0
     init: str = "agglomerative"
+    init_spread: str = "overdispersed"
     pad_time: bool = True
     discount: float | None = None
     holdout: str | None = None
@@ -139,6 +146,8 @@ class RunConfig:
                               "package.module:function")
         if self.init not in ("agglomerative", "unique"):
             raise ConfigError(f"init must be 'agglomerative' or 'unique', got {self.init!r}")
+        if self.init_spread not in SPREADS:
+            raise ConfigError(f"init_spread must be one of {', '.join(SPREADS)}, got {self.init_spread!r}")
         if self.num_split_merge < 0:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.time_limit is not None and self.time_limit <= 0:
@@ -518,11 +527,12 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, _resume: bo
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
-    F0, z0 = sampler.initial_segmentation(data)
+    # every chain's start (C, N, K) and (C, N, T), arguments of the init program (never constants in it)
+    F0, z0 = sampler.initial_segmentations(data, C, cfg.seed, cfg.init_spread)
     # one compiled program, shared with the process's later runs of an equal sampler (eagerly, the emission's
     # fits would leave a compiled scan in JAX's caches for every run of a process)
     init_all = programs.shared("init", (sampler,), lambda: jax.jit(
-        jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, None, None))))
+        jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, 0, 0))))
     states = init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
     chunk = cfg.chunk  # the buffer size of one jitted call; fewer sweeps run in it when fewer remain
     chunk_fn = _make_chunk(sampler, data, chunk, cfg.anneal, C)
@@ -682,6 +692,7 @@ def resume(out, progress: bool = True, sweeps: int | None = None, drop_failed_ch
         raise ConfigError(f"{out / 'config.json'}: not a run configuration (unknown keys "
                           f"{sorted(set(raw) - known) if isinstance(raw, dict) else raw!r})")
     raw.setdefault("pad_time", False)  # runs written before shape buckets existed were not padded
+    raw.setdefault("init_spread", "same")  # and runs written before per-chain starts started from one
     cfg = RunConfig(**raw)
     if sweeps is not None:
         cfg.sweeps = sweeps
@@ -718,7 +729,8 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
     import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
 
-    from npbrs.analysis.metrics import count_skills, count_switches, hamming_distance, least_squares_segmentation
+    from npbrs.analysis.metrics import (count_skills, count_switches, hamming_distance, least_squares_segmentation,
+                                        z_convergence)
 
     mask = np.asarray(data.mask)
     N = mask.shape[0]
@@ -758,6 +770,11 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
         "wall_s": float(round(wall, 3)),
         "chains": int(cfg.chains),
         "emission": cfg.emission,
+        # how the skills' parameters were updated: MAP point fits (map), MALA draws (sample) or conditional
+        # draws (exact); the diagnostics leave the log joint out of a map run's verdict (npbrs.analysis.diagnostics)
+        "emission_mode": ("exact" if not hasattr(emission, "mode") else
+                          "sample" if getattr(emission, "exact_update", False) else "map"),
+        "init_spread": cfg.init_spread,
         # the floats the chains ran in: float64 from the command line (npbrs._jaxsetup); the Python API runs in
         # the precision the caller set (JAX's default is float32)
         "precision": str(jnp.result_type(float)),
@@ -774,6 +791,14 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
             mv: float(stats[f"{mv}_accepted"].sum() / max(stats[f"{mv}_tried"].sum(), 1))
             for mv in ("flip", "birth", "death", "split", "merge", "hyper")
         },
+    }
+    zc = z_convergence(second, mask, z_best, rng=np.random.default_rng(cfg.seed))
+    summary["z_convergence"] = {  # over the second half of the thinned draws, against the chosen segmentation
+        "draws_per_chain": zc["draws"],
+        "co_assignment_distance_max": float(zc["distance"].max()),
+        "co_assignment_distance": [[round(float(x), 6) for x in row] for row in zc["distance"]],
+        "hamming_to_consensus_per_chain": [round(float(x), 6) for x in zc["hamming"].mean(1)],
+        "n_skills_per_chain": [round(float(x), 3) for x in zc["n_skills"].mean(1)],
     }
     if compile_info is not None:
         summary["compile"] = compile_info

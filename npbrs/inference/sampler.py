@@ -21,7 +21,7 @@ import numpy as np
 from numpyro.infer.util import log_density
 
 from npbrs.inference import moves
-from npbrs.inference.init import agglomerative_segmentation, unique_segmentation
+from npbrs.inference.init import agglomerative_segmentation, chain_segmentations, unique_segmentation
 from npbrs.inference.state import BPHMMState, SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
@@ -75,6 +75,13 @@ class BPHMMSampler:
         if cfg.init == "agglomerative" and self.emission.conjugate:
             return agglomerative_segmentation(self.emission, data, cfg.num_modes, window=cfg.init_window)
         return unique_segmentation(mask, cfg.num_modes)
+
+    def initial_segmentations(self, data, chains: int, seed: int, spread: str = "overdispersed"):
+        """F (C, N, K) and z (C, N, T): every chain's start (:func:`npbrs.inference.init.chain_segmentations`);
+        chain 0's is :meth:`initial_segmentation`'s, and with ``spread = "same"`` every chain's is."""
+        cfg = self.config
+        return chain_segmentations(self.emission, data, cfg.num_modes, chains, seed, base=cfg.init,
+                                   window=cfg.init_window, spread=spread)
 
     # --- the sweep --------------------------------------------------------------------------------
     def sweep(self, key, state: BPHMMState, data, hastings=1.0) -> tuple[BPHMMState, SweepInfo]:
