@@ -168,3 +168,14 @@ def test_chain_0_of_a_run_is_the_same_under_both_spreads(tiny_ar_demos, tmp_path
     for k in ("log_joint", "n_skills", "alpha", "kappa"):
         assert np.array_equal(post["same"][k][0], post["overdispersed"][k][0]), k
     assert not np.array_equal(post["same"]["log_joint"][1], post["overdispersed"]["log_joint"][1])
+
+
+@pytest.mark.parametrize("value", ['"random"', "3", "false"])
+def test_a_bad_init_spread_is_a_config_error_naming_it(tmp_path, value):
+    from npbrs.errors import ConfigError
+    from npbrs.inference.run import load_config
+
+    path = tmp_path / "run.toml"
+    path.write_text(f"init_spread = {value}\n")
+    with pytest.raises(ConfigError, match="init_spread"):
+        load_config(path)

@@ -4,8 +4,10 @@
 
 1. The thesis's table (Tables 3.1 and 3.2): per run, the reward per trajectory earned by replaying the
    inferred skills under the true rewards, the skill switches per trajectory and the number of skills found
-   (:mod:`npbrs.analysis.evaluate`), the Hamming distance to the true segmentation when it is known, the wall
-   time and the emission; an ``Expert`` column holds the experts' own figures when the truth is known; the
+   (:mod:`npbrs.analysis.evaluate`), the Hamming distance to the true segmentation when it is known, the
+   convergence verdict (on what is valid for the run's mode, :func:`npbrs.analysis.diagnostics.diagnose`), the
+   largest co-assignment distance between chains, the worst chain's Hamming distance to the consensus
+   segmentation, the mode of the parameter updates (map, sample, exact), the wall time and the emission; an ``Expert`` column holds the experts' own figures when the truth is known; the
    held-out figures of runs evaluated on held-out demonstrations (``npbrs evaluate``, summary's ``heldout``).
 2. A predictive comparison: PSIS-LOO over *sequences* (``az.loo`` on each run's ``log_likelihood`` group
    after the burn-in, ``az.compare`` across runs), with its caveats written out in
