@@ -320,7 +320,8 @@ def skills_export(
     path = export_skills(run_dir, out)
     library = load_library(path)
     labels = ", ".join(f"{s['name']}={s.get('label') or '-'}" for s in library["skills"])
-    typer.echo(f"wrote {path}: {len(library['skills'])} skills of the {library['domain']} domain ({labels})")
+    where = f"the {library['domain']} domain" if library.get('domain') else "the run's demonstrations"
+    typer.echo(f"wrote {path}: {len(library['skills'])} skills of {where} ({labels})")
 
 
 def _print_summary(out, summary):
