@@ -179,7 +179,7 @@ def test_compare_table_and_report_show_the_heldout_figures(highway_run):
     result = evaluate_heldout(run, root / "held.nc", write=False)
     runs = [SimpleNamespace(summary={"hamming": 0.1, "heldout": result}, num_draws=4, num_chains=1, emission="irl"),
             SimpleNamespace(summary={"hamming": 0.2}, num_draws=4, num_chains=1, emission="irl")]
-    diag = SimpleNamespace(quantities=[], ok=True)
+    diag = SimpleNamespace(quantities=[], ok=True, verdict="chains agree", z=None, mode="map")
     table = _table(runs, ["a", "b"], [diag, diag])
     assert table.loc["Held-out Hamming distance", "a"] == result["hamming"]
     assert table.loc["Held-out action accuracy", "b"] is None

@@ -35,8 +35,10 @@ def _posterior(path):
 
 
 def test_run_directory_and_summary(demos, tmp_path):
+    from npbrs.inference import programs
     from npbrs.inference.shapes import CompileCounter
 
+    programs.clear()  # earlier tests of this process may have shared the program already
     out = tmp_path / "r"
     before = CompileCounter.snapshot()
     summary = run(_cfg(demos), out, progress=False)
