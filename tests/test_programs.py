@@ -34,6 +34,7 @@ def test_arrays_by_content_and_callables_by_identity():
     assert _fp(x) != _fp(x.astype(np.float32)) and _fp(x) != _fp(x.reshape(4, 3))
     assert _fp(jnp.asarray(x)) == _fp(jnp.asarray(x.copy())) and _fp(jnp.asarray(x)) != _fp(jnp.asarray(y))
     assert _fp((1, 2.0)) != _fp((1.0, 2.0))  # an int and a float trace differently (weak types)
+    assert _fp(0.0) != _fp(-0.0) and _fp(np.float64(0.0)) != _fp(np.float64(-0.0)) and _fp(0.5) == _fp(0.5)
 
     def f(s):
         return s

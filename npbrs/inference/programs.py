@@ -57,12 +57,14 @@ def fingerprint(obj):
 def _fp(obj, depth, seen):
     if depth > 12:
         raise _Unknown("a structure nested more than 12 levels")
-    if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+    if isinstance(obj, float):
+        return ("float", obj.hex())  # -0.0 apart from 0.0 (they trace to different constants)
+    if obj is None or isinstance(obj, (bool, int, complex, str, bytes)):
         return (type(obj).__name__, obj)
     if isinstance(obj, np.dtype):
         return ("dtype", str(obj))
     if isinstance(obj, np.generic):
-        return ("np", str(obj.dtype), obj.item())
+        return ("np", str(obj.dtype), np.asarray(obj).tobytes())
     if _is_array(obj):
         a = np.asarray(obj)
         digest = hashlib.blake2b(np.ascontiguousarray(a).tobytes(), digest_size=16).hexdigest()
