@@ -21,10 +21,19 @@ def test_binned_paths_follow_the_continuous_process():
     assert not stay[..., 2].any()
     # slower lanes stay in a bin now and then, bin 0 included (a car level for two steps)
     assert stay[..., 0].any() and (stay[..., 0] & (before[..., 0] == 0)).any()
-    # the chance of leaving a bin is near the lane's speed (exactly so for a uniform position in the bin)
-    for lane, speed in enumerate(domain.params.closing_prob):
+    # The long-run chance of leaving a bin is not the lane's speed v, which the tabular chain uses: a car's path
+    # renews at every respawn (d_0 ~ U[spawn_min, D)), and a path from d_0 takes floor(d_0 / v) + 1 steps and
+    # moves floor(d_0) + 1 times (its last move the respawn), so by renewal-reward the rate is
+    # E[floor(d_0) + 1] / E[floor(d_0 / v) + 1]: 0.633 for v = 0.6 and 0.820 for v = 0.8 at the defaults, a bias
+    # of +0.033 and +0.020 of the binned chain (none for v = 1). The paths follow that rate, not v.
+    p = domain.params
+    d0 = np.linspace(p.spawn_min, p.num_distances, 200_001)[:-1] + 0.5 * (p.num_distances - p.spawn_min) / 200_000
+    for lane, speed in enumerate(p.closing_prob):
         moved = 1.0 - stay[..., lane].mean()
-        assert abs(moved - speed) < 0.06
+        rate = (np.floor(d0) + 1).mean() / (np.floor(d0 / speed) + 1).mean()
+        assert abs(moved - rate) < 0.012, (lane, moved, rate)
+        if speed < 1:
+            assert rate - speed > 0.015  # the stated bias is real, not within the noise (about 0.004)
 
 
 def test_tabular_chain_differs_from_the_discrete_highway_only_at_bin_zero():

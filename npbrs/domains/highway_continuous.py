@@ -17,6 +17,12 @@ within its distance bin is uniform::
 
 (it differs from the chapter 3 highway only in that a car at bin 0 may stay level for another step).
 The Gymnasium-style environment of the parent steps that tabular chain.
+
+The chain is an approximation, biased towards staying: the continuous paths renew at every respawn, and a
+path from d_0 takes floor(d_0 / v) + 1 steps and leaves floor(d_0) + 1 bins, so the long-run chance of leaving
+a bin is E[floor(d_0) + 1] / E[floor(d_0 / v) + 1], 0.633 for v = 0.6 and 0.820 for v = 0.8 at the default
+parameters (+0.033 and +0.020 over the chain's v; exact for v = 1). Learned models of these demonstrations
+(chapter 4) see the paths' rate.
 """
 
 from __future__ import annotations
