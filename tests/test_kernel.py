@@ -4,6 +4,7 @@ import jax
 import numpy as np
 import numpyro
 import pytest
+import scipy.stats
 import xarray as xr
 from numpyro.infer import MCMC
 
@@ -41,7 +42,22 @@ def test_mcmc_runs_the_kernel(problem, method):
     # the two chains are different chains
     assert not np.allclose(samples["log_joint"][0], samples["log_joint"][1])
     last = jax.tree.map(lambda x: x[0], mcmc.last_state)
+    # the adapter's model (what az.from_numpyro reads) is the sampler's model on the kernel's data
     lp = jax.jit(lambda p: numpyro.infer.util.log_density(kernel.model, (), {}, p)[0])(
         sampler.model_params(last.chain))
     np.testing.assert_allclose(lp, sampler.model_log_density(last.chain, data), rtol=1e-10)
-    np.testing.assert_allclose(last.stats["log_joint"], sampler.log_joint(last.chain, data), rtol=1e-10)
+    # the collected log joint is the model's density of the last state less the prior terms of the auxiliary
+    # variables (eta of transitions between features a sequence does not own, theta of unused modes),
+    # recomputed here with scipy from the state itself
+    chain = jax.tree.map(np.asarray, last.chain)
+    F = chain.F.astype(bool)
+    K = F.shape[1]
+    owned = F[:, :, None] & F[:, None, :]
+    conc = np.broadcast_to(chain.gamma + chain.kappa * np.eye(K), chain.eta.shape)
+    aux_eta = scipy.stats.gamma.logpdf(chain.eta, conc)[~owned].sum()
+    aux_theta = np.asarray(sampler.emission.log_prior(last.chain.theta))[~F.any(0)].sum()
+    np.testing.assert_allclose(last.stats["log_joint"], float(lp) - aux_eta - aux_theta, rtol=1e-10)
+    # and the other collected quantities are the last state's
+    assert int(last.stats["n_features"]) == int(F.any(0).sum()) == int(samples["n_features"][0, -1])
+    for name in ("alpha", "gamma", "kappa"):
+        assert float(last.stats[name]) == float(getattr(chain, name)) == float(samples[name][0, -1])
