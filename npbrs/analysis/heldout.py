@@ -60,21 +60,6 @@ DEFAULT_TOLERANCE = 5
 _ACTION_EMISSIONS = ("irl", "single", "subgoal", "rhirl")
 
 
-def _load_config(run_dir: Path):
-    from npbrs.inference.run import RunConfig
-
-    try:
-        raw = json.loads((run_dir / "config.json").read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{run_dir}: not a run directory (no config.json)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{run_dir / 'config.json'}: unreadable run configuration ({exc})") from None
-    try:
-        return RunConfig(**raw)
-    except TypeError as exc:
-        raise ConfigError(f"{run_dir / 'config.json'}: not a run configuration ({exc})") from None
-
-
 def _load_draws(run_dir: Path):
     path = run_dir / "z_draws.nc"
     try:
@@ -260,7 +245,9 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
         raise ConfigError(f"--tolerance must be a whole number of steps >= 0, got {tolerance!r}")
     run_dir = Path(run_dir)
     path = str(demos)
-    cfg = _load_config(run_dir)
+    from npbrs.inference.run import read_config
+
+    cfg = read_config(run_dir)
     held = load_demonstrations(path)
     zds, post = _load_draws(run_dir)
     if emission is None:

@@ -134,9 +134,7 @@ def count_switches(z: np.ndarray, mask: np.ndarray) -> np.ndarray:
     -------
     int array (N,)
     """
-    z, mask = _labels_and_mask(z, mask, "z")
-    changed = (z[:, 1:] != z[:, :-1]) & mask[:, 1:] & mask[:, :-1]
-    return changed.sum(axis=1).astype(np.int64)
+    return _changed_steps(z, mask).sum(axis=1).astype(np.int64)
 
 
 def count_skills(z: np.ndarray, mask: np.ndarray) -> int:
@@ -170,9 +168,13 @@ def change_points(z: np.ndarray, mask: np.ndarray) -> list[np.ndarray]:
     -------
     list of N sorted int arrays
     """
+    return [np.flatnonzero(row) + 1 for row in _changed_steps(z, mask)]
+
+
+def _changed_steps(z, mask) -> np.ndarray:
+    """(N, T - 1) bool: step t + 1 changes the label and both steps are masked in."""
     z, mask = _labels_and_mask(z, mask, "z")
-    changed = (z[:, 1:] != z[:, :-1]) & mask[:, 1:] & mask[:, :-1]
-    return [np.flatnonzero(row) + 1 for row in changed]
+    return (z[:, 1:] != z[:, :-1]) & mask[:, 1:] & mask[:, :-1]
 
 
 def change_point_scores(z_est: np.ndarray, z_true: np.ndarray, mask: np.ndarray, tolerance: int = 5) -> dict:

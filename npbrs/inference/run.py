@@ -676,11 +676,10 @@ def _compile_summary(before, first_call, sweep_time, shape):
     return info
 
 
-def resume(out, progress: bool = True, sweeps: int | None = None, drop_failed_chains: bool | None = None) -> dict:
-    """Continue the run in ``out`` from its checkpoint with its saved configuration (``sweeps`` and
-    ``drop_failed_chains`` replace the saved values when given: a finished exact run that failed for a
-    non-finite chain writes its healthy chains' outputs, without sampling again, with ``drop_failed_chains``)."""
-    out = Path(out)
+def read_config(run_dir) -> RunConfig:
+    """The RunConfig saved in ``run_dir/config.json`` (a one-line ConfigError when there is none, or it is not
+    one); options that did not exist when the run was written take the values that run had."""
+    out = Path(run_dir)
     try:
         raw = json.loads((out / "config.json").read_text())
     except FileNotFoundError:
@@ -693,7 +692,15 @@ def resume(out, progress: bool = True, sweeps: int | None = None, drop_failed_ch
                           f"{sorted(set(raw) - known) if isinstance(raw, dict) else raw!r})")
     raw.setdefault("pad_time", False)  # runs written before shape buckets existed were not padded
     raw.setdefault("init_spread", "same")  # and runs written before per-chain starts started from one
-    cfg = RunConfig(**raw)
+    return RunConfig(**raw)
+
+
+def resume(out, progress: bool = True, sweeps: int | None = None, drop_failed_chains: bool | None = None) -> dict:
+    """Continue the run in ``out`` from its checkpoint with its saved configuration (``sweeps`` and
+    ``drop_failed_chains`` replace the saved values when given: a finished exact run that failed for a
+    non-finite chain writes its healthy chains' outputs, without sampling again, with ``drop_failed_chains``)."""
+    out = Path(out)
+    cfg = read_config(out)
     if sweeps is not None:
         cfg.sweeps = sweeps
     if drop_failed_chains is not None:
