@@ -64,7 +64,7 @@ def hmm_case(N, T, K, args, work) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from npbrs.inference.messages import ffbs, forward_filter
+    from npbrs.model.messages import ffbs, forward_filter
 
     rng = np.random.default_rng(N * 1000 + T + K)
     init = rng.dirichlet(np.ones(K))

@@ -106,29 +106,14 @@ def simulate(
     The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
     used) and --length is the most steps a demonstration keeps. --epsilon, --temperature and --distractors
     make noisy or misspecified demonstrators in every domain (the world is the one --seed gives without them)."""
-    from npbrs.domains import TASK_DOMAIN_NAMES, get_domain
-    from npbrs.domains.experts import simulate_switching
+    from npbrs.domains import get_domain
     from npbrs.io import save_demonstrations
 
     dom = get_domain(domain)
-    noise = dict(epsilon=epsilon, temperature=temperature, distractors=distractors)
-    if domain in TASK_DOMAIN_NAMES:
-        ds = dom.simulate(trajectories, seed, max_length=length, **noise)
-        save_demonstrations(ds, out)
-        typer.echo(f"wrote {out}: {ds.sizes['trajectory']} demonstrations of {domain}, "
-                   f"{int(ds['length'].min())}-{int(ds['length'].max())} steps")
-        return
-    trajectories = 16 if trajectories is None else trajectories
-    from npbrs.domains.continuous import is_continuous_domain
-
-    if is_continuous_domain(dom):
-        from npbrs.domains.continuous import simulate_switching as simulate_continuous
-
-        ds = simulate_continuous(dom, trajectories, length, switch_prob, seed, **noise)
-    else:
-        ds = simulate_switching(dom, trajectories, length, switch_prob, seed, **noise)
+    ds = dom.simulate_demonstrations(trajectories, length, switch_prob, seed, epsilon=epsilon,
+                                     temperature=temperature, distractors=distractors)
     save_demonstrations(ds, out)
-    typer.echo(f"wrote {out}: {trajectories} x {length} steps of {domain}")
+    typer.echo(f"wrote {out}: {dom.describe_demonstrations(ds)}")
 
 
 @app.command()

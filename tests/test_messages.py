@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from npbrs.inference.messages import (
+from npbrs.model.messages import (
     backward_sample,
     feature_transitions,
     ffbs,

@@ -15,7 +15,7 @@ import pytest
 from jax.scipy.special import logsumexp
 
 from npbrs.domains.tabular import gridworld
-from npbrs.inference.messages import feature_transitions, ffbs, forward_filter, mask_log_likelihoods, path_log_joint
+from npbrs.model.messages import feature_transitions, ffbs, forward_filter, mask_log_likelihoods, path_log_joint
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig
 from npbrs.io import make_demonstrations
@@ -175,7 +175,7 @@ _FLOAT32_SCRIPT = textwrap.dedent("""
     jax.config.update("jax_enable_x64", {x64})
     import jax.numpy as jnp
     from npbrs.domains.tabular import gridworld
-    from npbrs.inference.messages import feature_transitions, forward_filter
+    from npbrs.model.messages import feature_transitions, forward_filter
     from npbrs.io import make_demonstrations
     from npbrs.model.emissions.ar_gaussian import ARGaussian, ARParams
     from npbrs.model.planning import soft_value_iteration
@@ -241,7 +241,7 @@ def _underflow_problem():
 
 def test_filter_falls_back_to_log_space_when_its_normaliser_underflows():
     init, trans, log_lik, mask = _underflow_problem()
-    from npbrs.inference.messages import _scaled_filter, log_marginal
+    from npbrs.model.messages import _scaled_filter, log_marginal
 
     assert float(_scaled_filter(init, trans, log_lik, mask)[0]) == -np.inf  # what the filter returned before
     ref = float(_log_space_filter(init, trans, log_lik[:4]))
@@ -259,7 +259,7 @@ def test_fallback_leaves_other_sequences_bit_identical():
     """Batched with a sequence that underflows, a sequence that does not gets exactly the scaled recursion's
     outputs (the fallback is a loop that skips it), and an impossible sequence (a step forbidding every state)
     keeps its marginal of -inf."""
-    from npbrs.inference.messages import _scaled_filter, backward_sample
+    from npbrs.model.messages import _scaled_filter, backward_sample
 
     init, trans, bad_ll, mask = _underflow_problem()
     rng = np.random.default_rng(4)
@@ -285,7 +285,7 @@ def test_inverse_cdf_never_returns_an_unowned_state():
     """With no positive finite weight the draw returns K, an index that names no state (before: state 0,
     which the sequence may not own), and the model's log joint of a path holding it is NaN, which the run's
     guards catch; ordinary weights draw as before."""
-    from npbrs.inference.messages import _inverse_cdf
+    from npbrs.model.messages import _inverse_cdf
 
     for u in (1e-9, 0.5, 1.0):
         assert int(_inverse_cdf(jnp.zeros(3), u)) == 3

@@ -236,7 +236,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
 
     from npbrs.analysis.metrics import change_point_scores, count_switches, hamming_distance
     from npbrs.inference import guards
-    from npbrs.inference.messages import forward_backward
+    from npbrs.model.messages import forward_backward
     from npbrs.io import load_demonstrations
 
     if isinstance(max_draws, bool) or not isinstance(max_draws, (int, np.integer)) or max_draws < 1:

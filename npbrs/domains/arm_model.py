@@ -23,6 +23,8 @@ forward kinematics, and :func:`mjcf` (nested bodies with positions and quaternio
 position actuators and gravity compensation), which MuJoCo loads to simulate and render, with an optional
 scene of objects around the arm. Nothing is downloaded: the arm exists only as these generated strings. The tests check that the
 two agree on the tool point and every link frame to 1e-9 over random configurations.
+:class:`KinematicsCache` runs Pinocchio's forward kinematics once per distinct configuration of an arm on a
+lattice of joint angles.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from npbrs.errors import ConfigError
 
 __all__ = [
     "ArmKinematics",
+    "KinematicsCache",
+    "NUM_JOINTS",
     "SceneObject",
     "WAM",
     "dh_forward",
@@ -97,7 +101,9 @@ class ArmKinematics:
 #: the Barrett WAM's published kinematics
 WAM = ArmKinematics()
 
-JOINT_NAMES = tuple(f"joint{i}" for i in range(1, 8))
+#: the arm's joints (the gripper aside)
+NUM_JOINTS = 7
+JOINT_NAMES = tuple(f"joint{i}" for i in range(1, NUM_JOINTS + 1))
 FINGER_NAMES = ("finger_left", "finger_right")
 TOOL_FRAME = "tool"
 
@@ -307,3 +313,75 @@ def dh_forward(q, kin: ArmKinematics = WAM) -> np.ndarray:
         row[..., 3, 3] = 1.0
         transform = transform @ row
     return transform[..., :3, 3] + kin.tool_length * transform[..., :3, 2]
+
+
+class KinematicsCache:
+    """Forward kinematics of arm configurations, computed by Pinocchio once per distinct configuration.
+
+    Configurations are lattice points k (7 integers) packed into one int64 key; the cache holds sorted keys
+    and, per key, the tool point (3) and the tool's approach axis (3). :meth:`lookup` computes the missing
+    keys of a batch in one pass and gathers the rest (``np.searchsorted``).
+    """
+
+    def __init__(self, kin: ArmKinematics, home: np.ndarray, step: float, k_low: np.ndarray, k_high: np.ndarray):
+        import pinocchio as pin
+
+        self._pin = pin
+        self._model, self._data, self._frame = pinocchio_model(kin)
+        self._nq = self._model.nq
+        self.home, self.step = home, step
+        self.k_low = k_low
+        self.radix = (k_high - k_low + 1).astype(np.int64)
+        self._keys = np.zeros(0, dtype=np.int64)
+        self._values = np.zeros((0, 6))
+        #: number of Pinocchio forward-kinematics calls made so far
+        self.fk_calls = 0
+
+    def keys(self, k: np.ndarray) -> np.ndarray:
+        """Pack lattice points (..., 7) into int64 keys (...)."""
+        shifted = (np.asarray(k, dtype=np.int64) - self.k_low)
+        key = np.zeros(shifted.shape[:-1], dtype=np.int64)
+        for j in range(NUM_JOINTS):
+            key = key * self.radix[j] + shifted[..., j]
+        return key
+
+    def _unpack(self, key: np.ndarray) -> np.ndarray:
+        k = np.empty((*key.shape, NUM_JOINTS), dtype=np.int64)
+        rest = key.copy()
+        for j in range(NUM_JOINTS - 1, -1, -1):
+            k[..., j] = rest % self.radix[j]
+            rest //= self.radix[j]
+        return k + self.k_low
+
+    def _compute(self, keys: np.ndarray) -> np.ndarray:
+        pin = self._pin
+        q_all = self.home + self.step * self._unpack(keys)
+        out = np.empty((len(keys), 6))
+        q = np.zeros(self._nq)
+        for n in range(len(keys)):
+            q[:NUM_JOINTS] = q_all[n]
+            pin.forwardKinematics(self._model, self._data, q)
+            placement = pin.updateFramePlacement(self._model, self._data, self._frame)
+            out[n, :3] = placement.translation
+            out[n, 3:] = placement.rotation[:, 2]
+        self.fk_calls += len(keys)
+        return out
+
+    def lookup(self, k: np.ndarray) -> np.ndarray:
+        """Tool point and approach axis (..., 6) of lattice points k (..., 7)."""
+        key = self.keys(k)
+        flat = key.ravel()
+        unique = np.unique(flat)
+        pos = np.searchsorted(self._keys, unique)
+        known = (pos < len(self._keys)) & (self._keys[np.minimum(pos, len(self._keys) - 1)] == unique) \
+            if len(self._keys) else np.zeros(len(unique), dtype=bool)
+        missing = unique[~known]
+        if len(missing):
+            keys = np.concatenate([self._keys, missing])
+            values = np.concatenate([self._values, self._compute(missing)])
+            order = np.argsort(keys, kind="stable")
+            self._keys, self._values = keys[order], values[order]
+        return self._values[np.searchsorted(self._keys, flat)].reshape(*key.shape, 6)
+
+    def __len__(self) -> int:
+        return len(self._keys)

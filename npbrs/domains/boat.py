@@ -49,7 +49,7 @@ import math
 
 import numpy as np
 
-from npbrs.domains.continuous import params_json
+from npbrs.domains.continuous import SwitchingDomain, params_json
 from npbrs.errors import ConfigError, InputError
 
 __all__ = ["BoatDomain", "BoatParams"]
@@ -125,7 +125,7 @@ class BoatParams:
                 raise ConfigError(f"boat {name} must be a positive integer, got {value!r}")
 
 
-class BoatDomain:
+class BoatDomain(SwitchingDomain):
     """The boat domain (module docstring): a continuous domain of :mod:`npbrs.domains.continuous`."""
 
     name = "boat"

@@ -1,23 +1,11 @@
-"""Continuous domains: the lookahead-model protocol, lookahead trees, planner experts and switching demos.
+"""Continuous domains: the continuous-domain protocol, planner experts and switching demonstrations.
 
 Exact value functions do not exist in continuous state spaces, so the skills of a continuous domain act
 by planning a few steps ahead (receding-horizon planning; the ``rhirl`` emission,
 :mod:`npbrs.model.emissions.receding_horizon_irl`). What a planner needs of a domain is a **lookahead
-model**, any object with
-
-``num_actions`` : int
-    A, the discrete actions (indices 0..A-1).
-``num_successors`` : int
-    C, the branches :meth:`successors` returns per (state, action): 1 for a deterministic model; the
-    number of sampled (or enumerated) successors otherwise.
-``num_features`` : int
-    F, the length of the reward features.
-``features(states)`` : float (m, d) -> float (m, F)
-    Reward features phi(s); a skill's reward is r(s') = w . phi(s') of the state reached.
-``successors(states, actions, rng)`` : float (m, d), int (A',), numpy Generator or None ->
-    (next_states float (m, A', C, d), prob float (m, A', C))
-    The successors of every state under each of the given actions and their probabilities (each (m, a)
-    row sums to 1). ``rng`` is for models that sample successors; deterministic ones ignore it.
+model**, the protocol :class:`~npbrs.model.lookahead.LookaheadModel` of the model layer (``num_actions``,
+``num_successors``, ``num_features``, ``features(states)``, ``successors(states, actions, rng)``), re-exported
+here with :class:`~npbrs.model.lookahead.LookaheadTree` and :func:`~npbrs.model.lookahead.lookahead_tree`.
 
 A **continuous domain** is a lookahead model of its own true dynamics that can also be simulated:
 
@@ -31,12 +19,11 @@ A **continuous domain** is a lookahead model of its own true dynamics that can a
     ``actions`` (only on m): then the same Generator gives the same exogenous randomness (the other boats,
     the objects) to any policy, which is what replaying inferred skills in the demonstrations' world needs.
 
-Lookahead trees (:func:`lookahead_tree`) enumerate, from each root state, all A actions and the C branches of
-each, h levels deep: (A C)^k nodes at level k, node j's child for (a, c) being j * A * C + a * C + c, the
-layout :func:`npbrs.model.planning.finite_horizon_q` backs up. Experts (:func:`planner_actions`) are that
-planner with hard max backups and the true weights; :func:`simulate_switching` records demonstrations that
-switch between them with a sticky skill sequence (as :func:`npbrs.domains.experts.simulate_switching` does
-for the discrete domains), and :func:`rollout` replays any policy in the same world.
+Experts (:func:`planner_actions`) are the depth-h planner of lookahead trees with hard max backups and the
+true weights; :func:`simulate_switching` records demonstrations that switch between them with a sticky skill
+sequence (as :func:`npbrs.domains.experts.simulate_switching` does for the discrete domains), and
+:func:`rollout` replays any policy in the same world. :class:`SwitchingDomain` gives a continuous domain
+class the registry's capabilities (its kind, :meth:`~SwitchingDomain.simulate_demonstrations`).
 
 A learned lookahead model (:class:`LearnedLookahead`, :func:`learned_lookahead`) keeps the domain's reward
 features (they are specified, not learned: the thesis computes them from the state) and replaces its
@@ -49,12 +36,13 @@ deterministic tree); with C > 1 it is C samples, each variable's effect from a r
 from __future__ import annotations
 
 import json
-from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
+from npbrs.model.lookahead import LookaheadModel, LookaheadTree, finite_horizon_q, lookahead_tree
 
 __all__ = [
     "ContinuousDomain",
@@ -71,22 +59,9 @@ __all__ = [
     "planner_values",
     "rollout",
     "simulate_switching",
+    "SwitchingDomain",
     "world_rngs",
 ]
-
-
-@runtime_checkable
-class LookaheadModel(Protocol):
-    """What planners need of a model (module docstring)."""
-
-    num_actions: int
-    num_successors: int
-    num_features: int
-
-    def features(self, states: np.ndarray) -> np.ndarray: ...
-
-    def successors(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator | None
-                   ) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @runtime_checkable
@@ -112,66 +87,6 @@ class ContinuousDomain(LookaheadModel, Protocol):
 def is_continuous_domain(domain: Any) -> bool:
     """Whether ``domain`` follows the :class:`ContinuousDomain` protocol."""
     return isinstance(domain, ContinuousDomain)
-
-
-class LookaheadTree(NamedTuple):
-    """The lookahead trees of m root states, level by level (module docstring).
-
-    Attributes
-    ----------
-    features : tuple of h float arrays (m, (A C)^k, F), k = 1..h
-        phi of every node below the roots.
-    prob : tuple of h float arrays (m, (A C)^k)
-        The probability of the branch leading to every node, given its parent and action.
-    num_actions, num_successors : int
-    """
-
-    features: tuple
-    prob: tuple
-    num_actions: int
-    num_successors: int
-
-
-def lookahead_tree(model: LookaheadModel, states: np.ndarray, horizon: int,
-                   rng: np.random.Generator | None = None, chunk: int = 4096) -> LookaheadTree:
-    """Expand every root state h levels deep under every action and branch of ``model``.
-
-    Parameters
-    ----------
-    model : LookaheadModel
-    states : float (m, d)
-    horizon : int >= 1
-    rng : numpy Generator, optional
-        Passed to ``model.successors`` (models that sample successors).
-    chunk : int
-        Nodes expanded per call of ``model.successors`` (bounds memory).
-
-    Returns
-    -------
-    LookaheadTree
-    """
-    if int(horizon) != horizon or horizon < 1:
-        raise ConfigError(f"lookahead horizon must be a positive integer, got {horizon!r}")
-    states = np.asarray(states, dtype=np.float64)
-    if states.ndim != 2:
-        raise InputError(f"lookahead roots must be states of shape (m, d), got {states.shape}")
-    num_roots, dim = states.shape
-    num_a, num_c = int(model.num_actions), int(model.num_successors)
-    actions = np.arange(num_a)
-    frontier = states
-    features, probs = [], []
-    for _ in range(int(horizon)):
-        nxt, pr = [], []
-        for start in range(0, frontier.shape[0], chunk):
-            s, p = model.successors(frontier[start:start + chunk], actions, rng)
-            nxt.append(np.asarray(s, dtype=np.float64).reshape(-1, num_a * num_c, dim))
-            pr.append(np.asarray(p, dtype=np.float64).reshape(-1, num_a * num_c))
-        frontier = np.concatenate(nxt).reshape(-1, dim)
-        level_prob = np.concatenate(pr).reshape(num_roots, -1)
-        phi = np.asarray(model.features(frontier), dtype=np.float64)
-        features.append(phi.reshape(num_roots, level_prob.shape[1], -1))
-        probs.append(level_prob)
-    return LookaheadTree(tuple(features), tuple(probs), num_a, num_c)
 
 
 def planner_actions(model: LookaheadModel, states: np.ndarray, weights: np.ndarray, horizon: int,
@@ -203,8 +118,6 @@ def planner_actions(model: LookaheadModel, states: np.ndarray, weights: np.ndarr
 def planner_values(model: LookaheadModel, states: np.ndarray, weights: np.ndarray, horizon: int,
                    discount: float, rng: np.random.Generator | None = None) -> np.ndarray:
     """Q_h(s, a) (m, A) of the depth-h planner with hard max backups (what :func:`planner_actions` maximises)."""
-    from npbrs.model.planning import finite_horizon_q
-
     tree = lookahead_tree(model, states, horizon, rng)
     weights = np.broadcast_to(np.asarray(weights, dtype=np.float64), (len(states), model.num_features))
     rewards = [np.einsum("mjf,mf->jm", f, weights) for f in tree.features]
@@ -335,6 +248,26 @@ def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: 
 
         ds = add_distractors(ds, domain, distractors, seed)
     return ds
+
+
+class SwitchingDomain:
+    """The registry's capabilities of a continuous domain whose experts switch with a sticky skill sequence
+    (the boat): its kind, and demonstrations by :func:`simulate_switching` (``npbrs simulate``)."""
+
+    #: the domain's kind in the registry (:mod:`npbrs.domains.registry`)
+    kind: ClassVar[str] = "continuous"
+
+    def simulate_demonstrations(self, num_trajectories: int | None, length: int, switch_prob: float, seed: int,
+                                *, epsilon: float = 0.0, temperature: float | None = None,
+                                distractors: int = 0) -> xr.Dataset:
+        """:func:`simulate_switching` of ``num_trajectories`` (default 16) demonstrations of ``length`` steps."""
+        num_trajectories = 16 if num_trajectories is None else num_trajectories
+        return simulate_switching(self, num_trajectories, length, switch_prob, seed, epsilon=epsilon,
+                                  temperature=temperature, distractors=distractors)
+
+    def describe_demonstrations(self, ds: xr.Dataset) -> str:
+        """What ``npbrs simulate`` reports of the demonstrations: their number and length."""
+        return f"{ds.sizes['trajectory']} x {ds.sizes['time']} steps of {self.name}"
 
 
 def params_json(params) -> str:

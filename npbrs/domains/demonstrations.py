@@ -60,14 +60,8 @@ the standardisation, the feature specification (centres and bandwidth, callable,
 forests' settings, which the run writes into ``summary.json`` (``demonstrations_model``).
 
 **Discrete demonstrations** (``state_index``, ``action``, ``length``, no MDP file):
-:func:`learned_tabular_mdp` learns the tabular model by counting: P(s' | s, a) = n(s, a, s') / n(s, a), the
-maximum-likelihood estimate from the observed transitions. A state-action pair never observed stays in
-place (P(s | s, a) = 1): the demonstrations say nothing of it, and a self-loop neither invents a route nor
-rewards the unknown. States are 0..S-1 with S the ``num_states`` attribute where the file has one, else the
-largest index + 1; actions likewise (``num_actions``). Features are one-hot of the states (phi(s) = e_s)
-unless given: the file's ``features`` variable (phi(s_t) at every step; the same state must have the same
-features wherever it is visited; never-visited states get zeros), and/or a callable mapping the state
-indices (S,) to features (S, F').
+:func:`learned_tabular_mdp` (:mod:`npbrs.domains.demonstrations_tabular`, re-exported here) learns the tabular
+model by counting the transitions.
 
 Either model needs at least :func:`min_transitions` transitions (5 per action, and 20 in all): fewer are
 reported with how many were found.
@@ -75,15 +69,19 @@ reported with how many were found.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import xarray as xr
 
 from npbrs.domains.continuous import LearnedLookahead, continuous_transitions
-from npbrs.domains.tabular import TabularMDP
+from npbrs.domains.demonstration_files import (FEATURE_CHOICES, _augment, _check_count, _feature_option,
+                                               _file_features, _num_actions, has_simulated_domain,
+                                               load_feature_callable, min_transitions)
+from npbrs.domains.demonstrations_tabular import learned_tabular_mdp
 from npbrs.errors import ConfigError, InputError
-from npbrs.plugins import import_object, one_line
+from npbrs.model.dynamics import ForestDynamics
+from npbrs.plugins import one_line
 
 __all__ = [
     "DemonstrationsLookahead",
@@ -99,23 +97,8 @@ __all__ = [
     "rbf_features",
 ]
 
-#: the named choices of the ``features`` option (besides "package.module:function")
-FEATURE_CHOICES = ("auto", "rbf", "onehot")
-#: the least transitions per action, and in all, a model is learned from
-MIN_PER_ACTION, MIN_TOTAL = 5, 20
 #: the most standardised states k-means reads
 _KMEANS_MAX_POINTS = 20_000
-
-
-def min_transitions(num_actions: int) -> int:
-    """The least number of transitions a model is learned from: max(20, 5 A)."""
-    return max(MIN_TOTAL, MIN_PER_ACTION * int(num_actions))
-
-
-def has_simulated_domain(ds: xr.Dataset) -> bool:
-    """Whether the demonstrations name a domain npbrs can rebuild (attribute ``domain``; the ``timeseries``
-    of ``npbrs import`` names none)."""
-    return "domain" in ds.attrs and ds.attrs["domain"] != "timeseries"
 
 
 # --- standardisation ----------------------------------------------------------------------------------
@@ -184,18 +167,6 @@ def rbf_features(x: np.ndarray, num: int, seed: int) -> tuple[np.ndarray, float]
     np.fill_diagonal(gaps, np.inf)
     bandwidth = 2.0 * float(np.median(gaps.min(axis=1)))
     return centres, bandwidth if bandwidth > 0 else 1.0
-
-
-def load_feature_callable(spec: str, option: str = "--features") -> Callable:
-    """The function named by ``"package.module:function"``; ConfigError naming the option otherwise."""
-    module_name, sep, attr = spec.partition(":")
-    if not sep or not module_name or not attr:
-        raise ConfigError(f"{option} {spec!r}: give one of {', '.join(FEATURE_CHOICES)} or a Python function "
-                          "as package.module:function")
-    fn = import_object(spec, option)
-    if not callable(fn):
-        raise ConfigError(f"{option} {spec!r}: {attr!r} is a {type(fn).__name__}, not a function")
-    return fn
 
 
 class FeatureMap:
@@ -343,74 +314,6 @@ class _FeatureHolder:
         self.state_names = tuple(state_names)
 
 
-def _num_actions(ds: xr.Dataset, actions: np.ndarray, source: str) -> int:
-    """A: the ``num_actions`` attribute where the file has one (checked against the actions), else the
-    largest action + 1."""
-    largest = int(actions.max()) if actions.size else 0
-    if "num_actions" not in ds.attrs:
-        return largest + 1
-    given = ds.attrs["num_actions"]
-    if isinstance(given, (bool, np.bool_)) or not isinstance(given, (int, np.integer)) or given < 1:
-        raise InputError(f"{source}: attribute 'num_actions' must be a positive integer, got {given!r}")
-    if largest >= given:
-        raise InputError(f"{source}: variable 'action' holds {largest}, outside the num_actions={int(given)} "
-                         "actions the file's attribute declares")
-    return int(given)
-
-
-def _check_count(found: int, num_actions: int, source: str) -> None:
-    need = min_transitions(num_actions)
-    if found < need:
-        raise InputError(f"{source}: {found} transitions (s_t, a_t, s_t+1) found inside the trajectories' "
-                         f"lengths; learning the dynamics needs at least {need} (5 per action for "
-                         f"{num_actions} actions, and 20 in all)")
-
-
-def _feature_option(features: str, discrete: bool, option: str) -> str:
-    if not isinstance(features, str) or not features:
-        raise ConfigError(f"{option} must be one of {', '.join(FEATURE_CHOICES)} or package.module:function, "
-                          f"got {features!r}")
-    if ":" not in features and features not in FEATURE_CHOICES:
-        raise ConfigError(f"{option} {features!r}: give one of {', '.join(FEATURE_CHOICES)} or a Python function "
-                          "as package.module:function")
-    if discrete and features == "rbf":
-        raise ConfigError(f"{option} 'rbf' needs continuous states; discrete demonstrations take onehot, auto "
-                          "or package.module:function")
-    if not discrete and features == "onehot":
-        raise ConfigError(f"{option} 'onehot' is for discrete states (state_index); continuous demonstrations "
-                          "take rbf, auto or package.module:function")
-    return features
-
-
-def _file_features(ds: xr.Dataset, source: str) -> tuple[np.ndarray | None, list[str]]:
-    """The file's ``features`` variable (N, T, F) as float and the features' names, or (None, [])."""
-    if "features" not in ds.data_vars:
-        return None, []
-    var = ds["features"]
-    if var.dims != ("trajectory", "time", "feature"):
-        raise InputError(f"{source}: variable 'features' has dims {var.dims}, expected ('trajectory', 'time', "
-                         "'feature')")
-    if not np.issubdtype(var.dtype, np.number) or np.iscomplexobj(var.values):
-        raise InputError(f"{source}: variable 'features' has dtype {var.dtype}, expected real numbers")
-    if "feature" in var.coords:
-        names = [str(x) for x in var["feature"].values]
-    else:
-        names = [f"features[{j}]" for j in range(var.shape[2])]
-    return np.asarray(var.values, dtype=np.float64), names
-
-
-def _augment(ds: xr.Dataset, phi: np.ndarray, names: list[str]) -> xr.Dataset:
-    """The demonstrations with the file's features appended to ``state`` (variables ``feature:NAME``)."""
-    state = np.asarray(ds["state"].values, dtype=np.float64)
-    own = ([str(x) for x in ds["state_dim"].values] if "state_dim" in ds.coords
-           else [f"state[{j}]" for j in range(state.shape[2])])
-    # padding steps of either may hold anything (not NaN: the validation reads float step variables)
-    full = np.concatenate([state, np.nan_to_num(phi)], axis=2)
-    out = ds.drop_vars([v for v in ("state", "final_state", "state_dim") if v in ds.variables])
-    out["state"] = (("trajectory", "time", "state_dim"), full)
-    return out.assign_coords(state_dim=own + [f"feature:{n}" for n in names])
-
-
 def default_num_features(state_dim: int) -> int:
     """F, the number of radial basis functions of d state variables when none is given: min(16, max(4, 2 d))."""
     return min(16, max(4, 2 * int(state_dim)))
@@ -445,8 +348,6 @@ def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_feat
         ``ds``, with the file's features appended to ``state`` when it has them (the states the model plans
         from); ``ds`` itself otherwise.
     """
-    from npbrs.model.dynamics import ForestDynamics
-
     features = _feature_option(features, discrete=False, option=option)
     if isinstance(num_features, bool) or not isinstance(num_features, (int, np.integer)) or num_features < 0:
         raise ConfigError(f"num_features must be a whole number >= 0 (0: automatic), got {num_features!r}")
@@ -489,121 +390,3 @@ def demonstrations_lookahead(ds: xr.Dataset, *, features: str = "auto", num_feat
     return model, ds
 
 
-# --- discrete demonstrations ----------------------------------------------------------------------------
-def learned_tabular_mdp(ds: xr.Dataset, *, features: str = "auto", source: str = "demonstrations",
-                        option: str = "--features") -> tuple[TabularMDP, dict]:
-    """The tabular MDP of discrete demonstrations, counted from their transitions (module docstring).
-
-    Parameters
-    ----------
-    ds : xarray.Dataset
-        ``state_index``, ``action``, ``length``; optionally ``features`` (trajectory, time, feature) and the
-        attributes ``num_states``, ``num_actions``.
-    features : "auto", "onehot" or "package.module:function"
-        The callable maps state indices int (S,) to features (S, F').
-    source, option : str
-        What error messages call the data and the features option.
-
-    Returns
-    -------
-    mdp : TabularMDP
-        ``next_state`` (S, A, B), ``prob`` (S, A, B) with B the most distinct successors seen of one
-        (state, action); ``features`` (S, F).
-    description : dict
-        JSON-ready: states, actions, transitions, observed and unobserved (state, action) pairs, features.
-    """
-    from npbrs.model.dynamics import transitions_from_dataset
-
-    features = _feature_option(features, discrete=True, option=option)
-    lengths = np.asarray(ds["length"].values)
-    mask = np.arange(ds.sizes["time"])[None, :] < lengths[:, None]
-    state = np.asarray(ds["state_index"].values)
-    action = np.asarray(ds["action"].values)
-    for name, values in (("state_index", state), ("action", action)):
-        if not np.issubdtype(values.dtype, np.integer):
-            raise InputError(f"{source}: variable {name!r} has dtype {values.dtype}; npbrs needs discrete "
-                             f"{'states' if name == 'state_index' else 'actions'} (integer indices)")
-    num_actions = _num_actions(ds, action[mask], source)
-    largest = int(state[mask].max())
-    num_states = largest + 1
-    if "num_states" in ds.attrs:
-        given = ds.attrs["num_states"]
-        if isinstance(given, (bool, np.bool_)) or not isinstance(given, (int, np.integer)) or given <= largest:
-            raise InputError(f"{source}: attribute 'num_states' must be an integer above every state_index "
-                             f"(the largest is {largest}), got {given!r}")
-        num_states = int(given)
-    found = int(mask[:, 1:].sum())
-    _check_count(found, num_actions, source)
-    s, a, s_next = transitions_from_dataset(ds, num_states, num_actions)
-    pair = s * num_actions + a
-    keys, counts = np.unique(pair * num_states + s_next, return_counts=True)
-    key_pair, key_next = np.divmod(keys, num_states)
-    per_pair = np.bincount(key_pair, minlength=num_states * num_actions)
-    width = int(per_pair.max())
-    # the b-th successor of a pair: its distinct next states in increasing order
-    start = np.concatenate([[0], np.cumsum(per_pair)[:-1]])
-    branch = np.arange(len(keys)) - start[key_pair]
-    self_loop = np.repeat(np.arange(num_states), num_actions)
-    next_state = np.repeat(self_loop[:, None], width, axis=1)
-    prob = np.zeros((num_states * num_actions, width))
-    next_state[key_pair, branch] = key_next
-    prob[key_pair, branch] = counts / np.bincount(key_pair, weights=counts,
-                                                  minlength=num_states * num_actions)[key_pair]
-    unseen = per_pair == 0
-    prob[unseen, 0] = 1.0
-    phi, names = _discrete_features(ds, features, num_states, mask, source, option)
-    mdp = TabularMDP(next_state.reshape(num_states, num_actions, width).astype(np.int32),
-                     prob.reshape(num_states, num_actions, width), phi)
-    description = {
-        "kind": "discrete: transition counts of the demonstrations (unobserved pairs stay in place)",
-        "num_states": num_states, "num_actions": num_actions, "transitions": found,
-        "observed_pairs": int((~unseen).sum()), "unobserved_pairs": int(unseen.sum()),
-        "features": {"names": names, "option": features,
-                     "file_features": "features" in ds.data_vars,
-                     "onehot": features == "onehot" or (features == "auto" and "features" not in ds.data_vars),
-                     **({"callable": features} if ":" in features else {})},
-    }
-    return mdp, description
-
-
-def _discrete_features(ds, features, num_states, mask, source, option) -> tuple[np.ndarray, list[str]]:
-    """phi (S, F) of discrete demonstrations and the features' names (module docstring)."""
-    phi_file, names = _file_features(ds, source)
-    parts, all_names = [], []
-    if phi_file is not None:
-        state = np.asarray(ds["state_index"].values)[mask]
-        rows = phi_file[mask]
-        table = np.zeros((num_states, rows.shape[1]))
-        table[state] = rows
-        differ = ~np.isclose(table[state], rows).all(axis=1)
-        if differ.any():
-            where = np.argwhere(mask)[int(np.flatnonzero(differ)[0])]
-            raise InputError(f"{source}: variable 'features' differs between visits of state "
-                             f"{int(state[differ][0])} (first at trajectory {int(where[0])}, time {int(where[1])}); "
-                             "features of discrete states must be a function of the state")
-        parts.append(table)
-        all_names += names
-    if features == "onehot" or (features == "auto" and phi_file is None):
-        parts.append(np.eye(num_states))
-        all_names += [f"state={s}" for s in range(num_states)]
-    elif ":" in features:
-        fn = load_feature_callable(features, option)
-        index = np.arange(num_states)
-        try:
-            out = fn(index)
-        except Exception as exc:  # noqa: BLE001 - the user's function failing is the user's
-            raise ConfigError(f"{option} {features!r} fails on the state indices (shape ({num_states},)): "
-                              f"{type(exc).__name__}: {one_line(exc)}") from None
-        out = np.asarray(out, dtype=np.float64)
-        if out.ndim == 1 and out.shape[0] == num_states:
-            out = out[:, None]
-        if out.ndim != 2 or out.shape[0] != num_states:
-            raise ConfigError(f"{option} {features!r} returned shape {out.shape} for the {num_states} state "
-                              f"indices; it must map states ({num_states},) to features ({num_states}, F)")
-        bad = ~np.isfinite(out).all(axis=1)
-        if bad.any():
-            raise ConfigError(f"{option} {features!r} returned NaN or infinite features at state "
-                              f"{int(np.flatnonzero(bad)[0])}")
-        parts.append(out)
-        all_names += [f"{features}[{j}]" for j in range(out.shape[1])]
-    return np.concatenate(parts, axis=1), all_names

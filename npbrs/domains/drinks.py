@@ -33,7 +33,8 @@ import math
 import numpy as np
 import xarray as xr
 
-from npbrs.domains.arm import NUM_JOINTS, OPEN, LatticeArm, _check_common, _is_int, noisy_demonstrator
+from npbrs.domains.arm import _check_common, noisy_demonstrator
+from npbrs.domains.lattice_arm import NUM_JOINTS, OPEN, LatticeArm, _is_int
 from npbrs.errors import ConfigError
 
 __all__ = ["DRINKS", "DrinkTracker", "DrinksDomain", "DrinksParams", "INTENT_WEIGHTS"]

@@ -28,9 +28,10 @@ import numpy as np
 import scipy.sparse
 import xarray as xr
 
-from npbrs.domains import FactoredDomain, get_domain
-from npbrs.domains.tabular import TabularMDP
+from npbrs.domains.factored import FactoredDomain, _sample_categorical
+from npbrs.domains.registry import get_domain
 from npbrs.errors import ConfigError
+from npbrs.model.mdp import TabularMDP
 
 __all__ = ["DEFAULT_DISCOUNT", "check_noise", "expert_policies", "greedy_policy", "noise_rng", "noisy_action_probs",
            "noisy_chooser", "simulate_switching", "value_iteration"]
@@ -144,7 +145,6 @@ def noisy_chooser(epsilon: float, temperature: float | None, rng: np.random.Gene
     per row from :func:`noisy_action_probs` with ``rng``."""
     if epsilon == 0.0 and temperature is None:
         return greedy
-    from npbrs.domains import _sample_categorical
 
     def choose(q):
         return _sample_categorical(rng, noisy_action_probs(q, epsilon, temperature))

@@ -35,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from npbrs.domains import DomainEnv, FactoredDomain
+from npbrs.domains.factored import DomainEnv, FactoredDomain
+from npbrs.domains.variables import StateVariables
 from npbrs.errors import ConfigError, InputError
 
 __all__ = ["HighwayDomain", "HighwayEnv", "HighwayParams"]
@@ -206,6 +207,18 @@ class HighwayDomain(FactoredDomain):
     def _distances(self, exo) -> np.ndarray:
         shape = (self.params.num_distances,) * self.params.num_lanes
         return np.stack(np.unravel_index(exo, shape), axis=-1).astype(np.int64)
+
+    def _state_variables(self, position: str) -> StateVariables:
+        """``lane``, ``d_0`` .. ``d_{L-1}`` and ``collision`` (:mod:`npbrs.domains.variables`; ``position`` has
+        no other form here)."""
+        states = np.arange(self.num_states)
+        collision = self.features[:, 0].astype(np.int64)
+        lane, distances = self.decode_state(states)
+        num_l, num_d = self.params.num_lanes, self.params.num_distances
+        values = np.concatenate([lane[:, None], distances, collision[:, None]], axis=1)
+        names = ("lane", *(f"d_{i}" for i in range(num_l)), "collision")
+        radix = np.array([self.num_positions, *([num_d] * num_l)])
+        return StateVariables.of(values, names, radix, np.zeros(len(names), dtype=bool))
 
     def describe_state(self, state_index: int) -> dict[str, Any]:
         """``position`` (0 = left verge), its name, and the ``distances`` ahead per lane (left to right)."""

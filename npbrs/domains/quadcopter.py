@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from npbrs.domains import DomainEnv, FactoredDomain
+from npbrs.domains.factored import DomainEnv, FactoredDomain
+from npbrs.domains.variables import StateVariables
 from npbrs.errors import ConfigError, InputError
 
 __all__ = ["QuadcopterDomain", "QuadcopterEnv", "QuadcopterParams"]
@@ -163,6 +164,24 @@ class QuadcopterDomain(FactoredDomain):
     def _window(self, exo) -> np.ndarray:
         shape = (len(self.params.hoops),) * self.params.lookahead
         return np.stack(np.unravel_index(exo, shape), axis=-1).astype(np.int64)
+
+    def _state_variables(self, position: str) -> StateVariables:
+        """The position (``position`` ``"cell"``: one variable p, ``"row_col"``: ``row`` and ``col``), ``h_1`` ..
+        ``h_n`` and ``collision`` (:mod:`npbrs.domains.variables`); h_n, the newly drawn slice, is random."""
+        states = np.arange(self.num_states)
+        collision = self.features[:, 0].astype(np.int64)
+        row, col, hoops = self.decode_state(states)
+        p = self.params
+        if position == "cell":
+            where, where_names, where_radix = (row * p.cols + col)[:, None], ("position",), [self.num_positions]
+        else:
+            where, where_names, where_radix = np.stack([row, col], axis=1), ("row", "col"), [p.rows, p.cols]
+        values = np.concatenate([where, hoops, collision[:, None]], axis=1)
+        names = (*where_names, *(f"h_{k + 1}" for k in range(p.lookahead)), "collision")
+        radix = np.array([*where_radix, *([len(p.hoops)] * p.lookahead)])
+        random = np.zeros(len(names), dtype=bool)
+        random[len(where_names) + p.lookahead - 1] = True  # h_n: the newly drawn slice
+        return StateVariables.of(values, names, radix, random)
 
     def describe_state(self, state_index: int) -> dict[str, Any]:
         """``row`` (0 = top), ``col`` (0 = left) and the ``hoops`` of the current and next slices."""

@@ -33,10 +33,11 @@ from typing import NamedTuple
 import numpy as np
 import xarray as xr
 
-from npbrs.domains import FactoredDomain, domain_from_dataset
 from npbrs.domains.experts import DEFAULT_DISCOUNT, expert_policies
-from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit
+from npbrs.domains.factored import FactoredDomain
+from npbrs.domains.registry import domain_from_dataset
 from npbrs.errors import InputError
+from npbrs.model.mdp import TabularMDP, validate_demonstrations_fit
 
 __all__ = ["ContinuousReplay", "Replay", "continuous_view", "replay_continuous", "replay_continuous_experts",
            "replay_experts", "replay_segmentation"]

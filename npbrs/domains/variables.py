@@ -13,7 +13,9 @@ the chapter 3 state:
 
 The tabular index is a mixed-radix number of the *index* variables (the position and the exogenous ones,
 :class:`FactoredDomain`'s ``s = p * E + e``); the collision flag is a function of them, predicted by a
-learned model like any other variable but not needed to name a successor. ``random`` marks the variables
+learned model like any other variable but not needed to name a successor. Each domain writes its own
+(:meth:`FactoredDomain.state_variables`), so that the model layer's :func:`npbrs.model.dynamics.learned_mdp`
+asks the domain for them. ``random`` marks the variables
 whose next value the environment draws afresh with no dependence on the state (the quadcopter's newest hoop
 h_n), which the thesis excludes from model accuracy (4.3.1).
 """
@@ -24,8 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from npbrs.domains import FactoredDomain
-from npbrs.errors import ConfigError
+from npbrs.domains.factored import FactoredDomain
 
 __all__ = ["StateVariables", "state_variables"]
 
@@ -55,6 +56,13 @@ class StateVariables(NamedTuple):
         """I, the variables that name a state."""
         return int(self.radix.size)
 
+    @classmethod
+    def of(cls, values, names, radix, random) -> "StateVariables":
+        """The state variables with canonical dtypes (int64 values, read-only, and radix)."""
+        values = np.asarray(values).astype(np.int64)
+        values.flags.writeable = False
+        return cls(values, tuple(names), np.asarray(radix).astype(np.int64), np.asarray(random, dtype=bool))
+
     def encode(self, index_values) -> np.ndarray:
         """The tabular state of index-variable vectors (..., I); values outside their range are clipped."""
         index_values = np.asarray(index_values, dtype=np.int64)
@@ -63,40 +71,11 @@ class StateVariables(NamedTuple):
 
 
 def state_variables(domain: FactoredDomain, position: str = "cell") -> StateVariables:
-    """The chapter 4 state variables of a highway or quadcopter domain (module docstring).
+    """The chapter 4 state variables of a highway or quadcopter domain (module docstring), which each domain
+    defines itself (:meth:`FactoredDomain.state_variables`).
 
     ``position`` (quadcopter only): ``"cell"`` writes the position as the thesis's single variable
     p = row * cols + col; ``"row_col"`` as two variables ``row`` and ``col``, whose walls a relative model
     gets right by clipping alone.
     """
-    if position not in ("cell", "row_col"):
-        raise ConfigError(f"position must be 'cell' or 'row_col', got {position!r}")
-    from npbrs.domains.highway import HighwayDomain
-    from npbrs.domains.quadcopter import QuadcopterDomain
-
-    states = np.arange(domain.num_states)
-    collision = domain.features[:, 0].astype(np.int64)
-    if isinstance(domain, HighwayDomain):
-        position, distances = domain.decode_state(states)
-        num_l, num_d = domain.params.num_lanes, domain.params.num_distances
-        values = np.concatenate([position[:, None], distances, collision[:, None]], axis=1)
-        names = ("lane", *(f"d_{i}" for i in range(num_l)), "collision")
-        radix = np.array([domain.num_positions, *([num_d] * num_l)])
-        random = np.zeros(len(names), dtype=bool)
-    elif isinstance(domain, QuadcopterDomain):
-        row, col, hoops = domain.decode_state(states)
-        p = domain.params
-        if position == "cell":
-            where, where_names, where_radix = (row * p.cols + col)[:, None], ("position",), [domain.num_positions]
-        else:
-            where, where_names, where_radix = np.stack([row, col], axis=1), ("row", "col"), [p.rows, p.cols]
-        values = np.concatenate([where, hoops, collision[:, None]], axis=1)
-        names = (*where_names, *(f"h_{k + 1}" for k in range(p.lookahead)), "collision")
-        radix = np.array([*where_radix, *([len(p.hoops)] * p.lookahead)])
-        random = np.zeros(len(names), dtype=bool)
-        random[len(where_names) + p.lookahead - 1] = True  # h_n: the newly drawn slice
-    else:
-        raise ConfigError(f"no state variables are defined for the {domain.name} domain")
-    values = values.astype(np.int64)
-    values.flags.writeable = False
-    return StateVariables(values, names, radix.astype(np.int64), random)
+    return domain.state_variables(position)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln, logsumexp
 
-from npbrs.inference.messages import (
+from npbrs.model.messages import (
     feature_transitions,
     ffbs,
     log_marginal,

@@ -32,7 +32,7 @@ from jax.flatten_util import ravel_pytree
 from jax.scipy.special import betaln, gammaln
 from numpyro.distributions import constraints
 
-from npbrs.inference.messages import feature_transitions
+from npbrs.model.messages import feature_transitions
 
 __all__ = [
     "HyperPrior",

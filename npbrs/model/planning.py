@@ -2,7 +2,7 @@
 Boltzmann policies, discounted occupancies and expected feature counts.
 
 The MDP is ``next_state[s, a, b]`` (the b-th successor of action a in state s) with probability
-``prob[s, a, b]`` (see :mod:`npbrs.domains.tabular`). Rewards are **state rewards** ``r(s)`` of the state
+``prob[s, a, b]`` (:class:`npbrs.model.mdp.TabularMDP`). Rewards are **state rewards** ``r(s)`` of the state
 being left, so a backup is
 
     Q(s, a) = r(s) + discount * sum_b prob[s, a, b] V(next_state[s, a, b]).
@@ -20,6 +20,9 @@ log-likelihood in closed form at the soft fixed point (empirical minus expected 
 linear system solved by warm-startable fixed-length sweeps): the same gradient as unrolled autodiff once the
 sweeps have converged, several times cheaper, and what the reward emissions use. Inside the sweeps values
 are held as (S, K) so that a successor gather reads K contiguous numbers.
+
+The backups of lookahead trees (:func:`finite_horizon_q`, receding-horizon planning) live with the trees in
+:mod:`npbrs.model.lookahead` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+
+from npbrs.model.lookahead import LOOKAHEAD_BACKUPS, finite_horizon_q
 
 __all__ = [
     "SparseRows",
@@ -419,78 +424,3 @@ def demonstration_log_likelihood(
     grad = tau_k[:, :, 0] * (n_k - d_sk.T)
     log_lik = jnp.sum(counts * log_pi, axis=(1, 2))
     return DemoLikelihood(log_lik, grad, v, d_sk.T, log_pi)
-
-
-#: the value of a lookahead node from its action values, see :func:`finite_horizon_q`
-LOOKAHEAD_BACKUPS = ("soft", "boltzmann", "max")
-
-
-def finite_horizon_q(rewards, prob, num_actions, num_successors, discount, tau, backup="soft", leaf=None):
-    """Depth-h action values of the roots of lookahead trees (receding-horizon planning, sparse sampling).
-
-    A tree of depth h has (A C)^k nodes at level k = 0..h (one root at level 0): node j at level k has, for
-    every action a and branch c, the child j * A * C + a * C + c at level k + 1, reached with probability
-    ``prob[k][child]`` (the C branches of one (node, a) sum to 1; C = 1 for a deterministic model; unused
-    branches have probability 0). Rewards are those of the state reached, r(s'). The recursion is
-
-        V_h(node) = leaf(node) (0 when ``leaf`` is None),
-        Q_{k-1}(node, a) = sum_c p(child) [r(child) + discount V_k(child)],   child = (node, a, c),
-        V_{k-1}(node) = the backup over a of Q_{k-1}(node, .),
-
-    with ``backup`` one of :data:`LOOKAHEAD_BACKUPS`:
-
-    - ``"soft"``: V = (1 / tau) log sum_a exp(tau Q_a) (maximum causal entropy; the irl emission's choice);
-    - ``"boltzmann"``: V = sum_a softmax(tau Q)_a Q_a (the Boltzmann average of MacGlashan and Littman's
-      differentiable sparse sampling);
-    - ``"max"``: V = max_a Q_a (the optimal finite-horizon planner; experts).
-
-    Returns Q at the roots. Pure jnp, so ``jax.grad`` differentiates it in rewards (and leaf values).
-    The node axis comes first and any batch axes (roots, rewards) after it: reductions over actions and
-    branches then run over leading axes, vectorised along the long batch axes (about 10x faster on CPU
-    than reducing a trailing axis of length A).
-
-    Parameters
-    ----------
-    rewards : sequence of h float arrays ((A C)^k, ...), k = 1..h
-        r(s') of every node below the roots, level by level, with batch axes ``...`` (e.g. (M, K)).
-    prob : sequence of h float arrays ((A C)^k, ...) broadcasting against ``rewards``
-        The branch probability of every node.
-    num_actions, num_successors : int
-        A and C.
-    discount : float
-    tau : float or array broadcasting against the batch axes (e.g. (K,) for one per reward)
-        Inverse temperature of the soft and Boltzmann backups (ignored by ``"max"``).
-    backup : str
-    leaf : float array ((A C)^h, ...), optional
-        Values of the deepest nodes.
-
-    Returns
-    -------
-    float (A, ...)
-        Q_h(root, a).
-    """
-    if backup not in LOOKAHEAD_BACKUPS:
-        raise ValueError(f"backup must be one of {LOOKAHEAD_BACKUPS}, got {backup!r}")
-    depth = len(rewards)
-    if depth < 1 or len(prob) != depth:
-        raise ValueError(f"need one reward and one probability array per level, got {len(rewards)} and {len(prob)}")
-    tau = jnp.asarray(tau)
-
-    def node_value(q):  # q: (parents, A, ...)
-        if backup == "max":
-            return jnp.max(q, axis=1)
-        if backup == "soft":
-            return jax.nn.logsumexp(tau * q, axis=1) / tau
-        return jnp.sum(jax.nn.softmax(tau * q, axis=1) * q, axis=1)
-
-    value = None if leaf is None else jnp.asarray(leaf)
-    q = None
-    for level in range(depth - 1, -1, -1):
-        r = jnp.asarray(rewards[level])
-        target = r if value is None else r + discount * value
-        weighted = jnp.asarray(prob[level]) * target
-        parents = weighted.shape[0] // (num_actions * num_successors)
-        q = weighted.reshape((parents, num_actions, num_successors) + weighted.shape[1:]).sum(2)
-        if level > 0:
-            value = node_value(q)
-    return q[0]

@@ -52,7 +52,7 @@ import optax
 from jax import lax
 from jax.scipy.special import gammaln
 
-from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit, validate_mdp
+from npbrs.model.mdp import TabularMDP, validate_demonstrations_fit, validate_mdp
 from npbrs.errors import ConfigError
 from npbrs.model.emissions.base import Emission, tree_take
 from npbrs.model.planning import (

@@ -51,7 +51,7 @@ import numpy as np
 import optax
 from jax import lax
 
-from npbrs.domains.continuous import LookaheadModel, lookahead_tree
+from npbrs.model.lookahead import LookaheadModel, lookahead_tree
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
 from npbrs.model.emissions.maxent_irl import _log_normal

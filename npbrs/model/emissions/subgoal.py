@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit, validate_mdp
+from npbrs.model.mdp import TabularMDP, validate_demonstrations_fit, validate_mdp
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
 from npbrs.model.emissions.maxent_irl import default_num_iters
