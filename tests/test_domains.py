@@ -298,6 +298,27 @@ def test_registry():
     assert domain_from_dataset(ds).params == small.params
 
 
+def test_one_registry_of_every_kind():
+    """Every registered domain declares its kind and what the CLI's simulate needs; the names of each kind
+    are the registry's, in its order."""
+    from npbrs.domains import CONTINUOUS_DOMAIN_NAMES, TASK_DOMAIN_NAMES
+    from npbrs.domains.registry import KINDS, domain_class, domain_names
+
+    assert domain_names() == ("highway", "quadcopter", "highway_continuous", "boat", "arm", "drinks")
+    assert (DOMAIN_NAMES, CONTINUOUS_DOMAIN_NAMES, TASK_DOMAIN_NAMES) == tuple(domain_names(k) for k in KINDS)
+    assert CONTINUOUS_DOMAIN_NAMES == ("boat",) and TASK_DOMAIN_NAMES == ("arm", "drinks")
+    for name in domain_names():
+        cls = domain_class(name)
+        assert cls.name == name and cls.kind in KINDS
+        assert callable(cls.simulate_demonstrations) and callable(cls.describe_demonstrations)
+    with pytest.raises(ConfigError, match="known kinds: factored, continuous, task"):
+        domain_names("tabular")
+    ds = get_domain("highway").simulate_demonstrations(None, 4, 0.1, 0)
+    assert ds.sizes["trajectory"] == 16 and get_domain("highway").describe_demonstrations(ds) == \
+        "16 x 4 steps of highway"
+    assert ds.identical(simulate_switching("highway", 16, 4, 0.1, seed=0))
+
+
 @pytest.mark.parametrize(("params", "message"), [
     ({"num_lanes": 1, "closing_prob": (1.0,)}, r"^highway num_lanes must be an integer >= 2, got 1"),
     ({"closing_prob": (1.0, 1.0)}, r"^highway closing_prob must hold num_lanes = 3 probabilities in \(0, 1\], "

@@ -13,7 +13,7 @@ imports no domain module.
 
 from __future__ import annotations
 
-from npbrs.domains.factored import DomainEnv, FactoredDomain, Rollout, _sample_categorical  # noqa: F401
+from npbrs.domains.factored import DomainEnv, FactoredDomain, Rollout
 from npbrs.domains.registry import domain_from_dataset, domain_names, get_domain
 
 __all__ = [
