@@ -270,7 +270,7 @@ def sweep_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace the runs in an existing folder"),
 ):
     """Run variants x seeds on Ray (local, or a cluster with --address) and gather the run directories."""
-    from npbrs.inference.sweep import load_variants, sweep
+    from npbrs.inference.grid import load_variants, run_grid
 
     if variants is not None and emission:
         raise ConfigError("give either --variants FILE or --emission, not both")
@@ -279,8 +279,8 @@ def sweep_cmd(
     else:
         base, table = {}, {e: {"emission": e} for e in (emission or ["ar"])}
     overrides = {k: v for k, v in dict(chains=chains, sweeps=sweeps, time_limit=time_limit).items() if v is not None}
-    index = sweep(demos, out, table, seeds, base=base, mdp=mdp, address=address, overrides=overrides,
-                  overwrite=overwrite, num_cpus=num_cpus, echo=typer.echo)
+    index = run_grid(demos, out, table, seeds, base=base, mdp=mdp, address=address, overrides=overrides,
+                     overwrite=overwrite, num_cpus=num_cpus, echo=typer.echo)
     failed = [k for k, v in index["runs"].items() if "error" in v]
     typer.echo(f"wrote {out}/sweep.json: {len(index['runs']) - len(failed)} run(s) in {index['wall_s']:.1f} s; "
                f"compare them with: npbrs compare {out}/*_s*")
@@ -295,7 +295,7 @@ def demo(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ):
     """A small highway problem end to end: simulate, run two chains of the irl sampler, report."""
-    from npbrs.analysis.report import DEMO, run_demo
+    from npbrs.analysis.demo import DEMO, run_demo
 
     typer.echo(f"simulating {DEMO['trajectories']} {DEMO['domain']} demonstrations of {DEMO['length']} steps and "
                f"segmenting them with {DEMO['chains']} chains of the {DEMO['emission']} sampler into {out}")

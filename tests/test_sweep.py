@@ -6,7 +6,7 @@ import json
 import pytest
 
 from npbrs.errors import ConfigError
-from npbrs.inference.sweep import load_variants
+from npbrs.inference.grid import load_variants
 
 ray = pytest.importorskip("ray", reason="npbrs sweep needs the optional Ray extra (pip install 'npbrs[ray]')")
 

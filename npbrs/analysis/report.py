@@ -11,7 +11,6 @@ file and loads nothing from the network: it can be mailed or archived on its own
   of time steps, the skills' parameters and the acceptance rates (:mod:`npbrs.analysis.plots`).
 
 :func:`summary_table` is the terminal version of the diagnostics (a rich Table) that the command prints.
-:func:`run_demo` is ``npbrs demo``: a small highway problem simulated, segmented and reported end to end.
 """
 
 from __future__ import annotations
@@ -26,9 +25,9 @@ import numpy as np
 
 from npbrs.analysis import plots
 from npbrs.analysis.diagnostics import Diagnostics, Run, diagnose, load_run
-from npbrs.errors import ConfigError, InputError, NpbrsError
+from npbrs.errors import InputError, NpbrsError
 
-__all__ = ["run_figures", "write_report", "summary_table", "mode_sentence", "DEMO", "run_demo"]
+__all__ = ["run_figures", "write_report", "summary_table", "mode_sentence"]
 
 _CSS = """
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto; max-width: 1150px;
@@ -325,45 +324,3 @@ def summary_table(run: Run, diagnostics: Diagnostics):
                       _fmt(q.mcse_mean, 3), f"[{style[q.ok]}]{q.status}[/]" if q.name in diagnostics.verdict_uses
                       else f"[dim]{q.status} (not judged)[/]")
     return table
-
-
-#: the problem and the run of ``npbrs demo``: small enough for a few minutes on a laptop's CPU, compile included
-DEMO = dict(domain="highway", trajectories=6, length=150, switch_prob=0.02, seed=0, emission="irl", chains=2,
-            sweeps=60, time_limit=200.0)
-
-
-def run_demo(out="npbrs-demo", progress: bool = True, **overrides) -> Path:
-    """Simulate the demo's highway problem, run its chains, write the report; return the report's path.
-
-    Writes ``out/demos.nc`` (the demonstrations), ``out/run/`` (the run directory) and ``out/report.html``
-    (its figures in ``out/run/report/``). ``overrides`` replace entries of :data:`DEMO`; the run stops
-    cleanly at ``time_limit`` seconds (compile included) if its sweeps take longer.
-    """
-    from npbrs.domains import get_domain
-    from npbrs.domains.experts import simulate_switching
-    from npbrs.inference.run import RunConfig, run
-    from npbrs.io import save_demonstrations
-
-    unknown = sorted(set(overrides) - set(DEMO))
-    if unknown:
-        raise ConfigError(f"unknown demo option(s) {', '.join(unknown)}; known: {', '.join(DEMO)}")
-    opts = {**DEMO, **overrides}
-    out = Path(out)
-    demos, run_dir = out / "demos.nc", out / "run"
-    if (run_dir / "config.json").is_file():
-        previous = json.loads((run_dir / "config.json").read_text()).get("demos")
-        if previous is None or Path(previous).resolve() != demos.resolve():
-            raise ConfigError(f"{run_dir} holds a run that is not the demo's; choose another --out")
-    elif run_dir.exists() and any(run_dir.iterdir()):
-        raise ConfigError(f"{run_dir} exists and is not a demo run; choose another --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create the demo directory ({exc.strerror})") from None
-    ds = simulate_switching(get_domain(opts["domain"]), opts["trajectories"], opts["length"], opts["switch_prob"],
-                            opts["seed"])
-    save_demonstrations(ds, demos)
-    cfg = RunConfig(demos=str(demos), emission=opts["emission"], chains=opts["chains"], sweeps=opts["sweeps"],
-                    time_limit=opts["time_limit"], seed=opts["seed"])
-    run(cfg, run_dir, overwrite=True, progress=progress)
-    return write_report(run_dir, out / "report.html")

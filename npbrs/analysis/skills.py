@@ -35,23 +35,19 @@ library from any weights (e.g. the annotated skills' intents), :func:`load_libra
 (validating it), and :class:`SkillOption` runs a skill as an option: initiable anywhere, its policy the
 planner above, terminating as above.
 
-:func:`commands_to_make` counts the commands a person needs to make a drink (thesis Table 5.1): a
-breadth-first search over command sequences, one command being either a whole option run to termination
-or one primitive gripper action (open, close), for the fewest commands that reach each subgoal of the
-recipe in turn (hold the ingredient, pour it). Without skills every primitive action is a command, so the
-primitive actions the options executed are the "without skills" count of the same path.
+:func:`commands_to_make` (:mod:`npbrs.analysis.drink_commands`, re-exported here) counts the commands a
+person needs to make a drink with a library's skills (thesis Table 5.1).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
-from collections import deque
 from pathlib import Path
 
 import numpy as np
 
+from npbrs.analysis.drink_commands import commands_to_make
 from npbrs.errors import ConfigError, InputError
 
 __all__ = [
@@ -298,12 +294,12 @@ def _used_modes(seg, ds, z, mask):
 
 
 def _write_library(library, out) -> Path:
+    from npbrs.io import atomic_write
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     target = out / "skills.json"
-    tmp = out / ".skills.json.tmp"
-    tmp.write_text(json.dumps(dict(library), indent=2))
-    os.replace(tmp, target)
+    atomic_write(target, lambda handle: handle.write(json.dumps(dict(library), indent=2).encode()))
     return target
 
 
@@ -342,102 +338,3 @@ def _export_without_domain(run_dir, out, config, seg, ds, demos_path, z, mask, w
         "source": {"run": str(run_dir.resolve()), "emission": config.get("emission"), "demos": str(demos_path)},
     }
     return _write_library(_check_library(raw, "skill library"), out)
-
-
-# --- command counts (Table 5.1) --------------------------------------------------------------------------
-def _subgoals(recipe):
-    goals = []
-    for ingredient in recipe:
-        goals.append(("hold", ingredient))
-        goals.append(("pour", ingredient))
-    return goals
-
-
-def _reached(goal, tracker) -> bool:
-    kind, ingredient = goal
-    return tracker.held == ingredient if kind == "hold" else ingredient in tracker.poured
-
-
-def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, max_depth: int = 4,
-                     primitives: tuple[int, ...] = (14, 15), start=None) -> dict:
-    """The fewest commands that make ``drink`` with a library's options and primitive gripper actions.
-
-    Parameters
-    ----------
-    library : SkillLibrary or None
-        None: primitive gripper actions only (then nothing can be reached beyond the start).
-    drink : str
-        A recipe of :data:`npbrs.domains.drinks.DRINKS`.
-    domain : DrinksDomain, optional
-        Default: the library's.
-    max_depth : int
-        The most commands searched per subgoal.
-    primitives : action indices
-        The primitive actions available as single commands.
-    start : int array (8,), optional
-        The starting lattice point (default: home with the hand open).
-
-    Returns
-    -------
-    dict
-        ``made`` (bool), ``commands`` (the sequence of command names), ``with_skills`` (their number),
-        ``primitive_actions`` (the primitive actions they executed: the command count without skills of the
-        same path), ``subgoal_commands`` (commands per subgoal).
-    """
-    from npbrs.domains.drinks import DRINKS, DrinkTracker
-
-    if drink not in DRINKS:
-        raise ConfigError(f"unknown drink {drink!r}; drinks: {', '.join(DRINKS)}")
-    domain = library.domain if domain is None else domain
-    options = [] if library is None else [library.option(k) for k in range(len(library["skills"]))]
-    commands = [(opt.name, opt) for opt in options] + [(domain.action_names[a], a) for a in primitives]
-    current = np.zeros(domain.state_dim, dtype=np.int64) if start is None else np.asarray(start)
-    tracker = DrinkTracker(domain)
-    sequence, executed, per_goal = [], 0, []
-    for goal in _subgoals(DRINKS[drink]):
-        if _reached(goal, tracker):
-            per_goal.append(0)
-            continue
-        found = _search(domain, commands, current, tracker, goal, max_depth)
-        if found is None:
-            return {"drink": drink, "made": False, "commands": sequence, "with_skills": len(sequence),
-                    "primitive_actions": executed, "subgoal_commands": per_goal, "failed_at": list(goal)}
-        names, current, tracker, steps = found
-        sequence += names
-        executed += steps
-        per_goal.append(len(names))
-    return {"drink": drink, "made": True, "commands": sequence, "with_skills": len(sequence),
-            "primitive_actions": executed, "subgoal_commands": per_goal}
-
-
-def _apply(domain, command, lattice, tracker):
-    """Run one command: (new lattice point, new tracker, primitive actions executed)."""
-    if isinstance(command, SkillOption):
-        run = command.run(lattice)
-        path = run.lattice
-    else:
-        path = np.stack([lattice, domain.successors_lattice(lattice, command)])
-    tracker = tracker.copy()
-    tracker.run(path)
-    return path[-1], tracker, len(path) - 1
-
-
-def _search(domain, commands, lattice, tracker, goal, max_depth):
-    """Breadth-first search for the shortest command sequence reaching ``goal``."""
-    frontier = deque([(lattice, tracker, [], 0)])
-    seen = {(lattice.tobytes(), tracker.key())}
-    while frontier:
-        state, track, names, steps = frontier.popleft()
-        if len(names) >= max_depth:
-            continue
-        for name, command in commands:
-            nxt, new_track, executed = _apply(domain, command, state, track)
-            if executed == 0:
-                continue
-            if _reached(goal, new_track):
-                return names + [name], nxt, new_track, steps + executed
-            key = (nxt.tobytes(), new_track.key())
-            if key not in seen:
-                seen.add(key)
-                frontier.append((nxt, new_track, names + [name], steps + executed))
-    return None

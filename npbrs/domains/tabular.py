@@ -10,8 +10,6 @@ features phi(s). The netCDF file format (variables ``next_state``, ``prob``, ``f
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -155,24 +153,18 @@ def load_mdp(path) -> TabularMDP:
 
 
 def save_mdp(mdp: TabularMDP, path) -> None:
-    """Validate ``mdp`` and write it to ``path`` as netCDF (h5netcdf), atomically (temporary file, rename)."""
+    """Validate ``mdp`` and write it to ``path`` as netCDF (h5netcdf), atomically (:func:`npbrs.io.atomic_write`)."""
     import xarray as xr
 
     path = Path(path)
     mdp = validate_mdp(mdp, source=str(path))
     ds = xr.Dataset({name: (dims, np.asarray(getattr(mdp, name))) for name, dims in _MDP_DIMS.items()})
+    from npbrs.io import atomic_write
+
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as err:
-        raise InputError(f"{path}: cannot write to directory '{path.parent}' ({err.strerror or err})") from None
-    os.close(fd)
-    try:
-        ds.to_netcdf(tmp, engine="h5netcdf")
-        os.replace(tmp, path)
+        atomic_write(path, lambda handle: ds.to_netcdf(handle.name, engine="h5netcdf"))
     except OSError as err:
         raise InputError(f"{path}: could not write the MDP ({err.strerror or err})") from None
-    finally:
-        Path(tmp).unlink(missing_ok=True)
 
 
 def _integer_steps(values: np.ndarray, valid: np.ndarray, name: str, upper: int, what: str, source: str):

@@ -1,4 +1,7 @@
-"""Many runs at once on Ray: variants x seeds of :func:`npbrs.inference.run.run`, gathered in one folder.
+"""A grid of runs on Ray: variants x seeds of :func:`npbrs.inference.run.run`, gathered in one folder.
+
+(A grid, not :func:`npbrs.inference.sampler.sweep`, one iteration of the MCMC sampler; the command that runs
+a grid is ``npbrs sweep``, as in a parameter sweep.)
 
 ``npbrs sweep DEMOS --variants grid.toml --seed 0 --seed 1 --out runs/grid`` runs every (variant, seed) pair as
 one Ray task and writes each run directory to ``runs/grid/<variant>_s<seed>/``, ready for
@@ -41,7 +44,7 @@ from pathlib import Path
 
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["load_variants", "sweep", "run_task"]
+__all__ = ["load_variants", "run_grid", "run_task"]
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -115,9 +118,9 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     return {"summary": summary, "files": files}
 
 
-def sweep(demos, out, variants: dict[str, dict], seeds, base: dict | None = None, mdp=None,
-          address: str | None = None, overrides: dict | None = None, overwrite: bool = False,
-          num_cpus: int | None = None, echo=print) -> dict:
+def run_grid(demos, out, variants: dict[str, dict], seeds, base: dict | None = None, mdp=None,
+             address: str | None = None, overrides: dict | None = None, overwrite: bool = False,
+             num_cpus: int | None = None, echo=print) -> dict:
     """Run every (variant, seed) on Ray and gather the run directories under ``out``.
 
     Parameters
