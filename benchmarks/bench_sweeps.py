@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 T_PROCESS = time.time()
 
 TARGETS = {"highway": {"hamming": 0.1, "reward_ratio": 0.97}, "quadcopter": {"hamming": 0.1, "reward_ratio": 0.97},
@@ -42,12 +43,9 @@ TARGETS = {"highway": {"hamming": 0.1, "reward_ratio": 0.97}, "quadcopter": {"ha
 
 
 def _setup(devices: int):
-    os.environ["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    sys.path.insert(0, str(ROOT))
-    from npbrs._jaxsetup import configure_jax
+    from npbrs._jaxsetup import configure_jax, prepare_environment
 
+    prepare_environment(devices, keep_flags=False)  # XLA's defaults, whatever the caller's XLA_FLAGS
     configure_jax()
     import numpyro  # noqa: F401  (before arviz)
 
@@ -186,8 +184,10 @@ def worker_moves(domain, args) -> list[dict]:
 
 
 def _spawn(args, extra, devices, cache) -> dict | list:
+    from npbrs._jaxsetup import xla_flags
+
     env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["XLA_FLAGS"] = xla_flags(devices=devices)
     if cache is not None:
         env["NPBRS_CACHE_DIR"] = cache
     cmd = [sys.executable, __file__, "--work", args.work, "--time-limit", str(args.time_limit),

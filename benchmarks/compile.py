@@ -74,11 +74,10 @@ def _demos(case: str, work: Path, python: str, env: dict) -> tuple[Path, list[st
 
 
 def _one(case, source, level, sweeps, work, python):
+    from npbrs._jaxsetup import xla_flags
+
     env = dict(os.environ, PYTHONPATH=str(source), JAX_PLATFORMS="cpu")
-    flags = "--xla_force_host_platform_device_count=2"
-    if level != "default":
-        flags += f" --xla_backend_optimization_level={level}"
-    env["XLA_FLAGS"] = flags
+    env["XLA_FLAGS"] = xla_flags(devices=2, optimization_level=None if level == "default" else level)
     demos, args = _demos(case, work, python, env)
     with tempfile.TemporaryDirectory(dir=work) as tmp:
         env["NPBRS_CACHE_DIR"] = str(Path(tmp) / "cache")

@@ -19,15 +19,13 @@ import sys
 import time
 from pathlib import Path
 
+from npbrs._jaxsetup import configure_jax, prepare_environment
+
 ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+prepare_environment(devices=None, optimization_level=0)  # the test suite's optimisation level
 sys.path.insert(0, str(ROOT / "tests"))
 
 import numpyro  # noqa: E402,F401  (numpyro before arviz)
-
-from npbrs._jaxsetup import configure_jax  # noqa: E402
 
 configure_jax(enable_x64=True)
 

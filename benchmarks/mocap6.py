@@ -32,11 +32,9 @@ def main(argv=None):
     p.add_argument("--tag", default="")
     args = p.parse_args(argv)
 
-    from npbrs.cli import _prepare_environment
+    from npbrs._jaxsetup import configure_jax, prepare_environment
 
-    _prepare_environment()
-    from npbrs._jaxsetup import configure_jax
-
+    prepare_environment()
     configure_jax()
     import numpy as np
     import xarray as xr

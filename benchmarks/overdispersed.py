@@ -76,11 +76,9 @@ def main(argv=None):
     p.add_argument("--json", default="")
     args = p.parse_args(argv)
 
-    from npbrs.cli import _prepare_environment
+    from npbrs._jaxsetup import configure_jax, prepare_environment
 
-    _prepare_environment()
-    from npbrs._jaxsetup import configure_jax
-
+    prepare_environment()
     configure_jax()
     import numpy as np
 

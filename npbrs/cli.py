@@ -3,18 +3,14 @@ clear message (no traceback) and exit with status 2."""
 
 from __future__ import annotations
 
-import os
 import sys
 
 
 def _prepare_environment() -> None:
-    # one XLA host device per core so that chains run in parallel (must precede the first jax import)
-    cores = os.cpu_count() or 1
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={cores}".strip()
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    os.environ.setdefault("MPLBACKEND", "Agg")
+    """One XLA host device per core so that chains run in parallel, CPU, Agg (before the first jax import)."""
+    from npbrs._jaxsetup import prepare_environment
+
+    prepare_environment()
 
 
 def main(argv=None) -> int:

@@ -88,10 +88,9 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     importing it, so it must run in a process that has not imported JAX with other settings. ``names``
     ({"demos": ..., "mdp": ...}) are the driver's file names, which error messages show instead of the copies.
     """
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    from npbrs._jaxsetup import configure_jax
+    from npbrs._jaxsetup import configure_jax, prepare_environment
 
+    prepare_environment(devices=None)  # the task's XLA_FLAGS come with it (runtime_env, see _run_on_ray)
     configure_jax()
     import numpyro  # noqa: F401  (before arviz)
 
@@ -181,6 +180,7 @@ def run_grid(demos, out, variants: dict[str, dict], seeds, base: dict | None = N
 
 
 def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num_cpus, echo):
+    from npbrs._jaxsetup import xla_flags
     from npbrs.inference.run import RunConfig
 
     started_here = not ray.is_initialized()
@@ -199,10 +199,8 @@ def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num
             chains = int(options.get("chains", RunConfig().chains))
             # the driver's own XLA flags travel with the task (an optimisation level, say), with the worker's
             # host device count set for its chains
-            flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-                     if not f.startswith("--xla_force_host_platform_device_count")]
             env = {"JAX_PLATFORMS": "cpu",
-                   "XLA_FLAGS": " ".join(flags + [f"--xla_force_host_platform_device_count={chains}"])}
+                   "XLA_FLAGS": xla_flags(os.environ.get("XLA_FLAGS", ""), devices=chains, replace_devices=True)}
             if os.environ.get("NPBRS_CACHE_DIR"):
                 env["NPBRS_CACHE_DIR"] = os.environ["NPBRS_CACHE_DIR"]
             task = ray.remote(num_cpus=chains, max_retries=0, runtime_env={"env_vars": env})(run_task)

@@ -327,8 +327,9 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object]) 
         fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
     except OSError as err:
         raise InputError(f"{target}: cannot write to directory '{directory}' ({err.strerror or err})") from err
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as handle:
+        with open(tmp_name, "wb") as handle:
             writer(handle)
             handle.flush()
             os.fsync(handle.fileno())
