@@ -9,7 +9,11 @@ Smoke test: ``python scripts/figure_3_7.py --trajectories 2 --length 40 --sweeps
 
 import sys
 
-from figure_3_4 import FIGURE_3_7, main
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
+
+from _segmentation_figures import FIGURE_3_7, main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(figure=FIGURE_3_7))

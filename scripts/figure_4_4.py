@@ -6,9 +6,12 @@ out as in the thesis); writes ``OUT/figure_4_4.png``, ``.csv`` and ``.md``.
 Smoke test: ``python scripts/figure_4_4.py --repeats 1 --trajectories 2 --length 30 --samples 20,50 --out /tmp/f``.
 """
 
+import os
 import sys
 
-from figure_4_2 import FIGURE_4_4, main
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from _model_accuracy import FIGURE_4_4, main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(figure=FIGURE_4_4))

@@ -24,7 +24,7 @@ on a model learned from them (``--emission rhirl --dynamics learned``), once wit
 gap ahead), and with the AR-Gaussian emission (``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
 ``.csv`` (the one-to-one Hamming distance, the many-to-one error, skills found against the true 3, wall
 time of each run) and ``OUT/highway_env.png`` (the segmentations against the truth,
-:func:`figure_3_4.plot_segmentations`). ``--collect`` tabulates the runs already in ``WORK``.
+:func:`_common.plot_segmentations`). ``--collect`` tabulates the runs already in ``WORK``.
 
 Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 20 --sweeps 2 --chains 1 --out /tmp/h
 --work /tmp/h/work`` (a model is learned from at least 25 transitions).
@@ -43,18 +43,18 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("MPLBACKEND", "Agg")
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
+
+# The scripts' helper (_common) is imported inside the functions that run the script: npbrs record
+# (--policies highway_showcase:SKILLS) and the tests import this module's skills from any folder.
 
 __all__ = ["COLUMNS", "CONFIG", "ENV_ID", "LANES", "METHODS", "SKILLS", "cruise_right", "driving_features", "ego",
            "follow_slow", "main", "make_env", "overtake_left"]
 
-REPO = Path(__file__).resolve().parent.parent
 ENV_ID = "highway-fast-v0"
 LANES = 3
 LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
@@ -176,20 +176,19 @@ METHODS = {"rhirl": ("rhirl + learned dynamics (automatic features)", {"emission
 
 def parse_args(argv) -> argparse.Namespace:
     """The command line (see the module docstring)."""
+    from _common import RESULTS, add_run_arguments
+
     parser = argparse.ArgumentParser(description="Record highway-env skills and segment them with NPBRS.")
     parser.add_argument("--trajectories", type=int, default=16, help="episodes to record")
     parser.add_argument("--length", type=int, default=100, help="most steps per episode (one step = 1 s)")
     parser.add_argument("--switch-prob", type=float, default=0.04, help="skill switch chance per step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recording and the runs")
-    parser.add_argument("--sweeps", type=int, default=300, help="sweeps per chain")
-    parser.add_argument("--chains", type=int, default=2, help="chains per run")
-    parser.add_argument("--time-limit", type=float, default=400.0, help="seconds per run, compile included")
-    parser.add_argument("--num-modes", type=int, default=12, help="truncation K of the beta process")
+    add_run_arguments(parser, sweeps=300, chains=2, num_modes=12, time_limit=400.0)
     parser.add_argument("--methods", default="rhirl,rhirl_driving,ar", help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
     parser.add_argument("--collect", action="store_true",
                         help="run nothing: tabulate and draw the methods' runs already in WORK")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="directory of the results")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="directory of the results")
     parser.add_argument("--work", type=Path, default=Path("runs") / "highway_env",
                         help="directory of the cached recording and the run directories")
     args = parser.parse_args(argv)
@@ -262,7 +261,7 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
     import datetime
     import platform
 
-    from figure_3_4 import plot_segmentations
+    from _common import plot_segmentations
 
     args.out.mkdir(parents=True, exist_ok=True)
     truth = demos["true_skill"].values
@@ -322,13 +321,10 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
 
 def main(argv=None) -> int:
     """Record (or reuse) the demonstrations, segment them with every method and write the results."""
+    from _common import start_jax
+
     args = parse_args(argv)
-    from npbrs._jaxsetup import configure_jax
-
-    configure_jax()
-    import numpyro  # noqa: F401  (numpyro before arviz, which the run driver imports)
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))  # figure_3_4's plotting
+    start_jax()
     demos, wall = recording(args)
     result = segment(args, demos)
     for path in write_results(args, demos, wall, result):

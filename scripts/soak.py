@@ -25,11 +25,9 @@ import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("MPLBACKEND", "Agg")
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
 

@@ -9,7 +9,11 @@ Smoke test: ``python scripts/table_4_2.py --runs 1 --trajectories 2 --length 40 
 
 import sys
 
-from table_4_1 import QUADCOPTER, main
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
+
+from _true_and_learned import QUADCOPTER, main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main(experiment=QUADCOPTER))

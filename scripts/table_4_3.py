@@ -28,17 +28,15 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("MPLBACKEND", "Agg")
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
+from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, plot_segmentations,  # noqa: E402
+                     start_jax, stat)
 
 __all__ = ["THESIS", "main"]
-
-REPO = Path(__file__).resolve().parent.parent
 
 #: Table 4.3 of the thesis (Ranchod 2017, section 4.4.1), averages over 10 runs
 THESIS = {
@@ -56,15 +54,10 @@ def parse_args(argv) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Reproduce thesis Table 4.3 and Figure 4.7 (boat domain).")
     parser.add_argument("--runs", type=int, default=10, help="runs to do in this process; thesis: 10")
     parser.add_argument("--first", type=int, default=0, help="seed of the first run")
-    parser.add_argument("--trajectories", type=int, default=8, help="demonstrations per run; thesis: 8")
-    parser.add_argument("--length", type=int, default=500, help="steps per demonstration; thesis: 500")
-    parser.add_argument("--switch-prob", type=float, default=0.008, help="skill switch chance per step")
-    parser.add_argument("--sweeps", type=int, default=100, help="sweeps per chain")
-    parser.add_argument("--chains", type=int, default=1, help="chains per run")
-    parser.add_argument("--time-limit", type=float, default=None, help="seconds per run, compile included")
-    parser.add_argument("--num-modes", type=int, default=20, help="truncation K of the beta process")
+    add_demonstration_arguments(parser, trajectories=8, length=500, switch_prob=0.008)
+    add_run_arguments(parser, sweeps=100, chains=1)
     parser.add_argument("--dynamics", default="true,learned", help="comma-separated: true, learned")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results", help="table and figure directory")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="table and figure directory")
     parser.add_argument("--work", type=Path, default=Path("runs") / "table_4_3", help="run directories")
     parser.add_argument("--figure-run", type=int, default=0, help="the run whose segmentations Figure 4.7 shows")
     parser.add_argument("--collect", action="store_true", help="only write the table from finished runs")
@@ -104,15 +97,6 @@ def run_one(args, r: int) -> None:
               f"{record['load_average']:.1f}", file=sys.stderr, flush=True)
 
 
-def _stat(values, digits: int) -> str:
-    values = np.array([v for v in values if v is not None], dtype=float)
-    if values.size == 0:
-        return "—"
-    if values.size == 1:
-        return f"{values[0]:.{digits}f}"
-    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
-
-
 def collect(args) -> list[dict]:
     """Every record.json under --work."""
     return [json.loads(p.read_text()) for p in sorted(args.work.glob("r*/*/record.json"))]
@@ -130,7 +114,7 @@ def write_table(args, records: list[dict]) -> Path:
     expert = [rec["expert_reward_per_trajectory"] for rec in by_run.values()]
     true_sw = [rec["true_switches_per_trajectory"] for rec in by_run.values()]
     ref = THESIS["Expert"]
-    lines.append(f"| Expert | {_stat(expert, 1)} | 1 | {_stat(true_sw, 2)} | 3 | 0 | {len(by_run)} | "
+    lines.append(f"| Expert | {stat(expert, 1)} | 1 | {stat(true_sw, 2)} | 3 | 0 | {len(by_run)} | "
                  f"{ref['reward']} | 1 | {ref['switches']} | {ref['skills']} |")
     for dynamics, row in ROWS.items():
         recs = [rec for rec in records if rec["dynamics"] == dynamics]
@@ -138,15 +122,15 @@ def write_table(args, records: list[dict]) -> Path:
             continue
         ref = THESIS[row]
         lines.append(
-            f"| {row} | {_stat([r['inferred_reward_per_trajectory'] for r in recs], 1)} | "
-            f"{_stat([r['reward_ratio'] for r in recs], 3)} | {_stat([r['switches_per_trajectory'] for r in recs], 2)} | "
-            f"{_stat([r['skills_found'] for r in recs], 1)} | {_stat([r['hamming'] for r in recs], 3)} | {len(recs)} | "
+            f"| {row} | {stat([r['inferred_reward_per_trajectory'] for r in recs], 1)} | "
+            f"{stat([r['reward_ratio'] for r in recs], 3)} | {stat([r['switches_per_trajectory'] for r in recs], 2)} | "
+            f"{stat([r['skills_found'] for r in recs], 1)} | {stat([r['hamming'] for r in recs], 3)} | {len(recs)} | "
             f"{ref['reward']} | {ref['reward'] / THESIS['Expert']['reward']:.3f} | {ref['switches']} | {ref['skills']} |")
     walls = [r["wall_s"] for r in records]
     sweeps = [r["sweeps"] for r in records]
     loads = [r.get("load_average") for r in records]
-    lines += ["", f"Per run: {_stat(sweeps, 0)} sweeps of one chain, {_stat(walls, 0)} s wall time (compile "
-              f"included), load average {_stat(loads, 1)} on 2 cores. The domain is a reimplementation, so "
+    lines += ["", f"Per run: {stat(sweeps, 0)} sweeps of one chain, {stat(walls, 0)} s wall time (compile "
+              f"included), load average {stat(loads, 1)} on 2 cores. The domain is a reimplementation, so "
               "absolute rewards differ from the thesis's; the ratio to the expert's reward is the comparable "
               "figure. Hamming: after one-to-one alignment of inferred to true skills, unmatched steps count "
               "as errors."]
@@ -164,9 +148,6 @@ def write_figure(args) -> Path | None:
     """Figure 4.7 from the run ``--figure-run`` (both models finished), else None."""
     import xarray as xr
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import figure_3_4
-
     from npbrs.analysis.metrics import majority_labels
 
     run_dir = args.work / f"r{args.figure_run}"
@@ -180,17 +161,15 @@ def write_figure(args) -> Path | None:
         seg = xr.load_dataset(run_dir / dynamics / "segmentation.nc", engine="h5netcdf")
         z, mask = seg["z"].values.astype(np.int64), seg["mask"].values.astype(bool)
         result[dynamics] = (z, majority_labels(z, truth, mask))
-        figure_3_4.METHODS[dynamics] = f"NPBRS, {ROWS[dynamics].lower()}"
     path = args.out / "figure_4_7.png"
-    figure_3_4.plot_segmentations(demos, result, 4, "Figure 4.7: boat domain, rhirl emission", path)
+    plot_segmentations(demos, result, 4, "Figure 4.7: boat domain, rhirl emission", path,
+                       labels={d: f"NPBRS, {ROWS[d].lower()}" for d in result})
     return path
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from npbrs._jaxsetup import configure_jax
-
-    configure_jax()  # float64, as the command line runs
+    start_jax()  # float64, as the command line runs
     if not args.collect:
         for r in range(args.first, args.first + args.runs):
             run_one(args, r)

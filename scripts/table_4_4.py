@@ -26,15 +26,12 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("MPLBACKEND", "Agg")
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from npbrs._jaxsetup import prepare_environment
+
+prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from table_3_1 import _stat  # noqa: E402
+from _common import RESULTS, arm_segmentation_figure, start_jax, stat  # noqa: E402
 
 __all__ = ["THESIS", "main"]
 
@@ -57,7 +54,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--horizon", type=int, default=2, help="lookahead depth of the rhirl emission")
     parser.add_argument("--chunk", type=int, default=10, help="sweeps per jitted call")
     parser.add_argument("--work", type=Path, default=Path("runs/table_4_4"))
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
+    parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--figure-run", type=int, default=None, help="the run Figure 4.9 shows (default: --first)")
     parser.add_argument("--collect", action="store_true", help="only write the table and figure from finished runs")
     args = parser.parse_args(argv)
@@ -132,7 +129,7 @@ def write_table(args, records: list[dict]) -> Path:
 
     def col(key, dynamics):
         digits = {"reward_ratio": 3, "hamming": 3, "skills": 1, "rhat_log_joint": 2}.get(key, 2)
-        return _stat([rec[key] for rec in by[dynamics]], digits)
+        return stat([rec[key] for rec in by[dynamics]], digits)
 
     runs = len({rec["run"] for rec in records})
     lines = ["# Table 4.4: NPBRS (rhirl) on the robot arm", "",
@@ -141,11 +138,11 @@ def write_table(args, records: list[dict]) -> Path:
              + f", lookahead depth {args.horizon}; per trajectory, mean ± sd over runs.", "",
              "| | Expert | " + " | ".join(f"{ROWS[d]}" for d in present) + " | thesis expert | thesis true "
              "| thesis learned |", "|---|---|" + "---|" * len(present) + "---|---|---|"]
-    lines.append(f"| Reward | {_stat([rec['expert_reward'] for rec in first], 2)} | "
+    lines.append(f"| Reward | {stat([rec['expert_reward'] for rec in first], 2)} | "
                  + " | ".join(col("reward", d) for d in present) + " | 82616 | 62314 | 22112 |")
     lines.append("| Reward ratio | 1 | " + " | ".join(col("reward_ratio", d) for d in present)
                  + " | 1 | 0.754 | 0.268 |")
-    lines.append(f"| Skill switches | {_stat([rec['expert_switches'] for rec in first], 2)} | "
+    lines.append(f"| Skill switches | {stat([rec['expert_switches'] for rec in first], 2)} | "
                  + " | ".join(col("switches", d) for d in present) + " | 9 | 9.12 | 8.6 |")
     lines.append("| Skills | 5 | " + " | ".join(col("skills", d) for d in present) + " | 5 | 15.4 | 10.8 |")
     lines.append("| Hamming | 0 | " + " | ".join(col("hamming", d) for d in present) + " | | | |")
@@ -153,9 +150,9 @@ def write_table(args, records: list[dict]) -> Path:
                  + " | | | |")
     lines.append("| Runs | " + str(runs) + " | " + " | ".join(str(len(by[d])) for d in present) + " | 10 | 10 | 10 |")
     lines.append("")
-    lines.append(f"Per run: {_stat([rec['sweeps'] for rec in records], 1)} sweeps, "
-                 f"{_stat([rec['seconds'] for rec in records], 0)} s wall time (compile included), load average "
-                 f"{_stat([rec.get('load_average') for rec in records], 1)} on {os.cpu_count()} cores; "
+    lines.append(f"Per run: {stat([rec['sweeps'] for rec in records], 1)} sweeps, "
+                 f"{stat([rec['seconds'] for rec in records], 0)} s wall time (compile included), load average "
+                 f"{stat([rec.get('load_average') for rec in records], 1)} on {os.cpu_count()} cores; "
                  f"{sum(bool(rec.get('stopped_by_time_limit')) for rec in records)} of {len(records)} stopped by "
                  "the time limit. Per run and model: [table_4_4.csv](table_4_4.csv).")
     md = args.out / "table_4_4.md"
@@ -164,23 +161,17 @@ def write_table(args, records: list[dict]) -> Path:
 
 
 def write_figure(args) -> None:
-    import figure_4_9
-
+    """Figure 4.9 from the run ``--figure-run`` (the models finished in it), if any."""
     source = args.work / f"r{args.figure_run}"
     done = [d for d in ROWS if (source / d / "record.json").exists()]
     if not done:
         return
-    figure_4_9.main(["--demos", str(source / "demos.nc"), "--show", "3", "--out", str(args.out),
-                     *[f"--run={ROWS[d]}={source / d}" for d in done]])
+    arm_segmentation_figure(source / "demos.nc", [(ROWS[d], source / d) for d in done], args.out, show=3)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import numpyro  # noqa: F401  (before arviz)
-
-    from npbrs._jaxsetup import configure_jax
-
-    configure_jax()
+    start_jax()
     if not args.collect:
         from npbrs.domains.arm import ArmDomain
 

@@ -2,7 +2,7 @@
 
 With skills: the fewest commands (a whole option run, or one primitive open/close of the hand) that make the
 drink, found by breadth-first search over command sequences per subgoal (hold each ingredient, pour it;
-:func:`npbrs.analysis.skills.commands_to_make`). Without skills: the primitive actions those commands
+:func:`npbrs.analysis.drink_commands.commands_to_make`). Without skills: the primitive actions those commands
 executed (every primitive action is one command), and, beside it, the mean length of the teleoperated
 demonstrations of the drink (the keyboard demonstrations, with their slips).
 
@@ -33,7 +33,8 @@ THESIS = {"sugar water": (5, 101), "coffee with sugar": (10, 203), "cocoa with s
 
 
 def main(argv=None) -> int:
-    from npbrs.analysis.skills import commands_to_make, library_from_weights, load_library
+    from npbrs.analysis.drink_commands import commands_to_make
+    from npbrs.analysis.skills import library_from_weights, load_library
     from npbrs.domains.drinks import DRINKS, DrinksDomain
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

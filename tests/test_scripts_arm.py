@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,8 @@ SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 
 
 def _load(name):
+    if str(SCRIPTS) not in sys.path:  # the scripts import their helper (_common) from their folder
+        sys.path.insert(0, str(SCRIPTS))
     spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

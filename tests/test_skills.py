@@ -8,13 +8,9 @@ import xarray as xr
 
 pytest.importorskip("pinocchio", reason="the arm extra (pin) is not installed")
 
-from npbrs.analysis.skills import (  # noqa: E402
-    SkillOption,
-    commands_to_make,
-    export_skills,
-    library_from_weights,
-    load_library,
-)
+from npbrs.analysis import skills  # noqa: E402
+from npbrs.analysis.drink_commands import commands_to_make  # noqa: E402
+from npbrs.analysis.skills import SkillOption, export_skills, library_from_weights, load_library  # noqa: E402
 from npbrs.cli import main  # noqa: E402
 from npbrs.domains.arm import ArmDomain  # noqa: E402
 from npbrs.domains.drinks import DrinksDomain  # noqa: E402
@@ -98,6 +94,7 @@ def test_an_option_runs_to_its_goal_and_terminates_there(drinks):
 def test_commands_to_make_sugar_water(drinks):
     library = library_from_weights(drinks, drinks.true_weights, drinks.skill_names)
     made = commands_to_make(library, "sugar water")
+    assert skills.commands_to_make is commands_to_make  # still importable from the skill library's module
     assert made["made"] and made["with_skills"] <= 5 and made["primitive_actions"] > 20
     # replaying the commands makes the drink
     from npbrs.domains.drinks import DrinkTracker
