@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from npbrs.errors import InputError
 from npbrs.io import (
+    atomic_write,
     import_sequences,
     load_demonstrations,
     load_mocap6,
@@ -215,6 +216,23 @@ def test_save_unwritable_directory(tmp_path):
     not_a_dir.write_text("x")
     with pytest.raises(InputError, match="cannot write to directory"):
         save_demonstrations(_continuous(), not_a_dir / "demos.nc")
+
+
+def test_atomic_write_replaces_the_file_whole_or_not_at_all(tmp_path):
+    target = tmp_path / "blob.bin"
+    atomic_write(target, lambda fh: fh.write(b"old"))
+    atomic_write(target, lambda fh: fh.write(b"new contents"))
+    assert target.read_bytes() == b"new contents"
+
+    def failing(fh):
+        fh.write(b"partial")
+        raise RuntimeError("the writer failed")
+
+    with pytest.raises(RuntimeError, match="the writer failed"):
+        atomic_write(target, failing)
+    assert target.read_bytes() == b"new contents" and _files_in(tmp_path) == ["blob.bin"]
+    with pytest.raises(InputError, match=f"{tmp_path / 'no' / 'blob.bin'}: cannot write to directory"):
+        atomic_write(tmp_path / "no" / "blob.bin", lambda fh: fh.write(b"x"))
 
 
 def test_save_unstorable_attribute_leaves_no_temp_file(tmp_path):

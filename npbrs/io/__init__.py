@@ -2,8 +2,8 @@
 
 This module owns the format (:func:`validate_demonstrations`, :func:`make_demonstrations`), reading netCDF
 safely (:func:`read_netcdf`, :func:`probe_netcdf`) and writing files atomically (:func:`atomic_write`); the
-importers of users' text time series and of the mocap6 benchmark live in :mod:`npbrs.io.text` and are
-re-exported here.
+importers of users' text time series and of the mocap6 benchmark live in :mod:`npbrs.io.text`, and
+:func:`atomic_write` in :mod:`npbrs.io.atomic`; both are re-exported here.
 
 A demonstrations Dataset holds N trajectories padded to a common number of steps T:
 
@@ -27,15 +27,14 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import xarray as xr
 
 from npbrs.errors import InputError
+from npbrs.io.atomic import atomic_write
 
 __all__ = [
     "atomic_write",
@@ -296,62 +295,6 @@ def save_demonstrations(ds: xr.Dataset, path: str | os.PathLike) -> None:
         raise
     except (OSError, TypeError, ValueError) as err:
         raise InputError(f"{target}: could not write the demonstrations ({err})") from err
-
-
-def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object]) -> None:
-    """Write a file so that ``path`` holds either its old contents or the complete new file, never a part.
-
-    ``writer(handle)`` writes the contents into a temporary file in the target's directory, open for binary
-    writing (a writer that needs a file name, such as a netCDF library, may write to ``handle.name``
-    instead); the file is then flushed and fsynced, renamed over ``path`` (``os.replace``, atomic within a
-    file system), and the directory fsynced so that the rename itself survives a crash. On any failure the
-    temporary file is removed and the exception propagates.
-
-    Parameters
-    ----------
-    path : str or path-like
-        Target file; its directory must exist and be writable.
-    writer : callable
-        Called once with the open temporary file.
-
-    Raises
-    ------
-    InputError
-        The temporary file cannot be created (the directory is missing or unwritable).
-    Exception
-        Whatever ``writer``, the flush or the rename raises, unchanged.
-    """
-    target = Path(path)
-    directory = target.parent
-    try:
-        fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
-    except OSError as err:
-        raise InputError(f"{target}: cannot write to directory '{directory}' ({err.strerror or err})") from err
-    os.close(fd)
-    try:
-        with open(tmp_name, "wb") as handle:
-            writer(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, target)
-    finally:
-        if os.path.exists(tmp_name):
-            os.remove(tmp_name)
-    _fsync_directory(directory)
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened or synced)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def make_demonstrations(
