@@ -1,16 +1,18 @@
 """The Geweke test's problems and its mutants: samplers with one term of one move broken, for
 tests/test_geweke.py and benchmarks/geweke_power.py (which tabulates the test's power against each).
 
-A mutant replaces one private function of :mod:`npbrs.inference.moves` by a wrapper of the original that
-breaks one term, inside :func:`applied` (a ``pytest.MonkeyPatch`` context). The sweep looks these functions up
-when it is traced, and the compiled chain is cached per sampler object, so every mutant needs a sampler of its
-own (:func:`problem` makes a fresh one), traced while the patch is in place; ``hastings = 0`` is the one
-mutant that is an argument of the compiled chain.
+A mutant replaces one function of a module of :mod:`npbrs.inference.moves` (the module that defines it,
+where the moves look it up) by a wrapper of the original that breaks one term, inside :func:`applied` (a
+``pytest.MonkeyPatch`` context). The sweep looks these functions up when it is traced, and the compiled chain
+is cached per sampler object, so every mutant needs a sampler of its own (:func:`problem` makes a fresh one),
+traced while the patch is in place; ``hastings = 0`` is the one mutant that is an argument of the compiled
+chain.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
@@ -18,15 +20,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from npbrs.inference import moves
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig
 from npbrs.model.bp_hmm import HyperPrior
 from npbrs.model.emissions.ar_gaussian import ARGaussian
 
-__all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem"]
+__all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem", "target"]
 
-# the moves whose acceptance the Geweke configuration must exercise (SweepInfo's <move>_accepted / _tried)
+# the moves whose acceptance the Geweke configuration must exercise (SweepCounts' <move>_accepted / _tried)
 MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
 
 
@@ -51,9 +52,9 @@ def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0)):
 
 
 class Mutant(NamedTuple):
-    """name: a short label; what: the broken term in words; attr: the function of ``moves`` it replaces
-    (None: the mutant is ``hastings``); breaks: the original function -> its broken wrapper; hastings: the
-    Hastings scale it runs with."""
+    """name: a short label; what: the broken term in words; attr: the function it replaces, as
+    ``module.function`` under :mod:`npbrs.inference.moves` (None: the mutant is ``hastings``); breaks: the
+    original function -> its broken wrapper; hastings: the Hastings scale it runs with."""
 
     name: str
     what: str
@@ -133,21 +134,27 @@ def _eta_prior(f):
 MUTANTS = (
     Mutant("no_hastings", "births, deaths, splits and merges without their proposal ratios (hastings = 0)",
            None, None, 0.0),
-    Mutant("unique_U", "birth: the reverse death's 1/(U + 1) as 1/U", "_birth_death_log_hastings",
+    Mutant("unique_U", "birth: the reverse death's 1/(U + 1) as 1/U", "births._birth_death_log_hastings",
            _unique_off_by_one),
-    Mutant("birth_log_E", "birth/death: the slot choice 1/E (1/(E + 1)) missing", "_birth_death_log_hastings",
+    Mutant("birth_log_E", "birth/death: the slot choice 1/E (1/(E + 1)) missing", "births._birth_death_log_hastings",
            _birth_slot_dropped),
-    Mutant("birth_q", "birth/death: the proposal density q(theta*) missing", "_birth_death_log_hastings",
+    Mutant("birth_q", "birth/death: the proposal density q(theta*) missing", "births._birth_death_log_hastings",
            _birth_density_dropped),
     Mutant("partner", "split-merge: the partner-choice ratio q_rev(k_j) / q_fwd(k_j) missing",
-           "_split_merge_log_hastings", _partner_dropped),
-    Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing", "_split_merge_log_hastings",
+           "splitmerge._split_merge_log_hastings", _partner_dropped),
+    Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing", "splitmerge._split_merge_log_hastings",
            _split_slot_dropped),
     Mutant("jacobian", "gamma/kappa: the Jacobian log gamma + log kappa of the log random walk missing",
-           "_gamma_kappa_log_target", _jacobian_dropped),
-    Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "sample_eta", _eta_transposed),
-    Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "sample_eta", _eta_prior),
+           "conditionals._gamma_kappa_log_target", _jacobian_dropped),
+    Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "conditionals.sample_eta", _eta_transposed),
+    Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "conditionals.sample_eta", _eta_prior),
 )
+
+
+def target(attr: str):
+    """(module, name) of a mutant's ``attr``, ``module.function`` under :mod:`npbrs.inference.moves`."""
+    module, name = attr.rsplit(".", 1)
+    return importlib.import_module(f"npbrs.inference.moves.{module}"), name
 
 
 @contextlib.contextmanager
@@ -155,5 +162,6 @@ def applied(mutant: Mutant):
     """The mutant's function in place of the original while the context lasts."""
     with pytest.MonkeyPatch.context() as mp:
         if mutant.attr is not None:
-            mp.setattr(moves, mutant.attr, mutant.breaks(getattr(moves, mutant.attr)))
+            module, name = target(mutant.attr)
+            mp.setattr(module, name, mutant.breaks(getattr(module, name)))
         yield

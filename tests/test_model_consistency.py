@@ -17,6 +17,7 @@ from scipy import integrate
 from scipy.special import gammaln, logsumexp
 
 from npbrs.inference import moves
+from npbrs.inference.moves import births
 from npbrs.inference.state import BPHMMState, SamplerConfig
 from npbrs.model.bp_hmm import (
     HyperPrior,
@@ -429,7 +430,7 @@ def test_flip_move_transition_frequencies_match_the_model(tiny):
     def calls(key):
         F = state.F
         for c in range(FLIP_CALLS):
-            F = moves.flip_features(jax.random.fold_in(key, c), state._replace(F=F), log_lik, data.mask)[0]
+            F = moves.flip_features(jax.random.fold_in(key, c), state._replace(F=F), log_lik, data.mask)[0].F
         return F
 
     keys = jax.random.split(jax.random.key(12), NUM_DRAWS)
@@ -493,8 +494,8 @@ def _row0_slot2(em, state, data, key):
     log_lik = em.log_likelihood(state.theta, data)
 
     def one(kk):
-        F, _, _, info = moves.birth_death(kk, state, data, log_lik, em, cfg, 1.0)
-        return F[0, 2], info["birth_tried"]
+        new, info, _ = moves.birth_death(kk, state, data, log_lik, em, cfg, 1.0)
+        return new.F[0, 2], info.birth_tried
 
     return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jax.random.split(key, NUM_DRAWS)))
 
@@ -558,13 +559,13 @@ def counting():
 def _counting_z(counting, direction, broken=None):
     """The z-score of the frequency of a birth (f_02 on from F_COUNTS) or of a death (f_02 off from its born
     state) in :func:`test_birth_and_death_acceptance_frequencies_count_unique_features_and_free_slots`, with
-    moves._birth_death_log_hastings replaced by ``broken(original)`` when given."""
+    moves.births._birth_death_log_hastings replaced by ``broken(original)`` when given."""
     em, data, state, born, target = counting
     lp0_old = float(em.log_prior(state.theta)[2])
     p_acc = 0.6
     with pytest.MonkeyPatch.context() as mp:
         if broken is not None:
-            mp.setattr(moves, "_birth_death_log_hastings", broken(moves._birth_death_log_hastings))
+            mp.setattr(births, "_birth_death_log_hastings", broken(births._birth_death_log_hastings))
         if direction == "birth":
             log_q = target + np.log(3 / 2) + lp0_old - np.log(p_acc)
             on, tried = _row0_slot2(_FixedProposal(log_q), state, data, jax.random.key(22))
@@ -693,7 +694,8 @@ def _split_merge_pairs(num_seq, hastings, num_draws, seed):
     def one(key, F, z, h):
         st = base._replace(F=F, z=z)
         same = jax.random.randint(jax.random.fold_in(key, 1), (), 0, num_seq) == 0
-        return moves.split_merge(key, st, data, em, h) + (same,)
+        new, info = moves.split_merge(key, st, data, em, h)
+        return new.F, new.z, info.split_accepted, info.merge_accepted, same
 
     keys = jax.random.split(jax.random.key(seed), num_draws)
     move = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))
@@ -701,7 +703,7 @@ def _split_merge_pairs(num_seq, hastings, num_draws, seed):
     index = {c: n for n, c in enumerate(code(Fs, zs))}
     out = []
     for h in hastings:
-        F1, z1, sa, _, ma, _, same = move(keys, jnp.asarray(Fs[start]), jnp.asarray(zs[start]), jnp.asarray(h))
+        F1, z1, sa, ma, same = move(keys, jnp.asarray(Fs[start]), jnp.asarray(zs[start]), jnp.asarray(h))
         end = np.array([index[c] for c in code(np.asarray(F1), np.asarray(z1))])  # every proposal is a valid state
         counts = np.zeros((len(pi), len(pi)))
         np.add.at(counts, (start, end), 1)

@@ -135,7 +135,7 @@ def test_saturated_truncation_is_counted_and_stays_finite():
     def sweeps(state, key):
         def body(st, k):
             st, info = sampler.sweep(k, st, data)
-            return st, (sampler.log_joint(st, data), info.saturated, st.alpha, st.gamma, st.kappa)
+            return st, (sampler.log_joint(st, data), info.birth_death.saturated, st.alpha, st.gamma, st.kappa)
 
         return jax.lax.scan(body, state, jax.random.split(key, 15))
 

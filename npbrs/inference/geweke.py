@@ -22,8 +22,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from numpyro import handlers
 
+from npbrs.inference.record import SweepCounts, sweep_counts
 from npbrs.inference.sampler import BPHMMSampler
-from npbrs.inference.state import BPHMMState, SweepInfo
+from npbrs.inference.state import BPHMMState
 from npbrs.model.bp_hmm import bp_hmm_model
 
 __all__ = ["GewekeResult", "STAT_NAMES", "forward_draw", "geweke_test", "joint_statistics"]
@@ -34,14 +35,15 @@ _FORWARD_CHUNK = 512  # forward draws per compiled call
 
 class GewekeResult(NamedTuple):
     """names: statistic names; forward, chain: (M, S) draws; z: (S,) z-scores of the mean differences;
-    info: the chain's :class:`SweepInfo` counts summed over all its sweeps (every chain), so that a test can
-    check that each move was tried and accepted."""
+    info: the chain's acceptance counts (:class:`npbrs.inference.record.SweepCounts`, the counts of the
+    per-sweep record) summed over all its sweeps (every chain), so that a test can check that each move was
+    tried and accepted."""
 
     names: tuple
     forward: np.ndarray
     chain: np.ndarray
     z: np.ndarray
-    info: SweepInfo
+    info: SweepCounts
 
 
 def _forward_one(sampler: BPHMMSampler, key, data):
@@ -133,25 +135,25 @@ STAT_NAMES = _FIRST + tuple(f"{n}^2" for n in _FIRST) + tuple(f"{_FIRST[a]}*{_FI
 
 def _run_chain(sampler: BPHMMSampler, carry, keys, hastings):
     """Successive-conditional steps, one per key: a sweep, then X | latents. Returns (carry, (stats (L, S),
-    the sweeps' info summed over the L steps))."""
+    the sweeps' acceptance counts summed over the L steps))."""
 
     def step(c, kk):
         st, d, tot = c
         k_s, k_x = jax.random.split(kk)
         st, info = sampler.sweep(k_s, st, d, hastings)
         d = sampler.emission.simulate(k_x, st.theta, st.z, d)
-        tot = jax.tree.map(lambda a, b: a + b.astype(a.dtype), tot, info)
+        tot = jax.tree.map(lambda a, b: a + b.astype(a.dtype), tot, sweep_counts(info))
         return (st, d, tot), joint_statistics(sampler, st, d)
 
     st, d = carry
-    zero = SweepInfo(*(jnp.zeros((), jnp.int32) for _ in SweepInfo._fields))
+    zero = SweepCounts(*(jnp.zeros((), jnp.int32) for _ in SweepCounts._fields))
     (st, d, tot), stats = jax.lax.scan(step, (st, d, zero), keys)
     return (st, d), (stats, tot)
 
 
 def _total(infos):
-    """The sum of a list of (possibly per-chain) SweepInfo counts, as Python ints."""
-    return SweepInfo(*(int(sum(np.sum(np.asarray(x)) for x in xs)) for xs in zip(*infos)))
+    """The sum of a list of (possibly per-chain) SweepCounts, as Python ints."""
+    return SweepCounts(*(int(sum(np.sum(np.asarray(x)) for x in xs)) for xs in zip(*infos)))
 
 
 _run_chain_jit = jax.jit(_run_chain, static_argnums=0)

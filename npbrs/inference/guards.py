@@ -26,12 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from npbrs.errors import ConfigError, InputError
+from npbrs.inference.record import FINITE_FIELDS
 
 __all__ = ["check_config_types", "naming", "first_failures", "freeze_failed", "blank_failed_records", "read_checkpoint",
            "FINITE_RECORDS"]
 
-#: the records that must stay finite in a healthy chain
-FINITE_RECORDS = ("log_joint", "seq_log_lik", "alpha", "gamma", "kappa")
+#: the records that must stay finite in a healthy chain (defined with the record, :mod:`npbrs.inference.record`)
+FINITE_RECORDS = FINITE_FIELDS
 
 
 def check_config_types(cfg) -> None:

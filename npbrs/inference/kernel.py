@@ -7,7 +7,8 @@
     >>> mcmc.get_samples(group_by_chain=True)["log_joint"]     # (2, 500)
 
 The collected field is a dict of label-invariant quantities per sweep (log joint, log likelihood, active
-features, used modes, alpha, gamma, kappa) plus the sweep's acceptance counts; the chain's full state is
+features, used modes, alpha, gamma, kappa) plus the sweep's acceptance counts, the scalar part of the
+per-sweep record (:func:`npbrs.inference.record.kernel_stats`); the chain's full state is
 ``mcmc.last_state.chain``. With ``chain_method="vectorized"`` NumPyro hands ``init`` a batch of keys, and
 the adapter then vmaps ``init`` and ``sample``. The key lives in the state only here, as NumPyro requires.
 """
@@ -20,6 +21,7 @@ from typing import Any, NamedTuple
 import jax
 from numpyro.infer.mcmc import MCMCKernel
 
+from npbrs.inference.record import kernel_stats, sweep_record
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import BPHMMState
 from npbrs.model.bp_hmm import bp_hmm_model
@@ -63,16 +65,7 @@ class BPHMMKernel(MCMCKernel):
                        self.sampler._template)
 
     def _stats(self, chain, info):
-        s, d = self.sampler, self.data
-        out = dict(
-            log_joint=s.log_joint(chain, d),
-            log_likelihood=s.sequence_log_likelihoods(chain, d).sum(),
-            n_features=s.active_features(chain),
-            n_skills=s.used_modes(chain, d),
-            alpha=chain.alpha, gamma=chain.gamma, kappa=chain.kappa,
-        )
-        out.update({k: v for k, v in info._asdict().items()})
-        return out
+        return kernel_stats(sweep_record(self.sampler, chain, info, self.data))
 
     def _init_one(self, rng_key):
         k_init, k_next = jax.random.split(rng_key)

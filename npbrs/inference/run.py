@@ -36,6 +36,7 @@ import xarray as xr
 from npbrs.errors import ConfigError, InputError, NumericalError
 from npbrs.inference import guards, programs
 from npbrs.inference.init import SPREADS
+from npbrs.inference.record import SCALAR_FIELDS, record_arrays, sweep_record
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig, SweepInfo
 from npbrs.model.bp_hmm import HyperPrior
@@ -385,16 +386,7 @@ def _build_chunk(sampler: BPHMMSampler, chunk: int, anneal, chains: int):
         return jnp.clip((t - a) / (b - a), 0.0, 1.0)
 
     def record(st, info, data):
-        return dict(
-            log_joint=sampler.log_joint(st, data),
-            seq_log_lik=sampler.sequence_log_likelihoods(st, data),
-            n_features=sampler.active_features(st),
-            n_skills=sampler.used_modes(st, data),
-            alpha=st.alpha, gamma=st.gamma, kappa=st.kappa,
-            **{f"info_{k}": v for k, v in info._asdict().items()},
-            z=st.z,
-            theta=sampler.emission.describe(st.theta),
-        )
+        return record_arrays(sweep_record(sampler, st, info, data))
 
     def one_chain(state, key, start, n, data):
         # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
@@ -741,7 +733,7 @@ def _write_outputs(out, cfg, ds, emission, data, sampler, states, records, z_dra
 
     mask = np.asarray(data.mask)
     N = mask.shape[0]
-    posterior = {k: records[k] for k in ("log_joint", "n_features", "n_skills", "alpha", "gamma", "kappa")}
+    posterior = {k: records[k] for k in SCALAR_FIELDS}
     posterior["log_likelihood"] = records["seq_log_lik"].sum(-1)
     if "hamming" in records:
         posterior["hamming"] = records["hamming"]

@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 from numpyro.infer.util import log_density
 
-from npbrs.inference import moves
+from npbrs.inference.moves import births, conditionals, flips, marginals, splitmerge
 from npbrs.inference.init import agglomerative_segmentation, chain_segmentations, unique_segmentation
-from npbrs.inference.state import BPHMMState, SamplerConfig, SweepInfo
+from npbrs.inference.state import BirthDeathInfo, BPHMMState, FlipInfo, SamplerConfig, SplitMergeInfo, SweepInfo
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
 
@@ -64,8 +64,8 @@ class BPHMMSampler:
         alpha = jnp.asarray(cfg.init_alpha, dtype)
         gamma = jnp.asarray(cfg.init_gamma, dtype)
         kappa = jnp.asarray(cfg.init_kappa, dtype)
-        eta = moves.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
-        log_omega, _ = moves.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
+        eta = conditionals.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
+        log_omega, _ = conditionals.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
         return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
 
     def initial_segmentation(self, data):
@@ -85,7 +85,9 @@ class BPHMMSampler:
 
     # --- the sweep --------------------------------------------------------------------------------
     def sweep(self, key, state: BPHMMState, data, hastings=1.0) -> tuple[BPHMMState, SweepInfo]:
-        """One full sweep. ``hastings`` scales the log proposal ratios of births, deaths, splits and merges."""
+        """One full sweep: the moves of :mod:`npbrs.inference.moves` in turn, each ``(state, info)``.
+        ``hastings`` scales the log proposal ratios of births, deaths, splits and merges. Returns the new
+        state and the :class:`SweepInfo` nesting the moves' infos (zero counts for a move turned off)."""
         cfg, em = self.config, self.emission
         mask = data.mask
         dtype = jnp.result_type(float)
@@ -94,41 +96,25 @@ class BPHMMSampler:
         zero = jnp.zeros((), jnp.int32)
         log_lik = em.log_likelihood(state.theta, data)
 
-        F, theta = state.F, state.theta
-        flip_acc = flip_try = zero
+        flip = FlipInfo(accepted=zero, tried=zero)
         if cfg.flips:
-            F, flip_acc, flip_try = moves.flip_features(k_flip, state, log_lik, mask)
-            state = state._replace(F=F)
-        bd = dict(birth_accepted=zero, birth_tried=zero, death_accepted=zero, death_tried=zero, saturated=zero)
+            state, flip = flips.flip_features(k_flip, state, log_lik, mask)
+        bd = BirthDeathInfo(birth_accepted=zero, birth_tried=zero, death_accepted=zero, death_tried=zero,
+                            saturated=zero)
         if cfg.birth_death:
-            F, theta, log_lik, bd = moves.birth_death(k_bd, state, data, log_lik, em, cfg, hastings)
-            state = state._replace(F=F, theta=theta)
-        z, _ = moves.sample_z(k_z, state.F, state.eta, log_lik, mask)
-        state = state._replace(z=z)
-        sm = [zero, zero, zero, zero]
+            state, bd, log_lik = births.birth_death(k_bd, state, data, log_lik, em, cfg, hastings)
+        state, z_info = conditionals.update_z(k_z, state, log_lik, mask)
+        sm = SplitMergeInfo(zero, zero, zero, zero)
         if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0:
-
-            def one(st, kk):
-                F_, z_, sa, st_, ma, mt = moves.split_merge(kk, st, data, em, hastings)
-                return st._replace(F=F_, z=z_), (sa, st_, ma, mt)
-
-            state, counts = jax.lax.scan(one, state, jax.random.split(k_sm, cfg.num_split_merge))
-            sm = [c.sum().astype(jnp.int32) for c in counts]
-        theta = em.update(k_theta, state.theta, data, state.z)
-        eta = moves.sample_eta(k_eta, state.F, state.z, mask, state.gamma, state.kappa)
-        log_omega, alpha = moves.sample_omega_alpha(k_omega, state.F, state.alpha, cfg)
-        gamma, kappa, hyp_acc = state.gamma, state.kappa, zero
-        if cfg.sample_hypers:
-            gamma, kappa, eta, hyp_acc = moves.sample_gamma_kappa(k_hyp, state.F, eta, gamma, kappa, cfg)
-        state = state._replace(theta=theta, eta=eta, log_omega=log_omega, alpha=alpha, gamma=gamma, kappa=kappa)
-        info = SweepInfo(
-            flip_accepted=flip_acc, flip_tried=flip_try,
-            birth_accepted=bd["birth_accepted"], birth_tried=bd["birth_tried"],
-            death_accepted=bd["death_accepted"], death_tried=bd["death_tried"],
-            split_accepted=sm[0], split_tried=sm[1], merge_accepted=sm[2], merge_tried=sm[3],
-            hyper_accepted=hyp_acc, hyper_tried=jnp.asarray(cfg.hyper_steps if cfg.sample_hypers else 0, jnp.int32),
-            saturated=bd["saturated"],
-        )
+            state, per_proposal = jax.lax.scan(lambda st, kk: splitmerge.split_merge(kk, st, data, em, hastings),
+                                               state, jax.random.split(k_sm, cfg.num_split_merge))
+            sm = jax.tree.map(lambda c: c.sum().astype(jnp.int32), per_proposal)
+        state, theta_info = conditionals.update_theta(k_theta, state, data, em)
+        state, eta_info = conditionals.update_eta(k_eta, state, mask)
+        state, omega_info = conditionals.update_omega_alpha(k_omega, state, cfg)
+        state, hyper = conditionals.update_gamma_kappa(k_hyp, state, cfg)
+        info = SweepInfo(flip=flip, birth_death=bd, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
+                         omega_alpha=omega_info, hyper=hyper)
         return state, info
 
     # --- densities --------------------------------------------------------------------------------
@@ -169,7 +155,7 @@ class BPHMMSampler:
     def sequence_log_likelihoods(self, state: BPHMMState, data) -> jnp.ndarray:
         """log p(x_i | F_i, eta_i, theta) with z summed out, per sequence (N,) (pointwise terms for LOO)."""
         log_lik = self.emission.log_likelihood(state.theta, data)
-        return moves.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
+        return marginals.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
 
     def active_features(self, state: BPHMMState) -> jnp.ndarray:
         """Number of slots owned by at least one sequence."""

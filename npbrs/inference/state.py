@@ -1,4 +1,7 @@
-"""The sampler's state, its per-sweep info and its static configuration."""
+"""The sampler's state, the infos of its moves and of a sweep, and its static configuration.
+
+The move infos live here, next to the state, rather than in the modules of their moves, because
+:class:`SweepInfo` nests them and the moves import the state; each move module re-exports its own."""
 
 from __future__ import annotations
 
@@ -9,7 +12,19 @@ import jax.numpy as jnp
 
 from npbrs.model.bp_hmm import HyperPrior
 
-__all__ = ["BPHMMState", "SweepInfo", "SamplerConfig"]
+__all__ = [
+    "BPHMMState",
+    "FlipInfo",
+    "BirthDeathInfo",
+    "ZInfo",
+    "SplitMergeInfo",
+    "HyperInfo",
+    "ThetaInfo",
+    "EtaInfo",
+    "OmegaAlphaInfo",
+    "SweepInfo",
+    "SamplerConfig",
+]
 
 
 class BPHMMState(NamedTuple):
@@ -33,29 +48,104 @@ class BPHMMState(NamedTuple):
     kappa: jnp.ndarray
 
 
-class SweepInfo(NamedTuple):
-    """Counts of one sweep, for diagnostics (acceptance rate = accepted / tried).
+class FlipInfo(NamedTuple):
+    """What one pass of feature flips (:func:`npbrs.inference.moves.flip_features`) did.
 
-    flip_* : shared-feature flips (every (i, k) pair is tried once)
-    birth_*, death_* : reversible-jump births and deaths of unique features (one try per sequence)
-    split_*, merge_* : split-merge proposals
-    hyper_accepted : accepted (gamma, kappa) random-walk steps out of ``hyper_tried``
+    accepted : (), flips accepted, over every (i, k) pair
+    tried : (), flips tried: the (i, k) pairs whose flip leaves sequence i a feature (the others are refused)
+    """
+
+    accepted: jnp.ndarray
+    tried: jnp.ndarray
+
+
+class BirthDeathInfo(NamedTuple):
+    """What one reversible-jump pass (:func:`npbrs.inference.moves.birth_death`, one try per sequence) did.
+
+    birth_accepted, birth_tried : births accepted, and births proposed with a free slot to take
+    death_accepted, death_tried : deaths accepted, and deaths proposed of a sequence that has a unique
+        feature and another one left after it
     saturated : births refused because every one of the K slots was in use (raise K if non-zero)
     """
 
-    flip_accepted: jnp.ndarray
-    flip_tried: jnp.ndarray
     birth_accepted: jnp.ndarray
     birth_tried: jnp.ndarray
     death_accepted: jnp.ndarray
     death_tried: jnp.ndarray
+    saturated: jnp.ndarray
+
+
+class ZInfo(NamedTuple):
+    """What the blocked FFBS of z (:func:`npbrs.inference.moves.update_z`) computed on the way.
+
+    log_marginal : (N,), log p(x_i | F_i, eta_i, theta) with z summed out, from the forward filter
+    """
+
+    log_marginal: jnp.ndarray
+
+
+class SplitMergeInfo(NamedTuple):
+    """What split-merge proposals (:func:`npbrs.inference.moves.split_merge`) did: for one proposal booleans,
+    in a :class:`SweepInfo` counts over the sweep's proposals.
+
+    split_accepted, split_tried : splits accepted, and splits proposed with a free slot to take
+    merge_accepted, merge_tried : merges accepted, and merges proposed that a split could reverse
+    """
+
     split_accepted: jnp.ndarray
     split_tried: jnp.ndarray
     merge_accepted: jnp.ndarray
     merge_tried: jnp.ndarray
-    hyper_accepted: jnp.ndarray
-    hyper_tried: jnp.ndarray
-    saturated: jnp.ndarray
+
+
+class HyperInfo(NamedTuple):
+    """What the random walk on (log gamma, log kappa) (:func:`npbrs.inference.moves.update_gamma_kappa`) did.
+
+    accepted : (), steps accepted
+    tried : (), steps taken (the configured ``hyper_steps``; 0 when the hyperparameters are held fixed)
+    """
+
+    accepted: jnp.ndarray
+    tried: jnp.ndarray
+
+
+class ThetaInfo(NamedTuple):
+    """The update of theta | z (the emission's ``update``) reports nothing: an exact conditional draw, or the
+    emission's point fit, has no acceptance to count."""
+
+
+class EtaInfo(NamedTuple):
+    """The draw of eta | z, F (:func:`npbrs.inference.moves.update_eta`) reports nothing: an exact Gibbs draw."""
+
+
+class OmegaAlphaInfo(NamedTuple):
+    """The draws of omega | F and alpha | omega (:func:`npbrs.inference.moves.update_omega_alpha`) report
+    nothing: exact Gibbs draws."""
+
+
+class SweepInfo(NamedTuple):
+    """The infos of one sweep's moves, in the order the sweep runs them (acceptance rate = accepted / tried).
+    A move the configuration turns off reports zero counts.
+
+    flip : :class:`FlipInfo`, shared-feature flips (every (i, k) pair is tried once)
+    birth_death : :class:`BirthDeathInfo`, reversible-jump births and deaths of unique features
+    z : :class:`ZInfo`, the FFBS of z
+    split_merge : :class:`SplitMergeInfo`, counts over the sweep's split-merge proposals
+    theta, eta, omega_alpha : :class:`ThetaInfo`, :class:`EtaInfo`, :class:`OmegaAlphaInfo` (empty)
+    hyper : :class:`HyperInfo`, the (gamma, kappa) random-walk steps
+
+    The flat counts a run records (``flip_accepted``, ..., ``saturated``) are
+    :func:`npbrs.inference.record.sweep_counts` of it.
+    """
+
+    flip: FlipInfo
+    birth_death: BirthDeathInfo
+    z: ZInfo
+    split_merge: SplitMergeInfo
+    theta: ThetaInfo
+    eta: EtaInfo
+    omega_alpha: OmegaAlphaInfo
+    hyper: HyperInfo
 
 
 @dataclass(frozen=True)
