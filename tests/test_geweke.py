@@ -83,3 +83,33 @@ def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, real):
         res = geweke_test(sampler, data, jax.random.key(0), hastings=mutant.hastings, **SIZE)
     print(mutant.name, _zs(res))
     assert np.max(np.abs(res.z)) > Z_MAX, (mutant.what, _zs(res))
+
+
+def test_every_mutant_breaks_a_function_the_sweep_calls():
+    """Each mutant's target (``module.function`` under npbrs.inference.moves) exists and is called when the sweep
+    is traced under the patch, and the patch is gone afterwards: a mutant whose function moved, or that the sweep
+    no longer looks up where it is patched, would leave the sampler intact and its power row meaningless. By
+    abstract evaluation only (nothing compiles)."""
+    for mutant in gm.MUTANTS:
+        if mutant.attr is None:
+            continue
+        calls = []
+
+        def breaks(f, mutant=mutant):
+            broken = mutant.breaks(f)
+
+            def counted(*args):
+                calls.append(1)
+                return broken(*args)
+
+            return counted
+
+        module, name = gm.target(mutant.attr)
+        original = getattr(module, name)
+        with gm.applied(mutant._replace(breaks=breaks)):
+            sampler, data = gm.problem()
+            F0, z0 = sampler.initial_segmentation(data)
+            state = jax.eval_shape(lambda k: sampler.init(k, data, F0, z0), jax.random.key(0))
+            jax.eval_shape(lambda k, s: sampler.sweep(k, s, data), jax.random.key(1), state)
+        assert calls, mutant.name
+        assert getattr(module, name) is original, mutant.name
