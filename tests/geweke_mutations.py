@@ -142,11 +142,12 @@ MUTANTS = (
            _birth_density_dropped),
     Mutant("partner", "split-merge: the partner-choice ratio q_rev(k_j) / q_fwd(k_j) missing",
            "splitmerge._split_merge_log_hastings", _partner_dropped),
-    Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing", "splitmerge._split_merge_log_hastings",
-           _split_slot_dropped),
+    Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing",
+           "splitmerge._split_merge_log_hastings", _split_slot_dropped),
     Mutant("jacobian", "gamma/kappa: the Jacobian log gamma + log kappa of the log random walk missing",
            "conditionals._gamma_kappa_log_target", _jacobian_dropped),
-    Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "conditionals.sample_eta", _eta_transposed),
+    Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "conditionals.sample_eta",
+           _eta_transposed),
     Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "conditionals.sample_eta", _eta_prior),
 )
 
