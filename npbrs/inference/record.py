@@ -2,8 +2,8 @@ r"""The per-sweep record: one definition of what a chain records after every swe
 
 The run driver stores it for every sweep as flat arrays (:func:`record_arrays`; its checkpoints, the draws'
 DataTree and its guards read them by these names), the NumPyro adapter (:mod:`npbrs.inference.kernel`)
-collects its scalar part, and the Geweke test (:mod:`npbrs.inference.geweke`) sums its counts. All of it is computed from
-(state, info, data) by :func:`sweep_record`:
+collects its scalar part, and the Geweke test (:mod:`npbrs.inference.geweke`) sums its counts. All of it is
+computed from (state, info, data) by :func:`sweep_record`:
 
 - label-invariant quantities of the state: the log joint with the auxiliary variables integrated out
   (:meth:`BPHMMSampler.log_joint`), the per-sequence log-likelihoods with z summed out (pointwise terms for
