@@ -128,7 +128,7 @@ def test_single_reward_emission_uses_its_policies(demos, highway):
 
 
 def test_subgoal_policies_agree_with_the_emission_table(demos, highway):
-    emission = Subgoal(highway.mdp)
+    emission = Subgoal.from_dataset(highway.mdp, demos)
     data = emission.prepare(demos)
     theta = SubgoalParams(jnp.asarray([3, emission.num_goals - 1, 0], dtype=jnp.int32))
     z = np.zeros((4, 200), np.int64)

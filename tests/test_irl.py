@@ -18,7 +18,8 @@ from npbrs.domains.tabular import (
     validate_demonstrations_fit,
     validate_mdp,
 )
-from npbrs.errors import InputError
+from npbrs.errors import ConfigError, InputError
+from npbrs.inference.programs import fingerprint
 from npbrs.model.emissions.maxent_irl import MaxEntIRL
 from npbrs.model.emissions.single import SingleReward
 from npbrs.model.emissions.subgoal import Subgoal
@@ -309,9 +310,20 @@ def test_subgoal_recovers_the_goals_of_two_skills():
     parts = [expert_demos(mdp, np.eye(36)[g], 0.95, 6, 15, seed=g) for g in goals]
     states = np.concatenate([p[0] for p in parts])
     actions = np.concatenate([p[1] for p in parts])
-    emission = Subgoal(mdp)
-    data = emission.prepare(demos_dataset(states, actions))
+    ds = demos_dataset(states, actions)
+    with pytest.raises(ConfigError, match="no candidate goals"):
+        Subgoal(mdp).prepare(ds)
+    emission = Subgoal.from_dataset(mdp, ds)
     assert emission.num_goals == np.unique(states).size
+    np.testing.assert_array_equal(emission.goals, np.unique(states))
+    before = fingerprint(emission)
+    data = emission.prepare(ds)
+    assert fingerprint(emission) == before  # preparing changes nothing in the emission
+    # the candidates stay those of the data set it was built from when another is prepared
+    other = emission.prepare(demos_dataset(states[:1], actions[:1]))
+    assert other.table.shape[0] == emission.num_goals and fingerprint(emission) == before
+    given = Subgoal.from_dataset(mdp, ds, goals=[30, 5])
+    np.testing.assert_array_equal(given.goals, [5, 30])
     z = jnp.asarray(np.repeat([0, 1], 6)[:, None] * np.ones((1, 15), int))
     theta = emission.sample_prior(jax.random.key(0), 3)
     update = jax.jit(emission.update)

@@ -480,10 +480,10 @@ class _FixedProposal(ARGaussian):
         super().__init__(dim=1, order=1, S0=np.eye(1), nu=4.0, col_precision=1.0)
         self.log_q = log_q
 
-    def propose(self, key, data, weights):
+    def propose_from(self, key, data, weights):
         return THETA_STAR, jnp.asarray(self.log_q)
 
-    def log_proposal(self, theta_k, data, weights):
+    def log_proposal_from(self, theta_k, data, weights):
         return jnp.asarray(self.log_q)
 
 

@@ -148,6 +148,28 @@ def test_bad_inputs_get_clear_errors():
         RecedingHorizonIRL(boat).prepare(toy_dataset(model))
 
 
+def test_prepare_is_pure_and_the_preconditioner_travels_with_the_data():
+    """prepare leaves the emission as it was (compiled programs are shared by its value), and the mean phi^2
+    that scales the Langevin steps is the data's own: two data sets prepared in turn keep theirs."""
+    model = ToyModel(num_actions=3, num_successors=2)
+    em = RecedingHorizonIRL(model, horizon=2, mode="sample")
+    before = dict(vars(em))
+    a, b = em.prepare(toy_dataset(model, seed=1)), em.prepare(toy_dataset(model, seed=2))
+    assert vars(em).keys() == before.keys() and all(vars(em)[k] is v for k, v in before.items())
+    for ds, data in ((toy_dataset(model, seed=1), a), (toy_dataset(model, seed=2), b)):
+        mask = np.arange(ds.sizes["time"])[None] < ds.length.values[:, None]
+        roots = np.where(mask[..., None], ds.state.values, ds.state.values[:, :1]).reshape(-1, 1)
+        phi = lookahead_tree(model, roots, 2).features[0]
+        np.testing.assert_allclose(float(data.phi_sq), np.mean(phi**2), rtol=1e-12)
+    assert float(a.phi_sq) != float(b.phi_sq)
+    # a sampled update reads the data's preconditioner: the same draw as an emission prepared on a alone
+    z = jnp.zeros(a.mask.shape, jnp.int32)
+    theta = em.sample_prior(jax.random.key(0), 2)
+    fresh = RecedingHorizonIRL(model, horizon=2, mode="sample")
+    np.testing.assert_array_equal(em.update(jax.random.key(1), theta, a, z).w,
+                                  fresh.update(jax.random.key(1), theta, fresh.prepare(toy_dataset(model, seed=1)), z).w)
+
+
 @pytest.fixture(scope="module")
 def boat_demos():
     """Boat demonstrations of each true skill alone (no switching): 2 x 80 steps per skill."""

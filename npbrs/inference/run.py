@@ -246,7 +246,7 @@ def _build_emission(cfg: RunConfig, ds: xr.Dataset):
     else:
         from npbrs.model.emissions.subgoal import Subgoal
 
-        emission = Subgoal(mdp, **cfg.emission_options)
+        emission = Subgoal.from_dataset(mdp, ds, **cfg.emission_options)
     if described is not None:
         emission.demonstrations_model = described
     return emission, ds

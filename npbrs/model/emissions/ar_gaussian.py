@@ -207,8 +207,9 @@ class ARGaussian(Emission):
     def _window_stats(self, data, weights):
         return self.suff_stats(data, weights[..., None].astype(data.Y.dtype))
 
-    def propose(self, key, data: ARData, weights):
-        """theta* from the 50/50 mixture of p0 and the MNIW posterior given the window's steps."""
+    def propose_from(self, key, data: ARData, weights):
+        """theta* from the 50/50 mixture of p0 and the MNIW posterior given the window's steps (the context
+        is the window's weights (N, T))."""
         k_mix, k_draw = jax.random.split(key)
         stats = self._window_stats(data, weights)
         post = self._posterior(stats)
@@ -218,9 +219,10 @@ class ARGaussian(Emission):
         params = [jnp.where(use_post, b[0], a) for a, b in zip(prior, post)]
         one = _sample_mniw(k_draw, *(x[None] for x in params))
         theta = jax.tree.map(lambda x: x[0], one)
-        return theta, self.log_proposal(theta, data, weights)
+        return theta, self.log_proposal_from(theta, data, weights)
 
-    def log_proposal(self, theta_k: ARParams, data: ARData, weights):
+    def log_proposal_from(self, theta_k: ARParams, data: ARData, weights):
+        """log (0.5 p0(theta_k) + 0.5 p(theta_k | window's steps))."""
         stats = self._window_stats(data, weights)
         one = jax.tree.map(lambda x: x[None], theta_k)
         lp = self.log_prior(one)[0]
@@ -248,9 +250,6 @@ class ARGaussian(Emission):
         Y, X = jax.vmap(seq)(data.X[:, 0], z, noise)
         m = data.mask[..., None]
         return ARData(jnp.where(m, Y, 0.0), jnp.where(m, X, 0.0), data.mask)
-
-    def describe(self, theta: ARParams) -> dict:
-        return {"A": theta.A, "Sigma": theta.Sigma}
 
     def restore(self, description: dict) -> ARParams:
         return ARParams(jnp.asarray(description["A"]), jnp.asarray(description["Sigma"]))

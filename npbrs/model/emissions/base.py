@@ -1,18 +1,45 @@
 """The emission interface: what every skill model gives the BP-AR-HMM sampler.
 
-The sampler never knows which emission it has. An emission turns a demonstrations Dataset into a data
-pytree (whose ``mask`` field, shape (N, T), marks the scored steps), and then only ever exchanges arrays:
+The sampler never knows which emission it has. An emission is static configuration (an MDP, a lookahead
+model, prior scales, step counts), closed over by the jitted sweep and fingerprinted by value to share
+compiled programs (:mod:`npbrs.inference.programs`), so it never changes after construction. It turns a
+demonstrations Dataset into a data pytree, once, and then only ever exchanges arrays. Everything derived from
+the data (an AR regressor stack, lookahead trees, per-goal policies, a Langevin preconditioner) travels in
+that pytree, never in the emission, so preparing another data set (held-out, or padded to another shape
+bucket) cannot change what the emission computes on the first. Parameters are pytrees whose leaves have a
+leading mode axis K.
 
-- ``log_likelihood(theta, data) -> (N, T, K)``: log p(y_t | theta_k, past) for every step and mode, 0 at
-  unscored steps;
-- ``update(key, theta, data, z) -> theta``: a draw (or fit) of every mode's parameters given assignments;
-- ``propose(key, data, weights) -> (theta_k, log_q)`` and ``log_proposal``: a data-driven proposal for a new
-  mode, built from the steps selected by ``weights`` (N, T) (a window of one sequence), with its density;
-- ``sample_prior`` / ``log_prior``: the base measure p0 of one mode's parameters, vectorised over K;
-- ``simulate(key, theta, z, data)``: new observations given the modes (for Geweke tests and simulation).
+Required (abstract):
 
-Conjugate emissions also give ``suff_stats``, ``log_marginal`` and ``point_estimate`` (theta integrated out),
-which the collapsed split-merge move uses. Parameters are pytrees whose leaves have a leading axis K.
+- ``prepare(dataset) -> data``: validate a Dataset (InputError naming the variable) and build the data
+  pytree; a pure function of the dataset and the emission's configuration. ``data.mask`` (N, T) marks the
+  scored steps.
+- ``sample_prior(key, K)`` / ``log_prior(theta) -> (K,)``: the base measure p0 of one mode's parameters.
+- ``log_likelihood(theta, data) -> (N, T, K)``: log p(y_t | theta_k, past) of every step and mode, 0 at
+  unscored steps.
+- ``update(key, theta, data, z) -> theta``: a draw (``exact_update``) or a fit of every mode given the
+  assignments z (N, T).
+- ``propose_from(key, data, context) -> (theta_k, log_q)`` and ``log_proposal_from(theta_k, data, context)``:
+  the data-driven proposal of one new mode, from one window's *proposal context* (below), and its density.
+- ``simulate(key, theta, z, data) -> data``: new observations given the modes (Geweke tests, simulation).
+
+The proposal of a new mode has one form. The birth/death move draws M windows ``weights`` (M, N, T) (a
+random stretch of each sequence) before its sequential scan, calls ``proposal_context(data, weights)`` once
+for all M (default: the weights themselves; the irl emission returns its M window fits, computed batched),
+and then ``propose_batch`` (default: ``propose_from`` vmapped) and ``log_proposal_from`` on one window's
+context. ``propose(key, data, weights)`` and ``log_proposal(theta_k, data, weights)`` are that for a single
+window (N, T), for tests and callers outside the sampler; emissions do not override them.
+
+Optional, with defaults:
+
+- ``proposal_context``, ``propose_batch`` and ``sample_prior_batch`` (one p0 draw per key): override to batch
+  an expensive computation (the irl emission solves the M policies in one call);
+- ``suff_stats(data, weights)``, ``log_marginal(stats)``, ``point_estimate(stats)``: conjugate emissions
+  (``conjugate = True``) integrate theta out for the collapsed split-merge move and the agglomerative start;
+- ``describe(theta) -> dict`` (default: the parameters' named leaves) and ``restore(description)``: what a
+  run directory stores and how parameters come back from it.
+
+Class attributes: ``name`` (the command line's), ``exact_update``, ``conjugate`` and ``time_offset`` (below).
 """
 
 from __future__ import annotations
@@ -39,8 +66,8 @@ def tree_set(theta: PyTree, k, theta_k: PyTree) -> PyTree:
 
 
 class Emission(abc.ABC):
-    """Base class of emissions. Subclasses are static configuration (hashable by identity) closed over by
-    jitted sweeps; all arrays travel through the method arguments."""
+    """Base class of emissions (the interface is described in the module docstring). Subclasses are static
+    configuration closed over by jitted sweeps; all arrays travel through the method arguments."""
 
     #: short name used on the command line and in run directories
     name: str = ""
@@ -56,7 +83,8 @@ class Emission(abc.ABC):
     # --- data -----------------------------------------------------------------------------------
     @abc.abstractmethod
     def prepare(self, dataset) -> PyTree:
-        """Arrays this emission needs from a demonstrations Dataset; must have a ``mask`` (N, T) field."""
+        """Arrays this emission needs from a demonstrations Dataset, with a ``mask`` (N, T) field; pure (the
+        emission is not changed)."""
 
     # --- the base measure p0 --------------------------------------------------------------------
     @abc.abstractmethod
@@ -77,16 +105,7 @@ class Emission(abc.ABC):
         """New parameters of every mode given the assignments z (N, T); modes with no steps are redrawn
         from p0 (exact emissions) or kept (point fits)."""
 
-    @abc.abstractmethod
-    def propose(self, key, data: PyTree, weights: jnp.ndarray) -> tuple[PyTree, jnp.ndarray]:
-        """A data-driven proposal for one new mode from the steps weighted by ``weights`` (N, T) and the
-        log density of the returned parameters under that proposal."""
-
-    @abc.abstractmethod
-    def log_proposal(self, theta_k: PyTree, data: PyTree, weights: jnp.ndarray) -> jnp.ndarray:
-        """log q(theta_k | window) of ``propose``."""
-
-    # --- batched proposals (optional; the birth move uses these) -----------------------------------
+    # --- proposals of a new mode ----------------------------------------------------------------------
     def proposal_context(self, data: PyTree, weights: jnp.ndarray) -> PyTree:
         """What proposals from M windows ``weights`` (M, N, T) share and that does not depend on the chain's
         state (say, a fit to each window), computed for all M at once: a pytree with leading axis M.
@@ -95,9 +114,14 @@ class Emission(abc.ABC):
         so an expensive fit runs batched rather than once per sequence. Default: the weights themselves."""
         return weights
 
+    @abc.abstractmethod
     def propose_from(self, key, data: PyTree, context: PyTree) -> tuple[PyTree, jnp.ndarray]:
-        """:meth:`propose` given one window's :meth:`proposal_context` (leading axis removed)."""
-        return self.propose(key, data, context)
+        """A data-driven proposal for one new mode from one window's :meth:`proposal_context` (leading axis
+        removed), and the log density of the returned parameters under that proposal."""
+
+    @abc.abstractmethod
+    def log_proposal_from(self, theta_k: PyTree, data: PyTree, context: PyTree) -> jnp.ndarray:
+        """log q(theta_k | window) of :meth:`propose_from`, given the same context."""
 
     def propose_batch(self, keys, data: PyTree, context: PyTree) -> tuple[PyTree, jnp.ndarray]:
         """:meth:`propose_from` for M keys and contexts at once: (parameters with leading axis M, (M,))."""
@@ -107,9 +131,13 @@ class Emission(abc.ABC):
         """One independent draw from p0 per key (M keys): leaves with leading axis M."""
         return jax.vmap(lambda key: tree_take(self.sample_prior(key, 1), 0))(keys)
 
-    def log_proposal_from(self, theta_k: PyTree, data: PyTree, context: PyTree) -> jnp.ndarray:
-        """:meth:`log_proposal` given one window's :meth:`proposal_context` (leading axis removed)."""
-        return self.log_proposal(theta_k, data, context)
+    def propose(self, key, data: PyTree, weights: jnp.ndarray) -> tuple[PyTree, jnp.ndarray]:
+        """:meth:`propose_from` for the single window ``weights`` (N, T)."""
+        return self.propose_from(key, data, tree_take(self.proposal_context(data, weights[None]), 0))
+
+    def log_proposal(self, theta_k: PyTree, data: PyTree, weights: jnp.ndarray) -> jnp.ndarray:
+        """:meth:`log_proposal_from` for the single window ``weights`` (N, T)."""
+        return self.log_proposal_from(theta_k, data, tree_take(self.proposal_context(data, weights[None]), 0))
 
     @abc.abstractmethod
     def simulate(self, key, theta: PyTree, z: jnp.ndarray, data: PyTree) -> PyTree:

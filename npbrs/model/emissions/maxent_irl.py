@@ -48,12 +48,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
-from jax import lax
 from jax.scipy.special import gammaln
 
 from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit, validate_mdp
-from npbrs.errors import ConfigError
+from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission, tree_take
 from npbrs.model.planning import (
     boltzmann_log_policy,
@@ -109,12 +107,6 @@ def default_num_iters(discount: float, tol: float = 1e-4) -> int:
     return 1 if discount == 0.0 else max(1, math.ceil(math.log(tol) / math.log(discount)))
 
 
-def _log_normal(x, mean, scale):
-    """sum over the last axis of log N(x; mean, scale^2)."""
-    z = (x - mean) / scale
-    return jnp.sum(-0.5 * z * z - jnp.log(scale) - 0.5 * math.log(2.0 * math.pi), axis=-1)
-
-
 def _log_gamma_density(x, shape, rate):
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(x) - rate * x
 
@@ -168,21 +160,15 @@ class MaxEntIRL(Emission):
         proposal_scale: float = 0.5,
         tau_step: float = 0.2,
     ):
-        if mode not in ("map", "sample"):
-            raise ConfigError(f"{self.name} emission: mode must be 'map' or 'sample', got {mode!r}")
-        if not 0.0 <= discount < 1.0:
-            raise ConfigError(f"{self.name} emission: discount must be in [0, 1), got {discount}")
-        positive = dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
-                        mala_step_size=mala_step_size, proposal_scale=proposal_scale, tau_step=tau_step)
-        counts = dict(fit_steps=fit_steps, fit_sweeps=fit_sweeps, mala_steps=mala_steps,
-                      propose_steps=propose_steps, num_iters=1 if num_iters is None else num_iters)
-        bad = [f"{k}={v}" for k, v in positive.items() if not v > 0]
-        bad += [f"{k}={v}" for k, v in counts.items() if int(v) != v or v < 1]
-        if tau_prior is not None and (len(tau_prior) != 2 or not min(tau_prior) > 0):
-            bad.append(f"tau_prior={tau_prior}")
-        if bad:
-            raise ConfigError(f"{self.name} emission: need positive values (whole numbers of steps); got "
-                              + ", ".join(bad))
+        bad_tau_prior = tau_prior is not None and (len(tau_prior) != 2 or not min(tau_prior) > 0)
+        optim.check_options(
+            self.name, mode,
+            positive=dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
+                          mala_step_size=mala_step_size, proposal_scale=proposal_scale, tau_step=tau_step),
+            counts=dict(fit_steps=fit_steps, fit_sweeps=fit_sweeps, mala_steps=mala_steps,
+                        propose_steps=propose_steps, num_iters=1 if num_iters is None else num_iters),
+            conditions=[(0.0 <= discount < 1.0, f"discount must be in [0, 1), got {discount}")],
+            extra_bad=[f"tau_prior={tau_prior}"] if bad_tau_prior else [])
         mdp = validate_mdp(mdp, source="mdp")
         self.mdp = mdp
         self.discount = float(discount)
@@ -247,7 +233,7 @@ class MaxEntIRL(Emission):
                                             tau[:, None], num_iters, v_init, d_init)
 
     def _log_prior_w(self, w):
-        return _log_normal(w, 0.0, self.prior_scale)
+        return optim.log_normal(w, 0.0, self.prior_scale)
 
     def _log_post(self, w, tau, counts):
         """log p0(w) + sum C log pi_w and its gradient, from the fixed-length solve: ((K,), (K, F))."""
@@ -256,42 +242,19 @@ class MaxEntIRL(Emission):
 
     # --- point fit and Langevin moves -----------------------------------------------------------
     def _fit(self, w0, tau, counts, v0, num_steps):
-        """``num_steps`` Adam steps towards the MAP of every mode from w0 (warm V from v0): (K, F)."""
-        schedule = optax.cosine_decay_schedule(self.learning_rate, num_steps, alpha=0.05)
-        optimizer = optax.adam(schedule)
+        """``num_steps`` Adam steps towards the MAP of every mode from w0 (warm V from v0): (K, F). Each
+        step advances the values V and visits d ``fit_sweeps`` sweeps from the previous step's."""
 
-        def step(carry, _):
-            w, v, d, opt_state = carry
-            demo = self._demo(w, tau, counts, self.fit_sweeps, v, d)
-            grad = self._grad_w(demo.grad) - w / self.prior_scale**2
-            updates, opt_state = optimizer.update(-grad, opt_state, w)
-            return (optax.apply_updates(w, updates), demo.values, demo.visits, opt_state), None
+        def grad_fn(w, carry):
+            demo = self._demo(w, tau, counts, self.fit_sweeps, *carry)
+            return self._grad_w(demo.grad) - w / self.prior_scale**2, (demo.values, demo.visits)
 
-        init = (w0, v0, counts.sum(-1), optimizer.init(w0))
-        (w, _, _, _), _ = lax.scan(step, init, None, length=num_steps)
-        return w
+        return optim.adam_fit(grad_fn, w0, (v0, counts.sum(-1)), self.learning_rate, num_steps)
 
     def _mala(self, key, w, tau, counts):
         """``mala_steps`` MALA steps on log p0(w) + sum C log pi_w, independently per mode: (K, F)."""
-        precision = 1.0 / self.prior_scale**2 + tau**2 * counts.sum((1, 2)) * self._phi_sq
-        h = (self.mala_step_size**2 / precision)[:, None]
-
-        def log_q(x, y, grad_y):
-            return -jnp.sum((x - y - 0.5 * h * grad_y) ** 2, axis=-1) / (2.0 * h[:, 0])
-
-        def step(carry, key_step):
-            w, lp, grad = carry
-            key_noise, key_accept = jax.random.split(key_step)
-            w_new = w + 0.5 * h * grad + jnp.sqrt(h) * jax.random.normal(key_noise, w.shape, w.dtype)
-            lp_new, grad_new = self._log_post(w_new, tau, counts)
-            log_ratio = lp_new - lp + log_q(w, w_new, grad_new) - log_q(w_new, w, grad)
-            accept = jnp.log(jax.random.uniform(key_accept, lp.shape, lp.dtype)) < log_ratio
-            return (jnp.where(accept[:, None], w_new, w), jnp.where(accept, lp_new, lp),
-                    jnp.where(accept[:, None], grad_new, grad)), None
-
-        lp, grad = self._log_post(w, tau, counts)
-        (w, _, _), _ = lax.scan(step, (w, lp, grad), jax.random.split(key, self.mala_steps))
-        return w
+        h = optim.langevin_step_size(self.mala_step_size, self.prior_scale, tau, counts.sum((1, 2)), self._phi_sq)
+        return optim.mala(key, w, lambda w_: self._log_post(w_, tau, counts), h, self.mala_steps)
 
     def _tau_step(self, key, w, tau, counts):
         """One MH step on log tau_k | w_k, C_k (log-normal random walk), every mode: (K,)."""
@@ -359,8 +322,7 @@ class MaxEntIRL(Emission):
         return self._fit(w0, jnp.full((num,), self.tau), counts, v0, self.propose_steps)
 
     def _log_q(self, w, tau, w_fit):
-        log_q = jnp.logaddexp(_log_normal(w, w_fit, self.proposal_scale),
-                              self._log_prior_w(w)) + math.log(0.5)
+        log_q = optim.mixture_log_density(w, w_fit, self.proposal_scale, self.prior_scale)
         if self.tau_prior is not None:
             log_q = log_q + _log_gamma_density(tau, *self.tau_prior)
         return log_q
@@ -372,8 +334,7 @@ class MaxEntIRL(Emission):
     def _propose_weights(self, key, w_fit):
         key_mix, key_noise, key_prior = jax.random.split(key, 3)
         w_prior, tau = self._prior_draw(key_prior, 1)
-        noise = jax.random.normal(key_noise, w_fit.shape, w_fit.dtype)
-        w = jnp.where(jax.random.bernoulli(key_mix), w_fit + self.proposal_scale * noise, w_prior[0])
+        w = optim.mixture_proposal(key_mix, key_noise, w_fit, w_prior[0], self.proposal_scale)
         return w, tau[0], self._log_q(w, tau[0], w_fit)
 
     def propose_from(self, key, data: IRLData, w_fit) -> tuple[IRLParams, jnp.ndarray]:
@@ -392,15 +353,9 @@ class MaxEntIRL(Emission):
         return self.params(w[:, 0], tau[:, 0])
 
     def log_proposal_from(self, theta_k: IRLParams, data: IRLData, w_fit) -> jnp.ndarray:
+        """log q(w_k, tau_k | window) of :meth:`propose_from`, given the window's fit."""
         return self._log_q(theta_k.w, theta_k.tau, w_fit)
 
-    def propose(self, key, data: IRLData, weights) -> tuple[IRLParams, jnp.ndarray]:
-        """w* ~ 0.5 N(w_fit(window), proposal_scale^2 I) + 0.5 p0 (tau* fixed or from its prior)."""
-        return self.propose_from(key, data, self._window_fits(data, weights[None])[0])
-
-    def log_proposal(self, theta_k: IRLParams, data: IRLData, weights) -> jnp.ndarray:
-        """log q(w_k, tau_k | window) of :meth:`propose` (the window fit recomputed)."""
-        return self.log_proposal_from(theta_k, data, self._window_fits(data, weights[None])[0])
 
     def simulate(self, key, theta: IRLParams, z, data: IRLData) -> IRLData:
         """New actions a_t ~ pi_{z_t}(. | s_t) at the data's states (the states are held fixed: the

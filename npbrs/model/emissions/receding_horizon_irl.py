@@ -42,19 +42,17 @@ w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from jax import lax
 
 from npbrs.domains.continuous import LookaheadModel, lookahead_tree
 from npbrs.errors import ConfigError, InputError
+from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission
-from npbrs.model.emissions.maxent_irl import _log_normal
 from npbrs.model.planning import LOOKAHEAD_BACKUPS, finite_horizon_q
 
 __all__ = ["RecedingHorizonIRL", "RHIRLData", "RHIRLParams"]
@@ -89,12 +87,17 @@ class RHIRLData(NamedTuple):
         Actions (0 at padded steps).
     mask : bool (N, T)
         Scored steps.
+    phi_sq : float ()
+        The mean of phi^2 over the first level of the trees (1 where that is 0), which scales the Langevin
+        step size of ``mode="sample"``. It is a property of the data and travels with them, so preparing
+        another data set (held-out, or another shape bucket) changes nothing in the emission.
     """
 
     features: tuple
     prob: tuple
     action: jnp.ndarray
     mask: jnp.ndarray
+    phi_sq: jnp.ndarray
 
 
 class RecedingHorizonIRL(Emission):
@@ -141,21 +144,15 @@ class RecedingHorizonIRL(Emission):
         propose_window: int = 100,
         tree_seed: int = 0,
     ):
-        if mode not in ("map", "sample"):
-            raise ConfigError(f"{self.name} emission: mode must be 'map' or 'sample', got {mode!r}")
-        if backup not in LOOKAHEAD_BACKUPS or backup == "max":
-            raise ConfigError(f"{self.name} emission: backup must be 'soft' or 'boltzmann', got {backup!r}")
-        if not 0.0 < discount <= 1.0:
-            raise ConfigError(f"{self.name} emission: discount must be in (0, 1], got {discount}")
-        positive = dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
-                        mala_step_size=mala_step_size, proposal_scale=proposal_scale)
-        counts = dict(horizon=horizon, fit_steps=fit_steps, mala_steps=mala_steps, propose_steps=propose_steps,
-                      propose_window=propose_window)
-        bad = [f"{k}={v}" for k, v in positive.items() if not v > 0]
-        bad += [f"{k}={v}" for k, v in counts.items() if int(v) != v or v < 1]
-        if bad:
-            raise ConfigError(f"{self.name} emission: need positive values (whole numbers of steps); got "
-                              + ", ".join(bad))
+        optim.check_options(
+            self.name, mode,
+            positive=dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
+                          mala_step_size=mala_step_size, proposal_scale=proposal_scale),
+            counts=dict(horizon=horizon, fit_steps=fit_steps, mala_steps=mala_steps, propose_steps=propose_steps,
+                        propose_window=propose_window),
+            conditions=[(backup in LOOKAHEAD_BACKUPS and backup != "max",
+                         f"backup must be 'soft' or 'boltzmann', got {backup!r}"),
+                        (0.0 < discount <= 1.0, f"discount must be in (0, 1], got {discount}")])
         for attr in ("num_actions", "num_successors", "num_features", "features", "successors"):
             if not hasattr(model, attr):
                 raise ConfigError(f"{self.name} emission: the lookahead model has no {attr!r} "
@@ -175,7 +172,6 @@ class RecedingHorizonIRL(Emission):
         self.tree_seed = int(tree_seed)
         self.num_actions = int(model.num_actions)
         self.num_successors = int(model.num_successors)
-        self._phi_sq = 1.0
 
     @property
     def num_weights(self) -> int:
@@ -214,7 +210,7 @@ class RecedingHorizonIRL(Emission):
             raise InputError("demonstrations: 'state' has NaN or infinite values at scored steps")
         roots = np.where(mask[..., None], states, states[:, :1]).reshape(-1, dim)
         tree = lookahead_tree(self.model, roots, self.horizon, np.random.default_rng(self.tree_seed))
-        self._phi_sq = float(np.mean(tree.features[0] ** 2)) or 1.0
+        phi_sq = float(np.mean(tree.features[0] ** 2)) or 1.0
         shape = (num_traj, num_steps)
         return RHIRLData(
             tuple(jnp.asarray(np.moveaxis(f, 1, 0).reshape((f.shape[1],) + shape + f.shape[2:]))
@@ -222,6 +218,7 @@ class RecedingHorizonIRL(Emission):
             tuple(jnp.asarray(p.T.reshape((p.shape[1],) + shape)) for p in tree.prob),
             jnp.asarray(np.where(mask, action, 0), jnp.int32),
             jnp.asarray(mask),
+            jnp.asarray(phi_sq, jnp.result_type(float)),
         )
 
     # --- planning -------------------------------------------------------------------------------
@@ -277,7 +274,7 @@ class RecedingHorizonIRL(Emission):
 
         def per_mode(w_):
             ll = weight * self._step_log_lik(w_[mode], features, prob, action)
-            return jax.ops.segment_sum(ll, mode, num_modes) + _log_normal(w_, 0.0, self.prior_scale)
+            return jax.ops.segment_sum(ll, mode, num_modes) + optim.log_normal(w_, 0.0, self.prior_scale)
 
         def total(w_):
             lp = per_mode(w_)
@@ -288,39 +285,17 @@ class RecedingHorizonIRL(Emission):
 
     def _fit(self, w0, flat, mode, weight, num_steps):
         """``num_steps`` Adam steps towards the MAP of every mode from w0: (K, F)."""
-        schedule = optax.cosine_decay_schedule(self.learning_rate, num_steps, alpha=0.05)
-        optimizer = optax.adam(schedule)
 
-        def step(carry, _):
-            w, opt_state = carry
-            _, grad = self._log_post_and_grad(w, flat, mode, weight)
-            updates, opt_state = optimizer.update(-grad, opt_state, w)
-            return (optax.apply_updates(w, updates), opt_state), None
+        def grad_fn(w, carry):
+            return self._log_post_and_grad(w, flat, mode, weight)[1], carry
 
-        (w, _), _ = lax.scan(step, (w0, optimizer.init(w0)), None, length=num_steps)
-        return w
+        return optim.adam_fit(grad_fn, w0, (), self.learning_rate, num_steps)
 
-    def _mala(self, key, w, flat, mode, weight):
+    def _mala(self, key, w, flat, mode, weight, phi_sq):
         """``mala_steps`` MALA steps per mode on log p0(w) + sum log pi_w of its steps: (K, F)."""
         n_k = jax.ops.segment_sum(weight, mode, w.shape[0])
-        h = (self.mala_step_size**2 / (1.0 / self.prior_scale**2 + self.tau**2 * n_k * self._phi_sq))[:, None]
-
-        def log_q(x, y, grad_y):
-            return -jnp.sum((x - y - 0.5 * h * grad_y) ** 2, axis=-1) / (2.0 * h[:, 0])
-
-        def step(carry, key_step):
-            w, lp, grad = carry
-            key_noise, key_accept = jax.random.split(key_step)
-            w_new = w + 0.5 * h * grad + jnp.sqrt(h) * jax.random.normal(key_noise, w.shape, w.dtype)
-            lp_new, grad_new = self._log_post_and_grad(w_new, flat, mode, weight)
-            log_ratio = lp_new - lp + log_q(w, w_new, grad_new) - log_q(w_new, w, grad)
-            accept = jnp.log(jax.random.uniform(key_accept, lp.shape, lp.dtype)) < log_ratio
-            return (jnp.where(accept[:, None], w_new, w), jnp.where(accept, lp_new, lp),
-                    jnp.where(accept[:, None], grad_new, grad)), None
-
-        lp, grad = self._log_post_and_grad(w, flat, mode, weight)
-        (w, _, _), _ = lax.scan(step, (w, lp, grad), jax.random.split(key, self.mala_steps))
-        return w
+        h = optim.langevin_step_size(self.mala_step_size, self.prior_scale, self.tau, n_k, phi_sq)
+        return optim.mala(key, w, lambda w_: self._log_post_and_grad(w_, flat, mode, weight), h, self.mala_steps)
 
     # --- the base measure p0 --------------------------------------------------------------------
     def _prior_w(self, key, num_modes):
@@ -332,7 +307,7 @@ class RecedingHorizonIRL(Emission):
 
     def log_prior(self, theta: RHIRLParams) -> jnp.ndarray:
         """log p0(w_k): (K,)."""
-        return _log_normal(theta.w, 0.0, self.prior_scale)
+        return optim.log_normal(theta.w, 0.0, self.prior_scale)
 
     # --- likelihood and updates -----------------------------------------------------------------
     def log_likelihood(self, theta: RHIRLParams, data: RHIRLData) -> jnp.ndarray:
@@ -350,7 +325,7 @@ class RecedingHorizonIRL(Emission):
         if self.mode == "map":
             w = self._fit(theta.w, flat, mode, weight, self.fit_steps)
         else:
-            w = self._mala(key_w, theta.w, flat, mode, weight)
+            w = self._mala(key_w, theta.w, flat, mode, weight, data.phi_sq)
         empty = jax.ops.segment_sum(weight, mode, num_modes) == 0
         return RHIRLParams(jnp.where(empty[:, None], self._prior_w(key_prior, num_modes), w), theta.tau)
 
@@ -366,22 +341,18 @@ class RecedingHorizonIRL(Emission):
         w0 = jnp.zeros((1, self.num_weights), jnp.result_type(float))
         return self._fit(w0, flat, jnp.zeros(size, jnp.int32), weight.astype(w0.dtype), self.propose_steps)[0]
 
-    def _log_q(self, w, w_fit):
-        return jnp.logaddexp(_log_normal(w, w_fit, self.proposal_scale),
-                             _log_normal(w, 0.0, self.prior_scale)) + math.log(0.5)
-
-    def propose(self, key, data: RHIRLData, weights) -> tuple[RHIRLParams, jnp.ndarray]:
-        """w* ~ 0.5 N(w_fit(window), proposal_scale^2 I) + 0.5 p0."""
+    def propose_from(self, key, data: RHIRLData, weights) -> tuple[RHIRLParams, jnp.ndarray]:
+        """w* ~ 0.5 N(w_fit(window), proposal_scale^2 I) + 0.5 p0 (the context is the window's weights)."""
         key_mix, key_noise, key_prior = jax.random.split(key, 3)
         w_fit = self._window_fit(data, weights)
-        noise = jax.random.normal(key_noise, w_fit.shape, w_fit.dtype)
-        w = jnp.where(jax.random.bernoulli(key_mix), w_fit + self.proposal_scale * noise,
-                      self._prior_w(key_prior, 1)[0])
-        return RHIRLParams(w, jnp.asarray(self.tau, w.dtype)), self._log_q(w, w_fit)
+        w = optim.mixture_proposal(key_mix, key_noise, w_fit, self._prior_w(key_prior, 1)[0], self.proposal_scale)
+        return (RHIRLParams(w, jnp.asarray(self.tau, w.dtype)),
+                optim.mixture_log_density(w, w_fit, self.proposal_scale, self.prior_scale))
 
-    def log_proposal(self, theta_k: RHIRLParams, data: RHIRLData, weights) -> jnp.ndarray:
-        """log q(w_k | window) of :meth:`propose` (the window fit recomputed)."""
-        return self._log_q(theta_k.w, self._window_fit(data, weights))
+    def log_proposal_from(self, theta_k: RHIRLParams, data: RHIRLData, weights) -> jnp.ndarray:
+        """log q(w_k | window) of :meth:`propose_from` (the window fit recomputed)."""
+        return optim.mixture_log_density(theta_k.w, self._window_fit(data, weights), self.proposal_scale,
+                                         self.prior_scale)
 
     def simulate(self, key, theta: RHIRLParams, z, data: RHIRLData) -> RHIRLData:
         """New actions a_t ~ pi_{z_t}(. | s_t) at the data's states (held fixed); padded steps keep theirs."""
@@ -392,11 +363,6 @@ class RecedingHorizonIRL(Emission):
         return data._replace(action=jnp.where(data.mask, action, data.action))
 
     # --- reporting ------------------------------------------------------------------------------
-    def describe(self, theta: RHIRLParams) -> dict:
-        """The reward weights and temperatures of every mode."""
-        return {"w": theta.w, "tau": theta.tau}
-
     def restore(self, description: dict) -> RHIRLParams:
-        """Parameters from stored weights and temperatures."""
+        """Parameters from stored weights and temperatures (:meth:`describe`'s ``w`` and ``tau``)."""
         return RHIRLParams(jnp.asarray(description["w"]), jnp.asarray(description["tau"]))
-

@@ -7,8 +7,11 @@ likelihood as the irl emission, so only the reward family differs between the tw
     p(a_t | s_t, z_t = k) = pi_{g_k}(a_t | s_t),   pi_g from soft value iteration with temperature tau.
 
 Goals are drawn from the visited states (Michini and How), so the policy of every candidate is computed
-once, in ``prepare``, at the visited states only: a (G, U, A) table for U visited states (memory G U A).
-The candidates are ``goals`` when given, else the states visited by the first Dataset prepared.
+once, in ``prepare``, at the visited states only: a (G, U, A) table for U visited states (memory G U A),
+carried in the data. The candidates are part of the emission (p0 is uniform over them, and a mode's
+parameter is an index among them), so they are fixed when it is built: ``goals``, or the states a Dataset
+visits with :meth:`Subgoal.from_dataset` (what ``npbrs run`` does with the training demonstrations); other
+data sets (held-out ones) are then prepared against the same candidates.
 
 p0 is uniform over candidates; ``update`` is the exact Gibbs draw
 p(g_k | z, data) propto exp(sum_{t: z_t = k} log pi_g(a_t | s_t)) (an empty mode draws from p0), so
@@ -79,8 +82,8 @@ class Subgoal(Emission):
         Soft value-iteration sweeps; default ``default_num_iters(discount)``.
     goal_reward : float
         Reward at the goal state.
-    goals : int array (G,), optional
-        Candidate goal states; default the states visited by the first Dataset given to ``prepare``.
+    goals : int array (G,)
+        Candidate goal states (:meth:`from_dataset` takes the states a Dataset visits).
     chunk : int
         Candidates planned at once in ``prepare`` (bounds its memory to chunk x S x A).
     """
@@ -113,25 +116,38 @@ class Subgoal(Emission):
                              f"outside the states [0, {self.mdp.num_states})")
         return np.unique(goals).astype(np.int32)
 
+    @classmethod
+    def from_dataset(cls, mdp: TabularMDP, dataset, **options) -> "Subgoal":
+        """The emission whose candidate goals are the states ``dataset`` visits within the trajectories'
+        lengths (unless ``goals`` is among the options); the other options are the constructor's.
+
+        Raises InputError naming the variable when the demonstrations do not fit the MDP, or when they have
+        no step to take a candidate from."""
+        emission = cls(mdp, **options)
+        if emission.goals is None:
+            state, _, mask = validate_demonstrations_fit(dataset, emission.mdp, source="demonstrations")
+            if not mask.any():
+                raise InputError("demonstrations: no steps inside the trajectories' lengths; the subgoal "
+                                 "emission needs visited states as candidate goals")
+            # the candidates are part of the configuration being built, set once before anything uses it
+            emission.goals = np.unique(state[mask]).astype(np.int32)
+        return emission
+
     @property
     def num_goals(self) -> int:
-        """G, the number of candidate goals (known once ``goals`` is given or ``prepare`` has run)."""
+        """G, the number of candidate goals."""
         if self.goals is None:
-            raise ConfigError(f"{self.name} emission: the candidate goals are the visited states; call "
-                              f"prepare(dataset) first or pass goals=")
+            raise ConfigError(f"{self.name} emission: no candidate goals; pass goals= or build it with "
+                              "Subgoal.from_dataset(mdp, dataset) (the states the demonstrations visit)")
         return int(self.goals.size)
 
     # --- data -----------------------------------------------------------------------------------
     def prepare(self, dataset) -> SubgoalData:
-        """Validate the demonstrations against the MDP and plan every candidate goal's policy once."""
+        """Validate the demonstrations against the MDP and plan every candidate goal's policy once, at the
+        states they visit."""
         state, action, mask = validate_demonstrations_fit(dataset, self.mdp, source="demonstrations")
         visited, slot = np.unique(np.where(mask, state, state[mask][0] if mask.any() else 0),
                                   return_inverse=True)
-        if self.goals is None:
-            if not mask.any():
-                raise InputError("demonstrations: no steps inside the trajectories' lengths; the subgoal "
-                                 "emission needs visited states as candidate goals")
-            self.goals = visited.astype(np.int32)
         table = self._plan(jnp.asarray(visited.astype(np.int32)))
         return SubgoalData(jnp.asarray(state), jnp.asarray(action), jnp.asarray(mask),
                            jnp.asarray(slot.reshape(state.shape).astype(np.int32)), table)
@@ -191,14 +207,14 @@ class Subgoal(Emission):
         log_post = jax.nn.log_softmax(self._goal_scores(data, weights[..., None])[0])
         return jnp.logaddexp(log_post, -math.log(self.num_goals)) + math.log(0.5)
 
-    def propose(self, key, data: SubgoalData, weights) -> tuple[SubgoalParams, jnp.ndarray]:
-        """g* ~ 0.5 p(g | steps weighted by ``weights``) + 0.5 p0."""
+    def propose_from(self, key, data: SubgoalData, weights) -> tuple[SubgoalParams, jnp.ndarray]:
+        """g* ~ 0.5 p(g | steps weighted by ``weights``) + 0.5 p0 (the context is the window's weights)."""
         log_q = self._log_q(data, weights)
         goal = jax.random.categorical(key, log_q).astype(jnp.int32)
         return SubgoalParams(goal), log_q[goal]
 
-    def log_proposal(self, theta_k: SubgoalParams, data: SubgoalData, weights) -> jnp.ndarray:
-        """log q(g_k | window) of :meth:`propose`."""
+    def log_proposal_from(self, theta_k: SubgoalParams, data: SubgoalData, weights) -> jnp.ndarray:
+        """log q(g_k | window) of :meth:`propose_from`."""
         return self._log_q(data, weights)[theta_k.goal]
 
     def simulate(self, key, theta: SubgoalParams, z, data: SubgoalData) -> SubgoalData:
@@ -213,4 +229,5 @@ class Subgoal(Emission):
         return {"goal": theta.goal, "goal_state": jnp.asarray(self.goals)[theta.goal]}
 
     def restore(self, description: dict) -> SubgoalParams:
+        """Parameters from the stored goal indices."""
         return SubgoalParams(jnp.asarray(description["goal"]))
