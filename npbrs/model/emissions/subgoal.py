@@ -82,8 +82,9 @@ class Subgoal(Emission):
         Soft value-iteration sweeps; default ``default_num_iters(discount)``.
     goal_reward : float
         Reward at the goal state.
-    goals : int array (G,)
-        Candidate goal states (:meth:`from_dataset` takes the states a Dataset visits).
+    goals : int array (G,), optional
+        Candidate goal states. :meth:`from_dataset` takes the states a Dataset visits; without either, the
+        emission has no candidates and cannot prepare data.
     chunk : int
         Candidates planned at once in ``prepare`` (bounds its memory to chunk x S x A).
     """
