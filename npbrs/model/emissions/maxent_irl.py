@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import gammaln
 
-from npbrs.domains.tabular import TabularMDP, validate_demonstrations_fit, validate_mdp
+from npbrs.model.mdp import TabularMDP, validate_demonstrations_fit, validate_mdp
 from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission, tree_take
 from npbrs.model.planning import (

@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from npbrs.domains.continuous import LookaheadModel, lookahead_tree
+from npbrs.model.lookahead import LookaheadModel, lookahead_tree
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission
