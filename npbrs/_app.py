@@ -167,9 +167,9 @@ def run(
                                             "instead of failing an exact run; with --resume, also for a finished run"),
 ):
     """Run C chains of the BP-AR-HMM sampler and write the run directory."""
-    from npbrs.inference.run import RunConfig, load_config
-    from npbrs.inference.run import resume as resume_run
-    from npbrs.inference.run import run as run_chains
+    from npbrs.analysis.stage import resume as resume_run
+    from npbrs.analysis.stage import run as run_chains
+    from npbrs.inference.config import RunConfig, load_config
 
     if resume is not None:
         summary = resume_run(resume, progress=not quiet, sweeps=sweeps, drop_failed_chains=drop_failed_chains or None)

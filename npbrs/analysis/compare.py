@@ -32,9 +32,9 @@ from npbrs.errors import ConfigError, InputError
 
 __all__ = ["LOO_MIN_DRAWS", "LooComparison", "compare_runs", "to_markdown", "write_comparison"]
 
-#: what each emission's likelihood is a density of: runs compare predictively only within one kind
-_OBSERVES = {"irl": "actions given states", "single": "actions given states", "subgoal": "actions given states",
-             "ar": "continuous states"}
+#: what an emission's likelihood is a density of (its class's ``observes``): runs compare predictively only
+#: within one kind
+_OBSERVES = {"actions": "actions given states", "states": "continuous states"}
 
 #: PSIS fits a generalised Pareto tail to the largest fifth of the importance ratios, which needs 5 of them
 LOO_MIN_DRAWS = 25
@@ -108,6 +108,14 @@ def _check_same_demonstrations(runs: list[Run]) -> None:
                              "the runs; rerun them on one version")
 
 
+def _observes(run: Run) -> str:
+    """What the run's likelihood is a density of (the emission's name when npbrs does not know it)."""
+    from npbrs.inference.emissions import EMISSIONS
+
+    kind = EMISSIONS.get(run.emission)
+    return run.emission if kind is None else _OBSERVES[kind.observes]
+
+
 def _names(runs: list[Run]) -> list[str]:
     names = [r.name for r in runs]
     if len(set(names)) == len(names):
@@ -173,7 +181,7 @@ def _loo(runs: list[Run], names: list[str], burn_in: int | None) -> LooCompariso
                          max_pareto_k=float(k[finite].max()) if finite.any() else None,
                          bad_k=int(np.sum(k[finite] > good_k)), unfit_k=int(np.sum(~finite)), good_k=good_k))
     per_run = pd.DataFrame(rows).set_index("run")
-    kinds = {(_OBSERVES.get(r.emission, r.emission), r.time_offset) for r in runs}
+    kinds = {(_observes(r), r.time_offset) for r in runs}
     compared = None
     if len(kinds) == 1 and len(elpds) == len(runs):
         with warnings.catch_warnings(record=True) as got, np.errstate(all="ignore"):
@@ -218,7 +226,7 @@ def _caveats(runs, per_run: pd.DataFrame, kinds, burn_in) -> list[str]:
     out.append(f"Only draws after the burn-in enter ({discarded}); short, autocorrelated chains make the "
                "estimates themselves Monte Carlo noisy.")
     if len(kinds) > 1:
-        desc = "; ".join(f"{r.name}: {r.emission} ({_OBSERVES.get(r.emission, r.emission)}, from step "
+        desc = "; ".join(f"{r.name}: {r.emission} ({_observes(r)}, from step "
                          f"{r.time_offset})" for r in runs)
         out.append(f"The runs' likelihoods are densities of different observations ({desc}), so their elpd are "
                    "not comparable and az.compare was not run.")

@@ -1,4 +1,4 @@
-"""Loading a run directory and judging whether its chains converged.
+"""Judging whether a run's chains converged (the run directory is read by :mod:`npbrs.inference.rundir`).
 
 Labels switch freely between chains (and within one), so convergence is judged only on label-invariant
 quantities recorded every sweep in ``draws.nc``: the log joint density, the log likelihood with z summed
@@ -20,7 +20,7 @@ quantity that never moves is judged directly: constant at the same value in ever
 undefined there), constant at different values per chain is the clearest possible disagreement.
 
 The segmentation z itself is judged from the thinned draws of ``z_draws.nc`` after the burn-in
-(:func:`npbrs.analysis.metrics.z_convergence`), with measures that need no label alignment between chains:
+(:func:`npbrs.inference.metrics.z_convergence`), with measures that need no label alignment between chains:
 
 - the co-assignment matrix of every chain (how often each pair of steps shares a skill) and the distance
   between the chains' matrices, the mean absolute difference over pairs of steps (one minus the Rand index
@@ -45,7 +45,6 @@ then rests on z (co-assignment, Hamming to the consensus, skills, features) and 
 from __future__ import annotations
 
 import dataclasses
-import json
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
+from npbrs.inference.rundir import Run, load_run  # the run directory's reader (re-exported: users load runs here)
 
 __all__ = [
     "LABEL_INVARIANT",
@@ -73,8 +73,6 @@ __all__ = [
 #: quantities that point fits of the skills' parameters keep moving after z is stable (left out of the verdict
 #: of map-mode runs)
 THETA_DEPENDENT = ("log_joint", "log_likelihood")
-#: the emissions whose ``mode`` option chooses between MAP fits and MALA draws
-_MODE_EMISSIONS = ("irl", "rhirl", "single")
 
 #: the label-invariant quantities of ``draws.nc``'s posterior group, in the order they are reported
 LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
@@ -82,131 +80,6 @@ LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alp
 MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
 #: fewer kept draws per chain than this leave R-hat and ESS undefined
 MIN_DRAWS = 4
-
-
-@dataclass(frozen=True)
-class Run:
-    """A run directory, loaded (see :mod:`npbrs.inference.run` for its files).
-
-    Attributes
-    ----------
-    path : Path
-        The run directory.
-    draws : xarray.DataTree
-        ``draws.nc``: posterior (chain, draw) label-invariant quantities, sample_stats (move counts),
-        log_likelihood (``sequence`` (chain, draw, trajectory)), observed_data (``length``).
-    config : dict
-        ``config.json``, the resolved options of the run.
-    summary : dict
-        ``summary.json``; empty when the run did not get as far as writing it (see ``notes``).
-    z_draws : xarray.Dataset
-        ``z (chain, zdraw, trajectory, time)`` and ``mask (trajectory, time)``, attrs ``z_thin`` and
-        ``time_offset``; the thinned parameter draws are left on disk.
-    segmentation : xarray.Dataset
-        ``segmentation.nc``: the chosen ``z`` (trajectory, time), ``mask`` and ``theta_<name>`` (mode, ...).
-    notes : tuple of str
-        What was missing or odd when loading.
-    """
-
-    path: Path
-    draws: xr.DataTree
-    config: dict
-    summary: dict
-    z_draws: xr.Dataset
-    segmentation: xr.Dataset
-    notes: tuple = ()
-
-    @property
-    def name(self) -> str:
-        """The run directory's name."""
-        return self.path.name
-
-    @property
-    def emission(self) -> str:
-        """The emission the run used (ar, irl, subgoal, single)."""
-        return str(self.config.get("emission") or self.draws.attrs.get("emission", "?"))
-
-    @property
-    def num_chains(self) -> int:
-        return int(self.draws.posterior.sizes["chain"])
-
-    @property
-    def num_draws(self) -> int:
-        """Sweeps recorded per chain."""
-        return int(self.draws.posterior.sizes["draw"])
-
-    @property
-    def time_offset(self) -> int:
-        """The emission's first scored step of the dataset (the AR emission skips its regressors)."""
-        return int(self.segmentation.attrs.get("time_offset", 0))
-
-    def demonstrations(self) -> xr.Dataset | None:
-        """The demonstrations the run segmented (``config['demos']``, loaded), or None if that file is gone."""
-        demos = self.config.get("demos")
-        if not demos or not Path(demos).is_file():
-            return None
-        with xr.open_dataset(demos) as ds:
-            return ds.load()
-
-    def truth(self, demos: xr.Dataset | None = None) -> np.ndarray | None:
-        """The true skills (trajectory, time) on the emission's steps, or None when they are not known."""
-        ds = self.demonstrations() if demos is None else demos
-        if ds is None or "true_skill" not in ds:
-            return None
-        z = self.segmentation["z"]
-        off = self.time_offset
-        truth = np.asarray(ds["true_skill"].values)[:, off : off + z.sizes["time"]]
-        if truth.shape != z.shape:
-            return None
-        return truth.astype(np.int64)
-
-
-def _load_nc(path: Path, variables=None) -> xr.Dataset:
-    try:
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
-            if variables is not None:
-                ds = ds[[v for v in variables if v in ds]]
-            return ds.load()
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: unreadable ({exc})") from None
-
-
-def load_run(path) -> Run:
-    """Load the run directory ``path`` (InputError naming the missing file when it is not a complete run)."""
-    path = Path(path)
-    if not path.is_dir():
-        raise InputError(f"{path}: no such run directory")
-    required = ("config.json", "draws.nc", "z_draws.nc", "segmentation.nc")
-    missing = [name for name in required if not (path / name).is_file()]
-    if missing:
-        raise InputError(f"{path}: not a finished run directory (missing {', '.join(missing)}); "
-                         "run `npbrs run ... --out` into it, or `npbrs run --resume` an interrupted run")
-    notes = []
-    try:
-        config = json.loads((path / "config.json").read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path / 'config.json'}: not JSON ({exc})") from None
-    summary = {}
-    if (path / "summary.json").is_file():
-        try:
-            summary = json.loads((path / "summary.json").read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path / 'summary.json'}: not JSON ({exc})") from None
-    else:
-        notes.append("summary.json is missing: the run stopped while writing its outputs")
-    try:
-        with xr.open_datatree(path / "draws.nc") as dt:
-            draws = dt.load()
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path / 'draws.nc'}: unreadable ({exc})") from None
-    if "posterior" not in draws.children:
-        raise InputError(f"{path / 'draws.nc'}: no posterior group")
-    z_draws = _load_nc(path / "z_draws.nc", ["z", "mask"])
-    segmentation = _load_nc(path / "segmentation.nc")
-    demos = config.get("demos")
-    if demos and not Path(demos).is_file():
-        notes.append(f"the demonstrations file {demos} is not found from here: no truth or domain names")
-    return Run(path, draws, config, summary, z_draws, segmentation, tuple(notes))
 
 
 @dataclass(frozen=True)
@@ -391,12 +264,14 @@ def run_mode(run) -> str:
     summary = run.summary if isinstance(run, Run) else {}
     if summary.get("emission_mode") in ("map", "sample", "exact"):
         return summary["emission_mode"]
+    from npbrs.inference.emissions import EMISSIONS
+
     config = run.config if isinstance(run, Run) else {}
-    emission = config.get("emission", "")
-    if emission not in _MODE_EMISSIONS:
-        return "exact"
-    mode = (config.get("emission_options") or {}).get("mode", "map")
-    return "map" if emission == "single" else str(mode)
+    kind = EMISSIONS.get(config.get("emission", ""))
+    update = "exact" if kind is None else kind.update_mode
+    if update == "option":  # the emission's ``mode`` option chooses between MAP fits and MALA draws
+        return str((config.get("emission_options") or {}).get("mode", "map"))
+    return update
 
 
 def _kept_z(run: Run, burn_in: int) -> np.ndarray:
@@ -410,7 +285,7 @@ def _kept_z(run: Run, burn_in: int) -> np.ndarray:
 def _z_convergence(run: Run, burn_in: int, rhat_max: float, ess_min: float, coassign_max: float,
                    hamming_tol: float):
     """(ZConvergence, QuantityDiagnostics of hamming_to_consensus) of a run with z draws."""
-    from npbrs.analysis.metrics import z_convergence
+    from npbrs.inference.metrics import z_convergence
 
     z = _kept_z(run, burn_in)
     mask = np.asarray(run.z_draws["mask"].values, dtype=bool)

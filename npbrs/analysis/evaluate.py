@@ -143,26 +143,38 @@ def mode_policies(ds, emission, z, theta, mask, *, greedy: bool = True,
     -------
     int array (K, S) or float array (K, S, A)
     """
-    from npbrs.model.emissions.ar_gaussian import ARGaussian
-    from npbrs.model.emissions.maxent_irl import MaxEntIRL
-    from npbrs.model.emissions.subgoal import Subgoal
-
     z, mask = np.asarray(z), np.asarray(mask, dtype=bool)
-    if isinstance(emission, MaxEntIRL):
-        return _greedy_or_probabilities(np.asarray(theta.log_pi, dtype=np.float64), greedy)
-    if isinstance(emission, Subgoal):
-        return _subgoal_policies(emission, theta, np.unique(z[mask]), greedy)
-    if isinstance(emission, ARGaussian):
-        states = np.asarray(ds["state_index"].values)
-        actions = np.asarray(ds["action"].values)
-        num_steps = states.shape[1]
-        full_z = dataset_segmentation(z, emission.time_offset, num_steps)
-        full_mask = np.arange(num_steps)[None, :] < np.asarray(ds["length"].values)[:, None]
-        domain = domain_from_dataset(ds) if domain is None else domain
-        return _empirical_policies(states, actions, full_z, full_mask, int(np.asarray(theta.A).shape[0]),
-                                   domain.num_states, domain.num_actions, greedy)
-    raise ConfigError(f"the {getattr(emission, 'name', type(emission).__name__)!r} emission has no policy "
-                      "to replay; evaluate_segmentation supports irl, single, subgoal and ar")
+    policies = _POLICIES.get(getattr(emission, "policy", None))
+    if policies is None:
+        raise ConfigError(f"the {getattr(emission, 'name', type(emission).__name__)!r} emission has no policy "
+                          "to replay; evaluate_segmentation supports irl, single, subgoal and ar")
+    return policies(ds, emission, z, theta, mask, greedy, domain)
+
+
+def _boltzmann_policies(ds, emission, z, theta, mask, greedy, domain) -> np.ndarray:
+    """The Boltzmann policy ``theta.log_pi`` (K, S, A) of every mode's reward (irl, single)."""
+    return _greedy_or_probabilities(np.asarray(theta.log_pi, dtype=np.float64), greedy)
+
+
+def _planned_subgoal_policies(ds, emission, z, theta, mask, greedy, domain) -> np.ndarray:
+    """The subgoal modes' policies, planned for the modes z uses."""
+    return _subgoal_policies(emission, theta, np.unique(z[mask]), greedy)
+
+
+def _ar_policies(ds, emission, z, theta, mask, greedy, domain) -> np.ndarray:
+    """The AR modes' empirical policies on the dataset's steps (the regressor steps take the first mode)."""
+    states = np.asarray(ds["state_index"].values)
+    actions = np.asarray(ds["action"].values)
+    num_steps = states.shape[1]
+    full_z = dataset_segmentation(z, emission.time_offset, num_steps)
+    full_mask = np.arange(num_steps)[None, :] < np.asarray(ds["length"].values)[:, None]
+    domain = domain_from_dataset(ds) if domain is None else domain
+    return _empirical_policies(states, actions, full_z, full_mask, int(np.asarray(theta.A).shape[0]),
+                               domain.num_states, domain.num_actions, greedy)
+
+
+#: the replay policies of discrete domains by the emission's ``policy`` (its class attribute)
+_POLICIES = {"boltzmann": _boltzmann_policies, "subgoal": _planned_subgoal_policies, "empirical": _ar_policies}
 
 
 def evaluate_segmentation(ds, emission, z, theta, mask, *, greedy: bool = True, seed: int = 0,
@@ -255,9 +267,7 @@ def planner_policy(emission, theta, *, greedy: bool = True, rng: np.random.Gener
 
 def _evaluate_continuous(ds, emission, z, theta, mask, *, greedy, seed, domain):
     """evaluate_segmentation for a continuous domain (module docstring)."""
-    from npbrs.model.emissions.receding_horizon_irl import RecedingHorizonIRL
-
-    if not isinstance(emission, RecedingHorizonIRL):
+    if getattr(emission, "policy", None) != "planner":
         raise ConfigError(f"the {getattr(emission, 'name', type(emission).__name__)!r} emission has no policy to "
                           "replay in a continuous domain; evaluate_segmentation supports rhirl there")
     domain = domain_from_dataset(ds) if domain is None else domain

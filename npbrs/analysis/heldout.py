@@ -40,7 +40,6 @@ be where it says), or taken from the driver when ``npbrs run --holdout FILE`` ev
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -57,25 +56,13 @@ DEFAULT_MAX_DRAWS = 20
 #: change points within this many steps of a true one count as found
 DEFAULT_TOLERANCE = 5
 
-_ACTION_EMISSIONS = ("irl", "single", "subgoal", "rhirl")
 
 
-def _load_draws(run_dir: Path):
-    path = run_dir / "z_draws.nc"
-    try:
-        with xr.open_dataset(path, engine="h5netcdf") as ds:
-            zds = ds.load()
-    except FileNotFoundError:
-        raise InputError(f"{path}: missing; the run did not finish (no thinned draws to evaluate)") from None
-    except OSError as exc:
-        raise InputError(f"{path}: not a readable netCDF file ({exc})") from None
-    try:
-        tree = xr.open_datatree(run_dir / "draws.nc", engine="h5netcdf")
-        post = {k: np.asarray(tree["posterior"][k].values) for k in ("gamma", "kappa")}
-        tree.close()
-    except (FileNotFoundError, OSError, KeyError) as exc:
-        raise InputError(f"{run_dir / 'draws.nc'}: missing or unreadable ({exc})") from None
-    return zds, post
+def _observes_actions(cfg) -> bool:
+    """The run's emission scores actions given states (rather than continuous states)."""
+    from npbrs.inference.emissions import emission_class
+
+    return emission_class(cfg.emission).observes == "actions"
 
 
 def _attr(ds, name):
@@ -89,12 +76,15 @@ def _check_compatible(cfg, train: xr.Dataset, held: xr.Dataset, path: str, emiss
     def shape(ds, name):
         return tuple(int(x) for x in ds[name].shape)
 
-    discrete = cfg.emission in ("irl", "single", "subgoal")
-    if cfg.emission == "ar" and "state" not in train:
+    from npbrs.inference.emissions import emission_class
+
+    kind = emission_class(cfg.emission)
+    discrete = kind.reads == "state_index"
+    if kind.observes == "states" and "state" not in train:
         raise ConfigError(f"{cfg.demos}: held-out evaluation of the ar emission on discrete demonstrations (their "
                           "standardised continuous view) is not supported; run ar on continuous 'state' data")
     needed = ["state_index"] if discrete else ["state"]
-    if cfg.emission in _ACTION_EMISSIONS:
+    if kind.observes == "actions":
         needed.append("action")
     for name in needed:
         if name not in held:
@@ -120,7 +110,7 @@ def _check_compatible(cfg, train: xr.Dataset, held: xr.Dataset, path: str, emiss
         got = shape(held, "features") if "features" in held else "missing"
         raise InputError(f"{path}: variable 'features' is {got}; the run's demonstrations {cfg.demos} have "
                          f"'features' of shape {shape(train, 'features')} (the run plans with them)")
-    if cfg.emission in _ACTION_EMISSIONS:
+    if kind.observes == "actions":
         num_actions = _num_actions(emission)
         declared = held.attrs.get("num_actions")
         if declared is not None and int(declared) != num_actions:
@@ -146,7 +136,10 @@ def _heldout_view(cfg, train: xr.Dataset, held: xr.Dataset, path: str) -> xr.Dat
     domain whose file has ``features``, those appended to the state as for the training data."""
     from npbrs.domains.demonstrations import _augment, _file_features, has_simulated_domain
 
-    if cfg.emission == "rhirl" and not has_simulated_domain(train) and "features" in train:
+    from npbrs.inference.emissions import emission_class
+
+    # a planner of continuous states learned from demonstrations without a domain plans with their features
+    if emission_class(cfg.emission).policy == "planner" and not has_simulated_domain(train) and "features" in train:
         phi, names = _file_features(held, path)
         return _augment(held, phi, names)
     return held
@@ -156,7 +149,7 @@ def _rebuild_emission(cfg):
     """The run's emission, built again from its configuration and training demonstrations (and prepared on
     them when preparing fixes something the parameters refer to, as the subgoal candidates)."""
     from npbrs.inference import guards
-    from npbrs.inference.run import build_emission
+    from npbrs.inference.emissions import build_emission
     from npbrs.io import load_demonstrations
 
     if not cfg.demos or not Path(cfg.demos).is_file():
@@ -245,11 +238,12 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
         raise ConfigError(f"--tolerance must be a whole number of steps >= 0, got {tolerance!r}")
     run_dir = Path(run_dir)
     path = str(demos)
-    from npbrs.inference.run import read_config
+    from npbrs.inference import rundir
+    from npbrs.inference.config import read_config
 
     cfg = read_config(run_dir)
     held = load_demonstrations(path)
-    zds, post = _load_draws(run_dir)
+    zds, post = rundir.read_thinned_draws(run_dir)
     if emission is None:
         emission, train = _rebuild_emission(cfg)
     else:
@@ -262,7 +256,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
     if not mask.any():
         raise InputError(f"{path}: no step to score (every trajectory is shorter than the emission's "
                          f"{emission.time_offset} regressor steps)")
-    observes_actions = cfg.emission in _ACTION_EMISSIONS
+    observes_actions = _observes_actions(cfg)
     pairs, available = _kept_draws(zds, int(max_draws))
     names = sorted(v[len("theta_"):] for v in zds.data_vars if v.startswith("theta_"))
     z_all, train_mask = np.asarray(zds["z"].values), np.asarray(zds["mask"].values, bool)
@@ -330,15 +324,9 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
 
 def write_heldout(run_dir, result: dict) -> None:
     """``heldout.json`` first, then the ``heldout`` field of ``summary.json`` (when the run has one)."""
-    from npbrs.inference.run import _atomic_write
+    from npbrs.inference import rundir
 
-    run_dir = Path(run_dir)
-    _atomic_write(run_dir / "heldout.json", lambda fh: fh.write(json.dumps(result, indent=2).encode()))
-    summary_path = run_dir / "summary.json"
-    if summary_path.is_file():
-        summary = json.loads(summary_path.read_text())
-        summary["heldout"] = result
-        _atomic_write(summary_path, lambda fh: fh.write(json.dumps(summary, indent=2).encode()))
+    rundir.write_heldout(run_dir, result)
 
 
 #: the held-out figures of a summary, as table columns: (summary key, column name)

@@ -78,6 +78,7 @@ class ARGaussian(Emission):
     """
 
     name = "ar"
+    policy = "empirical"
     exact_update = True
     conjugate = True
 

@@ -44,6 +44,19 @@ class Emission(abc.ABC):
 
     #: short name used on the command line and in run directories
     name: str = ""
+    #: what the likelihood is a density of: "states" (continuous states) or "actions" (actions given states);
+    #: runs compare predictively only within one kind
+    observes: str = "states"
+    #: the demonstrations' variable of states the emission reads: "state" (continuous) or "state_index"
+    reads: str = "state"
+    #: the interval of the planner's discount, "[0, 1)" or "(0, 1]"; None for an emission that does not plan
+    discount_interval: str | None = None
+    #: how ``update`` treats theta: "exact" (conditional draws), "map" (point fits) or "option" (the ``mode``
+    #: option chooses: "map", the default, or "sample")
+    update_mode: str = "exact"
+    #: how the replay evaluation (npbrs.analysis.evaluate) makes a mode act: "boltzmann" (its log-policy),
+    #: "subgoal" (planned to its goal), "empirical" (its steps' actions) or "planner" (depth-h lookahead)
+    policy: str | None = None
     #: True when ``update`` draws from the exact conditional p(theta | z, data) (the chain is then a
     #: posterior sampler); False for point fits such as MAP IRL
     exact_update: bool = True

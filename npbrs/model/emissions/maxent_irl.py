@@ -148,6 +148,8 @@ class MaxEntIRL(Emission):
     """
 
     name = "irl"
+    observes, reads, discount_interval = "actions", "state_index", "[0, 1)"
+    update_mode, policy = "option", "boltzmann"
 
     def __init__(
         self,

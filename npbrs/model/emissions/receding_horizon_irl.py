@@ -122,6 +122,7 @@ class RecedingHorizonIRL(Emission):
     """
 
     name = "rhirl"
+    observes, discount_interval, update_mode, policy = "actions", "(0, 1]", "option", "planner"
 
     def __init__(
         self,

@@ -22,6 +22,7 @@ class SingleReward(MaxEntIRL):
     """One shared reward for every mode; the constructor takes the options of :class:`MaxEntIRL`."""
 
     name = "single"
+    update_mode = "map"
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)

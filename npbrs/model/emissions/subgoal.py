@@ -86,6 +86,8 @@ class Subgoal(Emission):
     """
 
     name = "subgoal"
+    observes, reads, discount_interval = "actions", "state_index", "[0, 1)"
+    policy = "subgoal"
     exact_update = True
 
     def __init__(self, mdp: TabularMDP, discount: float = 0.95, tau: float = 5.0, num_iters: int | None = None,
