@@ -82,7 +82,7 @@ def worker_run(domain, chains, args) -> dict:
     import numpy as np
     import xarray as xr
 
-    from npbrs.inference.run import run
+    from npbrs import run
 
     work = Path(args.work)
     demos = _demos(domain, work, args)

@@ -110,7 +110,7 @@ def main(argv=None) -> int:
 
     from npbrs.cli import _prepare_environment
     _prepare_environment()
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
 
     work = Path(args.work or tempfile.mkdtemp(prefix="npbrs-digest-"))
     work.mkdir(parents=True, exist_ok=True)

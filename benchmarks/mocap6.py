@@ -41,7 +41,7 @@ def main(argv=None):
     import numpy as np
     import xarray as xr
 
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
     from npbrs.io import load_mocap6, save_demonstrations
 
     runs = Path(args.runs)

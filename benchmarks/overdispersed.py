@@ -84,7 +84,7 @@ def main(argv=None):
     configure_jax()
     import numpy as np
 
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
 
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)

@@ -94,7 +94,7 @@ def segmentations(args, figure: Figure):
     source = args.from_runs
     if source is None:
         from npbrs.domains.experts import simulate_switching
-        from npbrs.inference.run import RunConfig, run
+        from npbrs import RunConfig, run
         from npbrs.io import save_demonstrations
 
         source = args.work

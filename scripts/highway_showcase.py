@@ -237,7 +237,7 @@ def segment(args, demos) -> dict:
 
     from npbrs.analysis.evaluate import dataset_segmentation
     from npbrs.analysis.metrics import majority_labels
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
 
     truth = demos["true_skill"].values
     mask = np.arange(demos.sizes["time"])[None, :] < demos["length"].values[:, None]

@@ -121,7 +121,7 @@ def main(argv=None) -> dict:
     import numpyro  # noqa: F401  (before arviz)
     import xarray as xr
 
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
     from npbrs.io import make_demonstrations, save_demonstrations
 
     args.out.mkdir(parents=True, exist_ok=True)

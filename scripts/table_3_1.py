@@ -150,7 +150,7 @@ def parse_options(parser: argparse.ArgumentParser, items) -> dict[str, dict]:
 
 def run_method(demos_path: Path, method: str, args, seed: int, out: Path, holdout: Path | None = None) -> dict:
     """One run of one method (or its finished run, with ``--reuse``): its summary."""
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
 
     cfg = RunConfig(demos=str(demos_path), emission=method, chains=args.chains, sweeps=args.sweeps,
                     time_limit=args.time_limit, seed=seed, num_modes=args.num_modes,

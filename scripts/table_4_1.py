@@ -123,7 +123,7 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
 
 def run_dynamics(demos_path: Path, dynamics: str, args, seed: int, out: Path) -> dict:
     """One NPBRS run with the true or the learned model (or its finished run, with ``--reuse``)."""
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
 
     cfg = RunConfig(demos=str(demos_path), emission="irl", dynamics=dynamics, chains=args.chains,
                     sweeps=args.sweeps, time_limit=args.time_limit, seed=seed, num_modes=args.num_modes,

@@ -79,7 +79,7 @@ def run_one(args, r: int) -> None:
     """Simulate run r's demonstrations and run NPBRS with every requested model; write record.json files."""
     from npbrs.domains import get_domain
     from npbrs.domains.continuous import simulate_switching
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
     from npbrs.io import save_demonstrations
 
     run_dir = args.work / f"r{r}"

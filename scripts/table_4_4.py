@@ -68,7 +68,7 @@ def parse_args(argv) -> argparse.Namespace:
 
 def run_one(args, arm, r: int) -> None:
     """Simulate run r's demonstrations and run NPBRS on them with each model; writes record.json."""
-    from npbrs.inference.run import RunConfig, run
+    from npbrs import RunConfig, run
     from npbrs.io import save_demonstrations
 
     work = args.work / f"r{r}"

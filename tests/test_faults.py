@@ -21,7 +21,7 @@ import npbrs.inference.run as run_mod
 from npbrs.cli import main as cli_main
 from npbrs.errors import ConfigError, InputError, NumericalError
 from npbrs.inference import guards
-from npbrs.inference.run import RunConfig, resume, run
+from npbrs import RunConfig, resume, run
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -13,8 +13,8 @@ import pytest
 import tiny
 import xarray as xr
 
+from npbrs import RunConfig, resume, run
 from npbrs.errors import ConfigError
-from npbrs.inference.run import RunConfig, resume, run
 from npbrs.io import save_demonstrations
 
 
@@ -68,6 +68,25 @@ def test_run_directory_and_summary(demos, tmp_path):
     assert z["z"].shape[:2] == (2, 4)  # every second sweep
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["sweeps"] == 8 and cfg["num_modes"] == 5
+
+
+def test_the_driver_writes_the_outputs_and_the_evaluation_stage_adds_its_figures(demos, tmp_path):
+    """npbrs.inference.run.run writes the run directory without evaluating it; evaluate_run, called after it,
+    adds the figures against the truth to summary.json, the same as the composed npbrs.run gives."""
+    from npbrs.analysis.stage import evaluate_run
+    from npbrs.inference.run import run as run_driver
+
+    driven = run_driver(_cfg(demos), tmp_path / "driven", progress=False)
+    assert "hamming" not in driven and "true_skills" not in driven
+    assert json.loads((tmp_path / "driven" / "summary.json").read_text()) == driven
+    evaluated = evaluate_run(tmp_path / "driven")  # the model built again from config.json
+    composed = run(_cfg(demos), tmp_path / "composed", progress=False)
+    assert json.loads((tmp_path / "driven" / "summary.json").read_text()) == evaluated
+    assert list(evaluated) == list(composed)
+    for key in evaluated:
+        if key not in ("wall_s", "compile"):
+            assert evaluated[key] == composed[key], key
+    assert 0.0 <= evaluated["hamming"] <= 1.0 and evaluated["true_skills"] >= 1
 
 
 def test_resume_gives_the_same_draws(demos, tmp_path):
@@ -235,12 +254,12 @@ def test_a_non_finite_chain_fails_an_exact_run_unless_dropped(demos, tmp_path, m
 
 
 def test_a_failing_evaluation_is_a_warning_not_a_lost_run(demos, tmp_path, monkeypatch):
-    import npbrs.inference.run as run_mod
+    import npbrs.analysis.stage as stage
 
     def broken(*args, **kwargs):
         raise RuntimeError("replay exploded")
 
-    monkeypatch.setattr(run_mod, "_extend_summary", broken)
+    monkeypatch.setattr(stage, "_extend_summary", broken)
     out = tmp_path / "r"
     summary = run(_cfg(demos), out, progress=False)
     on_disk = json.loads((out / "summary.json").read_text())

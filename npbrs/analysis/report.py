@@ -341,7 +341,7 @@ def run_demo(out="npbrs-demo", progress: bool = True, **overrides) -> Path:
     """
     from npbrs.domains import get_domain
     from npbrs.domains.experts import simulate_switching
-    from npbrs.inference.run import RunConfig, run
+    from npbrs.analysis.stage import RunConfig, run
     from npbrs.io import save_demonstrations
 
     unknown = sorted(set(overrides) - set(DEMO))

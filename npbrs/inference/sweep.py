@@ -93,7 +93,7 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     import numpyro  # noqa: F401  (before arviz)
 
     from npbrs.errors import NpbrsError
-    from npbrs.inference.run import RunConfig, run
+    from npbrs.analysis.stage import RunConfig, run  # the run and its evaluation (moved out of the driver)
 
     with tempfile.TemporaryDirectory(prefix="npbrs-task-") as tmp:
         tmp = Path(tmp)
