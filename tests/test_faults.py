@@ -18,10 +18,10 @@ import tiny
 import xarray as xr
 
 import npbrs.inference.run as run_mod
+from npbrs import RunConfig, resume, run
 from npbrs.cli import main as cli_main
 from npbrs.errors import ConfigError, InputError, NumericalError
 from npbrs.inference import guards
-from npbrs import RunConfig, resume, run
 
 REPO = Path(__file__).resolve().parent.parent
 

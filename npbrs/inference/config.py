@@ -62,7 +62,7 @@ class RunConfig:
     discount : the discount of the reward emissions' planner (irl, single, subgoal: soft value iteration;
         rhirl: the lookahead backups), so that it can differ from the demonstrator's; None (the default) keeps
         the emission's own default (0.95); the same as ``emission_options = {discount = ...}``
-    holdout : held-out demonstrations scored at the end of the run (npbrs.analysis.heldout: heldout.json and
+    holdout : held-out demonstrations scored after the run by its evaluation stage (npbrs.analysis.heldout: heldout.json and
         ``heldout`` in summary.json); a failure there is a warning, not a failed run
     precision : float64 (default, from Python as on the command line) or float32, the floats the chains run in
         (JAX's ``jax_enable_x64`` is set to match for the duration of :func:`run` and restored after it)
