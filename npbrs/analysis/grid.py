@@ -1,4 +1,8 @@
-"""Many runs at once on Ray: variants x seeds of :func:`npbrs.inference.run.run`, gathered in one folder.
+"""A grid of runs on Ray: variants x seeds of :func:`npbrs.analysis.stage.run` (the run and its evaluation),
+gathered in one folder, ready for ``npbrs compare``.
+
+(A grid, not :func:`npbrs.inference.sampler.sweep`, one iteration of the MCMC sampler; the command that runs
+a grid is ``npbrs sweep``, as in a parameter sweep.)
 
 ``npbrs sweep DEMOS --variants grid.toml --seed 0 --seed 1 --out runs/grid`` runs every (variant, seed) pair as
 one Ray task and writes each run directory to ``runs/grid/<variant>_s<seed>/``, ready for
@@ -41,7 +45,7 @@ from pathlib import Path
 
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["load_variants", "sweep", "run_task"]
+__all__ = ["load_variants", "run_grid", "run_task"]
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -85,15 +89,14 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     importing it, so it must run in a process that has not imported JAX with other settings. ``names``
     ({"demos": ..., "mdp": ...}) are the driver's file names, which error messages show instead of the copies.
     """
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    from npbrs._jaxsetup import configure_jax
+    from npbrs._jaxsetup import configure_jax, prepare_environment
 
+    prepare_environment(devices=None)  # the task's XLA_FLAGS come with it (runtime_env, see _run_on_ray)
     configure_jax()
     import numpyro  # noqa: F401  (before arviz)
 
+    from npbrs.analysis.stage import RunConfig, run
     from npbrs.errors import NpbrsError
-    from npbrs.analysis.stage import RunConfig, run  # the run and its evaluation (moved out of the driver)
 
     with tempfile.TemporaryDirectory(prefix="npbrs-task-") as tmp:
         tmp = Path(tmp)
@@ -115,9 +118,9 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     return {"summary": summary, "files": files}
 
 
-def sweep(demos, out, variants: dict[str, dict], seeds, base: dict | None = None, mdp=None,
-          address: str | None = None, overrides: dict | None = None, overwrite: bool = False,
-          num_cpus: int | None = None, echo=print) -> dict:
+def run_grid(demos, out, variants: dict[str, dict], seeds, base: dict | None = None, mdp=None,
+             address: str | None = None, overrides: dict | None = None, overwrite: bool = False,
+             num_cpus: int | None = None, echo=print) -> dict:
     """Run every (variant, seed) on Ray and gather the run directories under ``out``.
 
     Parameters
@@ -178,6 +181,7 @@ def sweep(demos, out, variants: dict[str, dict], seeds, base: dict | None = None
 
 
 def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num_cpus, echo):
+    from npbrs._jaxsetup import xla_flags
     from npbrs.inference.run import RunConfig
 
     started_here = not ray.is_initialized()
@@ -196,10 +200,8 @@ def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num
             chains = int(options.get("chains", RunConfig().chains))
             # the driver's own XLA flags travel with the task (an optimisation level, say), with the worker's
             # host device count set for its chains
-            flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-                     if not f.startswith("--xla_force_host_platform_device_count")]
             env = {"JAX_PLATFORMS": "cpu",
-                   "XLA_FLAGS": " ".join(flags + [f"--xla_force_host_platform_device_count={chains}"])}
+                   "XLA_FLAGS": xla_flags(os.environ.get("XLA_FLAGS", ""), devices=chains, replace_devices=True)}
             if os.environ.get("NPBRS_CACHE_DIR"):
                 env["NPBRS_CACHE_DIR"] = os.environ["NPBRS_CACHE_DIR"]
             task = ray.remote(num_cpus=chains, max_retries=0, runtime_env={"env_vars": env})(run_task)
