@@ -87,7 +87,7 @@ def parse_options(parser: argparse.ArgumentParser, items, methods) -> dict[str, 
 def run_or_reuse(cfg, out: Path, reuse: bool) -> dict:
     """The summary of run ``cfg`` into ``out``: with ``reuse``, that of the finished run already there when its
     configuration is ``cfg``'s; else a new run (:func:`npbrs.inference.run.run`)."""
-    from npbrs.inference.run import run
+    from npbrs import run
 
     if reuse and (out / "summary.json").exists() and (out / "config.json").exists():
         if json.loads((out / "config.json").read_text()) == dataclasses.asdict(cfg):

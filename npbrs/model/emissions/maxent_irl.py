@@ -140,6 +140,15 @@ class MaxEntIRL(Emission):
     """
 
     name = "irl"
+    observes, reads, discount_interval = "actions", "state_index", "[0, 1)"
+    update_mode, policy = "option", "boltzmann"
+
+    @classmethod
+    def from_dataset(cls, mdp: TabularMDP, dataset, **options) -> "MaxEntIRL":
+        """The emission on ``mdp`` for the demonstrations ``dataset`` (the constructor's ``options``). The MDP
+        emissions are built this way by the run (:class:`~npbrs.model.emissions.subgoal.Subgoal` takes its
+        candidate goals from the dataset); here the dataset is not needed."""
+        return cls(mdp, **options)
 
     def __init__(
         self,

@@ -1,4 +1,5 @@
-"""A grid of runs on Ray: variants x seeds of :func:`npbrs.inference.run.run`, gathered in one folder.
+"""A grid of runs on Ray: variants x seeds of :func:`npbrs.analysis.stage.run` (the run and its evaluation),
+gathered in one folder, ready for ``npbrs compare``.
 
 (A grid, not :func:`npbrs.inference.sampler.sweep`, one iteration of the MCMC sampler; the command that runs
 a grid is ``npbrs sweep``, as in a parameter sweep.)
@@ -94,8 +95,8 @@ def run_task(demos_bytes: bytes, mdp_bytes: bytes | None, options: dict, names: 
     configure_jax()
     import numpyro  # noqa: F401  (before arviz)
 
+    from npbrs.analysis.stage import RunConfig, run
     from npbrs.errors import NpbrsError
-    from npbrs.inference.run import RunConfig, run
 
     with tempfile.TemporaryDirectory(prefix="npbrs-task-") as tmp:
         tmp = Path(tmp)
