@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
+from npbrs.io import atomic_write
 
 __all__ = [
     "Run", "checkpoint_path", "config_path", "create", "load_run", "read_config_json", "read_segmentation",
@@ -41,45 +41,30 @@ _OUTPUTS = ("checkpoint.npz", "summary.json", "draws.nc", "z_draws.nc", "segment
 
 # --- writing --------------------------------------------------------------------------------------------
 def _atomic(path: Path, fill):
-    """Write ``path`` by ``fill(temporary path)`` and a rename (made durable), never leaving half a file;
-    an OSError becomes a one-line InputError naming ``path``."""
-    tmp = path.with_name(path.name + ".tmp")
+    """Write ``path`` by ``fill(temporary path)`` through :func:`npbrs.io.atomic_write` (a temporary file in
+    the run directory, fsynced, renamed over ``path``, the directory fsynced), never leaving half a file; an
+    OSError becomes a one-line InputError naming ``path``."""
     try:
-        fill(tmp)
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        atomic_write(path, lambda handle: fill(Path(handle.name)), temporary=_temporary(path))
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise InputError(f"{path}: could not write ({exc.strerror or exc})") from None
 
 
 def _write_bytes(path: Path, writer):
-    """``writer(file handle)`` into ``path`` atomically, the file's bytes on disk before the rename."""
-    def fill(tmp):
-        with open(tmp, "wb") as fh:
-            writer(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
+    """``writer(file handle)`` into ``path`` atomically."""
+    try:
+        atomic_write(path, writer, temporary=_temporary(path))
+    except OSError as exc:
+        raise InputError(f"{path}: could not write ({exc.strerror or exc})") from None
 
-    _atomic(path, fill)
+
+def _temporary(path: Path) -> Path:
+    # one known temporary name per output, replaced by the next write (a killed write leaves only this one)
+    return path.with_name(path.name + ".tmp")
 
 
 def _write_json(path: Path, obj):
     _write_bytes(path, lambda fh: fh.write(json.dumps(obj, indent=2).encode()))
-
-
-def _fsync_dir(directory: Path):
-    """Make a rename in ``directory`` durable (a no-op where directories cannot be opened)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def create(out: Path, overwrite: bool) -> None:

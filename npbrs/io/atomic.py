@@ -1,7 +1,7 @@
 """Atomic file writes: a file is replaced by its complete new contents or not at all.
 
-The files npbrs writes for users to keep (demonstrations, tabular MDPs, skill libraries) go through
-:func:`atomic_write`, so that a crash, a full disk or an interrupt mid-write never leaves a truncated file
+The files npbrs writes for users to keep (demonstrations, tabular MDPs, skill libraries, every file of a run
+directory) go through :func:`atomic_write`, so that a crash, a full disk or an interrupt mid-write never leaves a truncated file
 where a good one was.
 """
 
@@ -18,7 +18,8 @@ from npbrs.errors import InputError
 __all__ = ["atomic_write"]
 
 
-def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object]) -> None:
+def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object], *,
+                 temporary: str | os.PathLike | None = None) -> None:
     """Write a file so that ``path`` holds either its old contents or the complete new file, never a part.
 
     ``writer(handle)`` writes the contents into a temporary file in the target's directory, open for binary
@@ -33,6 +34,10 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object]) 
         Target file; its directory must exist and be writable.
     writer : callable
         Called once with the open temporary file.
+    temporary : str or path-like, optional
+        A fixed temporary file in the target's directory instead of a fresh unique one: for files with one
+        writer (a run directory's), so that a killed write leaves one known partial file, which the next
+        write of the same file replaces, rather than a new stray file per kill.
 
     Raises
     ------
@@ -44,10 +49,14 @@ def atomic_write(path: str | os.PathLike, writer: Callable[[BinaryIO], object]) 
     target = Path(path)
     directory = target.parent
     try:
-        fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
+        if temporary is None:
+            fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
+            os.close(fd)
+        else:
+            tmp_name = os.fspath(temporary)
+            open(tmp_name, "wb").close()
     except OSError as err:
         raise InputError(f"{target}: cannot write to directory '{directory}' ({err.strerror or err})") from err
-    os.close(fd)
     try:
         with open(tmp_name, "wb") as handle:
             writer(handle)
