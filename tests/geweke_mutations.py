@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from npbrs.inference import record
 from npbrs.inference.sampler import BPHMMSampler
 from npbrs.inference.state import SamplerConfig
 from npbrs.model.bp_hmm import HyperPrior
@@ -27,8 +28,8 @@ from npbrs.model.emissions.ar_gaussian import ARGaussian
 
 __all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem", "target"]
 
-# the moves whose acceptance the Geweke configuration must exercise (SweepCounts' <move>_accepted / _tried)
-MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
+# the moves whose acceptance the Geweke configuration must exercise: every move the record counts
+MOVES = record.MOVES
 
 
 def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0)):

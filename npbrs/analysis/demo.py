@@ -7,11 +7,11 @@ runs the chains of the irl emission on them (:func:`npbrs.inference.run.run`) an
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from npbrs.analysis.report import write_report
 from npbrs.errors import ConfigError, InputError
+from npbrs.inference import rundir
 
 __all__ = ["DEMO", "run_demo"]
 
@@ -39,8 +39,8 @@ def run_demo(out="npbrs-demo", progress: bool = True, **overrides) -> Path:
     opts = {**DEMO, **overrides}
     out = Path(out)
     demos, run_dir = out / "demos.nc", out / "run"
-    if (run_dir / "config.json").is_file():
-        previous = json.loads((run_dir / "config.json").read_text()).get("demos")
+    if rundir.config_path(run_dir).is_file():
+        previous = rundir.read_config_json(run_dir).get("demos")
         if previous is None or Path(previous).resolve() != demos.resolve():
             raise ConfigError(f"{run_dir} holds a run that is not the demo's; choose another --out")
     elif run_dir.exists() and any(run_dir.iterdir()):

@@ -53,6 +53,7 @@ import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
+from npbrs.inference.record import LABEL_INVARIANT, MOVES  # the one record's names (re-exported here)
 from npbrs.inference.rundir import Run, load_run  # the run directory's reader (re-exported: users load runs here)
 
 __all__ = [
@@ -74,10 +75,6 @@ __all__ = [
 #: of map-mode runs)
 THETA_DEPENDENT = ("log_joint", "log_likelihood")
 
-#: the label-invariant quantities of ``draws.nc``'s posterior group, in the order they are reported
-LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
-#: the moves whose ``<move>_accepted`` / ``<move>_tried`` counts ``sample_stats`` holds
-MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
 #: fewer kept draws per chain than this leave R-hat and ESS undefined
 MIN_DRAWS = 4
 

@@ -182,6 +182,7 @@ def run_grid(demos, out, variants: dict[str, dict], seeds, base: dict | None = N
 
 def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num_cpus, echo):
     from npbrs._jaxsetup import xla_flags
+    from npbrs.inference import rundir
     from npbrs.inference.run import RunConfig
 
     started_here = not ray.is_initialized()
@@ -226,14 +227,12 @@ def _run_on_ray(ray, jobs, demos, mdp, demos_bytes, mdp_bytes, out, address, num
                     for p in target.iterdir():
                         p.unlink()
                 target.mkdir(exist_ok=True)
-                for fname, blob in result["files"].items():
-                    (target / fname).write_bytes(blob)
+                rundir.write_files(target, result["files"])
                 # the task ran on a private copy: name the driver's files, for npbrs compare and --resume
-                cfg_path = target / "config.json"
-                cfg = json.loads(cfg_path.read_text())
+                cfg = rundir.read_config_json(target)
                 cfg["demos"] = str(demos.resolve())
                 cfg["mdp"] = str(Path(mdp).resolve()) if mdp is not None else None
-                cfg_path.write_text(json.dumps(cfg, indent=2))
+                rundir.write_config_json(target, cfg)
                 entry["summary"] = result["summary"]
                 s = result["summary"]
                 echo(f"{run_name}: {s['sweeps']} sweeps in {s['wall_s']:.1f} s" +

@@ -235,19 +235,17 @@ def run_demonstrations(run_dir, config: dict) -> Path:
 def export_skills(run_dir, out) -> Path:
     """Write the skills of a run's chosen segmentation as ``out/skills.json`` (module docstring); returns
     the file's path. The run must be of a reward emission with weights ``w`` over a domain's features."""
-    import xarray as xr
-
     from npbrs.domains import domain_from_dataset
     from npbrs.domains.demonstrations import has_simulated_domain
+    from npbrs.inference import rundir
     from npbrs.io import load_demonstrations
 
     run_dir = Path(run_dir)
     for name in ("config.json", "segmentation.nc"):
         if not (run_dir / name).exists():
             raise InputError(f"{run_dir}: not a finished run directory (no {name})")
-    config = json.loads((run_dir / "config.json").read_text())
-    with xr.open_dataset(run_dir / "segmentation.nc", engine="h5netcdf") as opened:
-        seg = opened.load()
+    config = rundir.read_config_json(run_dir)
+    seg = rundir.read_segmentation(run_dir)
     if "theta_w" not in seg:
         raise InputError(f"{run_dir}: the {config.get('emission')!r} emission has no reward weights 'w' to "
                          "export (skill libraries hold reward skills: rhirl)")
@@ -305,10 +303,11 @@ def _write_library(library, out) -> Path:
 
 def _export_without_domain(run_dir, out, config, seg, ds, demos_path, z, mask, w) -> Path:
     """The library of a run on demonstrations without a domain (module docstring)."""
-    summary_path = run_dir / "summary.json"
+    from npbrs.inference import rundir
+
     try:
-        model = json.loads(summary_path.read_text())["demonstrations_model"]
-    except (OSError, ValueError, KeyError):
+        model = (rundir.read_summary(run_dir) or {})["demonstrations_model"]
+    except (InputError, KeyError):
         raise InputError(f"{run_dir}: the demonstrations name no simulated domain and the run's summary.json "
                          "holds no 'demonstrations_model' (the features its skills were learned on)") from None
     names = list(model["features"]["names"])

@@ -17,13 +17,11 @@ import numpy as np
 
 from npbrs.inference import rundir
 from npbrs.inference.checkpoint import Sampled
-from npbrs.inference.record import SCALAR_FIELDS
+from npbrs.inference.record import MOVES, SCALAR_FIELDS
 from npbrs.inference.metrics import count_skills, count_switches, least_squares_segmentation, z_convergence
 
 __all__ = ["MOVES", "RunResults", "failed_chains_note", "write_outputs"]
 
-#: the moves whose acceptance rates the summary reports
-MOVES = ("flip", "birth", "death", "split", "merge", "hyper")
 
 
 class RunResults(NamedTuple):

@@ -28,10 +28,12 @@ __all__ = [
     "record_arrays",
     "kernel_stats",
     "COUNT_FIELDS",
+    "MOVES",
     "RECORD_FIELDS",
     "SCALAR_FIELDS",
     "FINITE_FIELDS",
     "INFO_PREFIX",
+    "LABEL_INVARIANT",
 ]
 
 
@@ -102,10 +104,15 @@ class SweepRecord(NamedTuple):
 
 #: the acceptance counts, flat
 COUNT_FIELDS = SweepCounts._fields
+#: the moves whose ``<move>_accepted`` / ``<move>_tried`` counts a run records, in the sweep's order
+MOVES = tuple(name[: -len("_accepted")] for name in COUNT_FIELDS if name.endswith("_accepted"))
 #: the record's fields
 RECORD_FIELDS = SweepRecord._fields
 #: the scalar label-invariant quantities of a sweep (the draws' posterior group, with the summed log-likelihood)
 SCALAR_FIELDS = ("log_joint", "n_features", "n_skills", "alpha", "gamma", "kappa")
+#: the label-invariant quantities of a run's posterior group whose convergence diagnostics judge: the scalars
+#: above, the summed log-likelihood and, where the demonstrations have true skills, the Hamming distance
+LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
 #: the records that must stay finite in a healthy chain
 FINITE_FIELDS = ("log_joint", "seq_log_lik", "alpha", "gamma", "kappa")
 #: the prefix of the counts' names in a run's flat records (``info_flip_accepted``, ...)

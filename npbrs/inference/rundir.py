@@ -32,7 +32,7 @@ from npbrs.io import atomic_write
 __all__ = [
     "Run", "checkpoint_path", "config_path", "create", "load_run", "read_config_json", "read_segmentation",
     "read_summary", "read_thinned_draws", "segmentation_dataset", "to_datatree", "write_checkpoint",
-    "write_config", "write_draws", "write_heldout", "write_segmentation", "write_summary", "write_z_draws",
+    "write_config", "write_config_json", "write_draws", "write_files", "write_heldout", "write_segmentation", "write_summary", "write_z_draws",
     "z_draws_dataset",
 ]
 
@@ -83,6 +83,18 @@ def create(out: Path, overwrite: bool) -> None:
 def write_config(out: Path, cfg) -> None:
     """``config.json``: every field of the RunConfig ``cfg``."""
     _write_json(out / "config.json", dataclasses.asdict(cfg))
+
+
+def write_config_json(out, config: dict) -> None:
+    """``config.json`` from a dict as :func:`read_config_json` returns it (an edited copy, e.g. the paths of
+    a run made elsewhere)."""
+    _write_json(config_path(out), config)
+
+
+def write_files(out, files: dict) -> None:
+    """Files of a run made elsewhere (``{name: bytes}``, e.g. by a worker of the Ray grid) into ``out``."""
+    for name, blob in files.items():
+        _write_bytes(Path(out) / name, lambda fh, blob=blob: fh.write(blob))
 
 
 def checkpoint_path(out) -> Path:
