@@ -18,14 +18,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import textwrap
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["REPO", "RESULTS", "add_demonstration_arguments", "add_run_arguments", "arm_segmentation_figure",
-           "mode_names", "parse_options", "plot_segmentations", "read_segmentation", "run_or_reuse",
-           "skill_colour", "start_jax", "stat", "thesis_reference", "value_runs"]
+           "calibrate", "calibration_section", "mode_names", "parse_options", "plot_segmentations",
+           "read_calibration", "read_segmentation", "run_calibration", "run_or_reuse", "skill_colour", "start_jax", "stat",
+           "thesis_reference", "value_runs", "write_calibration"]
 
 REPO = Path(__file__).resolve().parent.parent
 #: where the scripts write their tables and figures by default
@@ -113,6 +115,67 @@ def thesis_reference(thesis: dict, row: str) -> list[str]:
         return ["—"] * 4
     ratio = ref["reward"] / thesis["Expert"]["reward"]
     return [f"{ref['reward']:g}", f"{ratio:.3f}", f"{ref['switches']:g}", f"{ref['skills']:g}"]
+
+
+# --- calibration rows ----------------------------------------------------------------------------------------
+def calibrate(demos, *, tau: float | None = None, seed: int = 0):
+    """The calibration rows of the demonstrations a table segments (:func:`npbrs.analysis.calibration.
+    calibration`, ``tau`` the fitted emission's, None for its default), or the one-line reason they cannot be
+    computed (a str)."""
+    from npbrs.analysis.calibration import calibration
+    from npbrs.errors import ConfigError, InputError
+
+    try:
+        return calibration(demos, tau=tau, seed=seed)
+    except (ConfigError, InputError) as err:
+        return str(err)
+
+
+def write_calibration(path: Path, item) -> None:
+    """Keep a run's calibration (or the reason there is none) as JSON, for tables collected from records."""
+    from npbrs.analysis.calibration import Calibration
+
+    body = item._asdict() if isinstance(item, Calibration) else {"reason": str(item)}
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # a process doing the run's other model writes it too
+    tmp.write_text(json.dumps(body, indent=2))
+    os.replace(tmp, path)
+
+
+def read_calibration(path: Path):
+    """A calibration :func:`write_calibration` kept: the Calibration, or the reason (a str)."""
+    from npbrs.analysis.calibration import Calibration
+
+    body = json.loads(path.read_text())
+    return body["reason"] if "reason" in body else Calibration(**body)
+
+
+def run_calibration(run_dir: Path, seed: int, *, tau: float | None = None, refresh: bool = False):
+    """The calibration of the demonstrations ``run_dir/demos.nc`` a run segments, kept in
+    ``run_dir/calibration.json``: computed (seed ``seed``) when ``refresh`` or not kept yet, else read."""
+    from npbrs.io import load_demonstrations
+
+    path = run_dir / "calibration.json"
+    if refresh or not path.exists():
+        if not (run_dir / "demos.nc").exists():
+            return f"{run_dir / 'demos.nc'} does not exist, so its calibration rows cannot be computed"
+        write_calibration(path, calibrate(load_demonstrations(run_dir / "demos.nc"), tau=tau, seed=seed))
+    return read_calibration(path)
+
+
+def calibration_section(items) -> str:
+    """The "Calibration" section of a table from its runs' calibrations (Calibration objects, or reasons
+    (str) where a run's demonstrations cannot be replayed): the rows (mean ± sd over runs), then a line per
+    reason."""
+    from npbrs.analysis.calibration import markdown_section
+
+    items = list(items)
+    done = [item for item in items if not isinstance(item, str)]
+    reasons = list(dict.fromkeys(item for item in items if isinstance(item, str)))
+    if not done:
+        return "\n".join(["## Calibration", "", *(f"Calibration rows not computed: {r}" for r in reasons
+                                                   or ["no run's demonstrations were found"]), ""])
+    section = markdown_section(done)
+    return section + "".join(f"Calibration rows not computed for some runs: {r}\n" for r in reasons)
 
 
 # --- segmentation bars -------------------------------------------------------------------------------------

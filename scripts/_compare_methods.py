@@ -14,8 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, parse_options, run_or_reuse,
-                     start_jax, stat, thesis_reference)
+from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
+                     parse_options, run_or_reuse, start_jax, stat, thesis_reference)
 from npbrs.analysis.heldout import HELDOUT_COLUMNS, heldout_columns
 
 __all__ = ["HIGHWAY", "METHODS", "QUADCOPTER", "THESIS", "Experiment", "main", "run_experiment"]
@@ -114,8 +114,10 @@ def run_method(demos_path: Path, method: str, args, seed: int, out: Path, holdou
     return run_or_reuse(cfg, out, args.reuse)
 
 
-def run_experiment(args, experiment: Experiment) -> list[dict]:
-    """Simulate and run every method for every run; one record (a dict of figures) per run and method."""
+def run_experiment(args, experiment: Experiment, calibrations: list | None = None) -> list[dict]:
+    """Simulate and run every method for every run; one record (a dict of figures) per run and method.
+    Every run's calibration rows (:func:`_common.calibrate`, at the irl emission's tau) are appended to
+    ``calibrations`` when given."""
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
@@ -126,6 +128,8 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
         demos_path = run_dir / "demos.nc"
         demos = simulate_switching(experiment.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
+        if calibrations is not None:
+            calibrations.append(calibrate(demos, tau=args.options["irl"].get("tau"), seed=r))
         holdout = None
         if getattr(args, "heldout_trajectories", 0):
             holdout = run_dir / "heldout.nc"
@@ -148,8 +152,9 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
     return records
 
 
-def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
-    """The table: measured means (± sd over runs) beside the thesis's figures, with the settings."""
+def markdown_table(records: list[dict], args, experiment: Experiment, calibrations=()) -> str:
+    """The table: measured means (± sd over runs) beside the thesis's figures, with the settings, then the
+    calibration rows of the runs' demonstrations (when given)."""
     thesis = THESIS[experiment.name]
     by_method = {m: [rec for rec in records if rec["method"] == m] for m in args.methods}
     first = next(iter(by_method.values()))
@@ -198,6 +203,8 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
         *(_NOTES[m] for m in args.methods if m in _NOTES),
         "",
     ]
+    if calibrations:
+        lines.append(calibration_section(calibrations))
     return "\n".join(lines)
 
 
@@ -215,9 +222,10 @@ def main(argv=None, experiment: Experiment = HIGHWAY) -> int:
     args = parse_args(argv, experiment)
     start_jax()
 
-    records = run_experiment(args, experiment)
+    calibrations = []
+    records = run_experiment(args, experiment, calibrations)
     args.out.mkdir(parents=True, exist_ok=True)
-    table = markdown_table(records, args, experiment)
+    table = markdown_table(records, args, experiment, calibrations)
     (args.out / f"{experiment.name}.md").write_text(table)
     write_csv(records, args.out / f"{experiment.name}.csv")
     print(table)

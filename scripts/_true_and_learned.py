@@ -14,8 +14,9 @@ import sys
 import time
 from pathlib import Path
 
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, parse_options, plot_segmentations,
-                     read_segmentation, run_or_reuse, start_jax, stat, thesis_reference)
+from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
+                     parse_options, plot_segmentations, read_segmentation, run_or_reuse, start_jax, stat,
+                     thesis_reference)
 
 __all__ = ["HIGHWAY", "QUADCOPTER", "ROWS", "THESIS", "Experiment", "main", "run_experiment"]
 
@@ -98,8 +99,9 @@ def run_dynamics(demos_path: Path, dynamics: str, args, seed: int, out: Path) ->
     return run_or_reuse(cfg, out, args.reuse)
 
 
-def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
-    """The table: measured means (± sd over runs) beside the thesis's figures, with the settings."""
+def markdown_table(records: list[dict], args, experiment: Experiment, calibrations=()) -> str:
+    """The table: measured means (± sd over runs) beside the thesis's figures, with the settings, then the
+    calibration rows of the runs' demonstrations (when given)."""
     thesis = THESIS[experiment.thesis]
     by_row = {d: [rec for rec in records if rec["dynamics"] == d] for d in ROWS}
     first = by_row["true"] or by_row["learned"]
@@ -151,13 +153,15 @@ def markdown_table(records: list[dict], args, experiment: Experiment) -> str:
         + f"; thesis {thesis_ratio:.3f} (target: within 5%, >= 0.950).",
         "",
     ]
+    if calibrations:
+        lines.append(calibration_section(calibrations))
     return "\n".join(lines)
 
 
-def write_outputs(records: list[dict], args, experiment: Experiment) -> str:
-    """Write the table and the per-run CSV; returns the table."""
+def write_outputs(records: list[dict], args, experiment: Experiment, calibrations=()) -> str:
+    """Write the table (with the runs' calibration rows) and the per-run CSV; returns the table."""
     args.out.mkdir(parents=True, exist_ok=True)
-    table = markdown_table(records, args, experiment)
+    table = markdown_table(records, args, experiment, calibrations)
     (args.out / f"{experiment.name}.md").write_text(table)
     with open(args.out / f"{experiment.name}.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES])
@@ -166,8 +170,11 @@ def write_outputs(records: list[dict], args, experiment: Experiment) -> str:
     return table
 
 
-def run_experiment(args, experiment: Experiment) -> list[dict]:
-    """Simulate and run both models for every run, rewriting the outputs after each run; the records."""
+def run_experiment(args, experiment: Experiment, calibrations: list | None = None) -> list[dict]:
+    """Simulate and run both models for every run, rewriting the outputs after each run; the records. Every
+    run's calibration rows (:func:`_common.calibrate`, at the irl emission's tau) are appended to
+    ``calibrations`` (a new list when None)."""
+    calibrations = [] if calibrations is None else calibrations
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
@@ -178,6 +185,7 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
         demos_path = run_dir / "demos.nc"
         demos = simulate_switching(args.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
+        calibrations.append(calibrate(demos, tau=args.options.get("tau"), seed=r))
         for dynamics in ROWS:
             t0 = time.time()
             summary = run_dynamics(demos_path, dynamics, args, seed=r, out=run_dir / dynamics)
@@ -188,7 +196,7 @@ def run_experiment(args, experiment: Experiment) -> list[dict]:
                   f"{record['expert_reward_per_trajectory']:.1f}), skills {record['skills_found']}, "
                   f"switches {record['switches_per_trajectory']:.2f}, Hamming {record['hamming']:.3f}, "
                   f"{time.time() - t0:.0f} s, load {os.getloadavg()[0]:.2f}", file=sys.stderr, flush=True)
-        write_outputs(records, args, experiment)
+        write_outputs(records, args, experiment, calibrations)
     return records
 
 
@@ -215,8 +223,9 @@ def main(argv=None, experiment: Experiment = HIGHWAY) -> int:
                                          caption=f"{experiment.caption} ({args.domain})")
     start_jax()
 
-    records = run_experiment(args, experiment)
-    table = write_outputs(records, args, experiment)
+    calibrations = []
+    records = run_experiment(args, experiment, calibrations)
+    table = write_outputs(records, args, experiment, calibrations)
     print(table)
     print(f"wrote {draw_figure(args, experiment)}")
     return 0

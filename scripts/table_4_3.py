@@ -33,8 +33,8 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, plot_segmentations,  # noqa: E402
-                     start_jax, stat)
+from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibration_section,  # noqa: E402
+                     plot_segmentations, run_calibration, start_jax, stat)
 
 __all__ = ["THESIS", "main"]
 
@@ -83,6 +83,7 @@ def run_one(args, r: int) -> None:
         tmp = run_dir / f"demos.{os.getpid()}.nc"
         save_demonstrations(demos, tmp)
         os.replace(tmp, demos_path)
+    run_calibration(run_dir, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
     for dynamics in args.dynamics:
         t0 = time.time()
         cfg = RunConfig(demos=str(demos_path), emission="rhirl", dynamics=dynamics, chains=args.chains,
@@ -133,7 +134,8 @@ def write_table(args, records: list[dict]) -> Path:
               f"included), load average {stat(loads, 1)} on 2 cores. The domain is a reimplementation, so "
               "absolute rewards differ from the thesis's; the ratio to the expert's reward is the comparable "
               "figure. Hamming: after one-to-one alignment of inferred to true skills, unmatched steps count "
-              "as errors."]
+              "as errors.", ""]
+    lines.append(calibration_section(run_calibration(args.work / f"r{r}", r) for r in sorted(by_run)))
     md = args.out / "table_4_3.md"
     md.write_text("\n".join(lines) + "\n")
     with open(args.out / "table_4_3.csv", "w", newline="") as fh:

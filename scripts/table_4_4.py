@@ -31,7 +31,8 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import RESULTS, arm_segmentation_figure, start_jax, stat  # noqa: E402
+from _common import (RESULTS, arm_segmentation_figure, calibration_section, run_calibration,  # noqa: E402
+                     start_jax, stat)
 
 __all__ = ["THESIS", "main"]
 
@@ -72,6 +73,7 @@ def run_one(args, arm, r: int) -> None:
     work.mkdir(parents=True, exist_ok=True)
     demos = work / "demos.nc"
     save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
+    run_calibration(work, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
     for dynamics in args.dynamics:
         cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
                         sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
@@ -155,6 +157,9 @@ def write_table(args, records: list[dict]) -> Path:
                  f"{stat([rec.get('load_average') for rec in records], 1)} on {os.cpu_count()} cores; "
                  f"{sum(bool(rec.get('stopped_by_time_limit')) for rec in records)} of {len(records)} stopped by "
                  "the time limit. Per run and model: [table_4_4.csv](table_4_4.csv).")
+    lines.append("")
+    lines.append(calibration_section(run_calibration(args.work / f"r{r}", r)
+                                     for r in sorted({rec["run"] for rec in records})))
     md = args.out / "table_4_4.md"
     md.write_text("\n".join(lines) + "\n")
     return md

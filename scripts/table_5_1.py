@@ -33,6 +33,7 @@ THESIS = {"sugar water": (5, 101), "coffee with sugar": (10, 203), "cocoa with s
 
 
 def main(argv=None) -> int:
+    from _common import calibrate, calibration_section
     from npbrs.analysis.drink_commands import commands_to_make
     from npbrs.analysis.skills import library_from_weights, load_library
     from npbrs.domains.drinks import DRINKS, DrinksDomain
@@ -88,7 +89,10 @@ def main(argv=None) -> int:
         lines.append(f"| {r['drink']} | {r['with_skills'] if r['made'] else 'not made'} | "
                      f"{r['without_skills'] if r['made'] else '-'} | {r['teleoperated_mean'] or '-'} | "
                      f"{r['thesis_with']} | {r['thesis_without']} | {r['commands']} |")
+    # the reward ratio's calibration on the drinks demonstrations (those the skills are inferred from)
+    lines += ["", calibration_section([calibrate(demos, seed=0)])]
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(lines[-1])
     print(f"wrote {stem}.md and {stem}.csv")
     return 0
 
