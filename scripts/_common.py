@@ -1,5 +1,6 @@
 """What the thesis scripts share: their command-line arguments, JAX's start, the figures of a table, runs
-reused when unchanged, and the segmentation bars of Figures 3.4, 3.7, 4.3, 4.5, 4.7, 4.9 and 5.3.
+reused when unchanged, a table's calibration section (:mod:`npbrs.analysis.calibration`), and the
+segmentation bars of Figures 3.4, 3.7, 4.3, 4.5, 4.7, 4.9 and 5.3.
 
 A helper, not a script: the scripts import it (``python scripts/NAME.py`` puts ``scripts/`` on the path);
 no script imports another script. A script sets the environment JAX reads before anything imports JAX
@@ -26,8 +27,8 @@ import numpy as np
 
 __all__ = ["REPO", "RESULTS", "add_demonstration_arguments", "add_run_arguments", "arm_segmentation_figure",
            "calibrate", "calibration_section", "mode_names", "parse_options", "plot_segmentations",
-           "read_calibration", "read_segmentation", "run_calibration", "run_or_reuse", "skill_colour", "start_jax", "stat",
-           "thesis_reference", "value_runs", "write_calibration"]
+           "read_calibration", "read_segmentation", "run_calibration", "run_or_reuse", "skill_colour",
+           "start_jax", "stat", "thesis_reference", "value_runs", "write_calibration"]
 
 REPO = Path(__file__).resolve().parent.parent
 #: where the scripts write their tables and figures by default

@@ -13,6 +13,9 @@ It prints a Markdown table of the means (and standard deviations) over runs besi
 domains here are reimplementations, so the absolute rewards differ from the thesis's; the ratio to the
 expert's reward is the comparable figure. Run directories go to ``--work`` (default ``runs/table_3_1``);
 ``--reuse`` keeps a finished run whose configuration is unchanged.
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart.
 
 Smoke test: ``python scripts/table_3_1.py --runs 1 --trajectories 2 --length 40 --sweeps 3 --out /tmp/t``.
 :mod:`table_3_2` runs the same experiment on the quadcopter (``main(..., experiment=QUADCOPTER)``).

@@ -16,6 +16,9 @@ run, so an interrupted experiment leaves the runs it finished), and Figure 4.3 (
 both inferred ones of the first ``--show`` trajectories of run 0) to ``OUT/figure_4_3.png``. Run
 directories go to ``--work`` (default ``runs/table_4_1``); ``--reuse`` keeps a finished run whose
 configuration is unchanged.
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart.
 
 ``--domain highway_continuous`` runs it on the highway whose demonstrations come from continuous distances
 (:mod:`npbrs.domains.highway_continuous`), writing ``OUT/table_4_1_highway_continuous.*``.

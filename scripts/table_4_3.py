@@ -14,6 +14,10 @@ directory under ``--work`` and the table (``OUT/table_4_3.md``, ``.csv``) is wri
 found there, beside the thesis's figures. ``--collect`` only writes the table. The figure
 (``OUT/figure_4_7.png``: the true skills and both chosen segmentations of the first trajectories of run
 ``--figure-run``) is drawn when that run is finished.
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart. Each run keeps its rows in
+``WORK/r<r>/calibration.json``.
 
 Smoke test: ``python scripts/table_4_3.py --runs 1 --trajectories 2 --length 30 --sweeps 2 --out /tmp/t --work /tmp/t/runs``.
 """

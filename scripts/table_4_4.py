@@ -12,6 +12,10 @@ Every finished run leaves ``WORK/r<r>/<dynamics>/record.json``; the table (``OUT
 is rewritten from all records under ``--work`` after every run, so runs can be split across processes
 (``--first``) and an interrupted experiment keeps what it finished; ``--collect`` only rewrites the table
 and ``OUT/figure_4_9.png`` (from run ``--figure-run``).
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart. Each run keeps its rows in
+``WORK/r<r>/calibration.json``.
 
 Smoke test: ``python scripts/table_4_4.py --runs 1 --trajectories 2 --sweeps 2 --out /tmp/t44``.
 """

@@ -10,6 +10,9 @@ The skills are an exported library (``--skills DIR``, written by ``npbrs skills 
 of an rhirl run on the drinks demonstrations), or with ``--annotated`` the annotated skills' intents (the
 rewards the demonstrations were made with): the second shows what the domain and search allow, the first
 what inference found. Writes ``OUT/table_5_1[_TAG].md`` and ``.csv``.
+Below the table, a Calibration section gives the annotated skills' experts replayed in the drinks
+demonstrations with two skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what a reward ratio on these demonstrations could tell apart.
 
 Smoke test: ``python scripts/table_5_1.py --annotated --drinks "sugar water" --out /tmp/t51``.
 """

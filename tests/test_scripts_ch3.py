@@ -37,6 +37,12 @@ def test_table_3_1(table_3_1):
     assert table in stdout
     for row in ("| Expert | 2 |", "| NPBRS | 2 |", "| LDS (AR) | 1 |", "37832"):
         assert row in table
+    # the calibration rows of both runs' demonstrations (npbrs.analysis.calibration), after the table
+    calibration = table[table.index("## Calibration"):]
+    assert "| experts | 1.000 ± 0.000 |" in calibration  # the greedy experts along the true segmentation
+    for row in ("| merged collide+right |", "| merged collide+left |", "| merged right+left |", "| one skill |",
+                "| shift -5 |", "| shift +5 |"):
+        assert row in calibration
     with open(tmp / "out" / "table_3_1.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert [(row["run"], row["method"]) for row in rows] == [("0", "irl"), ("0", "ar"), ("1", "irl")]
@@ -56,6 +62,7 @@ def test_table_3_2(tmp_path):
                "--out", str(tmp_path), "--work", str(tmp_path / "work"))
     table = (tmp_path / "table_3_2.md").read_text()
     assert "| Single-reward IRL |" in table and "| 139 |" in table and '"tau": 2' in table
+    assert "## Calibration" in table and "| experts | 1.000 |" in table and "| shift +5 |" in table
 
 
 @pytest.mark.slow

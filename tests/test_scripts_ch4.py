@@ -50,6 +50,9 @@ def test_table_4_1_and_figure_4_3(tmp_path):
     assert table in stdout
     for row in ("| Expert |", "| True model |", "| Learned model |", "35418", "37554"):
         assert row in table
+    calibration = table[table.index("## Calibration"):]  # the calibration rows of the run's demonstrations
+    for row in ("| experts | 1.000 |", "| merged collide+right |", "| one skill |", "| shift -5 |", "| shift +5 |"):
+        assert row in calibration
     with open(tmp_path / "out" / "table_4_1.csv") as fh:
         assert [row["dynamics"] for row in csv.DictReader(fh)] == ["true", "learned"]
     assert (tmp_path / "out" / "figure_4_3.png").stat().st_size > 0
@@ -62,6 +65,7 @@ def test_table_4_2(tmp_path):
                str(tmp_path / "work"))
     table = (tmp_path / "table_4_2.md").read_text()
     assert "| Learned model |" in table and "| 78235 | 0.947 | 7.13 | 6.1 |" in table
+    assert "## Calibration" in table and "| experts | 1.000 |" in table and "| one skill |" in table
     assert (tmp_path / "figure_4_5.png").stat().st_size > 0
 
 
@@ -75,9 +79,13 @@ def test_table_4_3_runs_in_float64_and_collects(tmp_path):
     import json
 
     assert json.loads((work / "r0" / "true" / "summary.json").read_text())["precision"] == "float64"
+    assert (work / "r0" / "calibration.json").exists()  # kept for --collect
     (out / "table_4_3.md").unlink()
     (out / "figure_4_7.png").unlink()
     run_script("table_4_3.py", "--collect", "--dynamics", "true", "--work", str(work), "--out", str(out))
     table = (out / "table_4_3.md").read_text()
     assert "| True model |" in table and "| 17724 | 0.876 | 14.2 | 12 |" in table
+    calibration = table[table.index("## Calibration"):]  # read back from the run's calibration.json
+    for row in ("| experts | 1.000 |", "| one skill |", "| shift -5 |", "| shift +5 |"):
+        assert row in calibration
     assert (out / "figure_4_7.png").stat().st_size > 0
