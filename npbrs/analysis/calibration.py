@@ -298,16 +298,18 @@ def markdown_section(calibrations, *, heading: str = "## Calibration") -> str:
     rows = summarize(calibrations)
     first = calibrations[0]
     runs = len(calibrations)
-    over = f"mean ± sd over {runs} runs" if runs > 1 else \
-        f"the stochastic figure ± sd over its {first.num_seeds} seeds" if first.num_seeds > 1 else "one run"
+    over = f"mean ± sd over the {runs} runs (each run's stochastic figure the mean over its seeds)" if runs > 1 \
+        else f"one run, the stochastic figure ± sd over its {first.num_seeds} seeds"
     recorded = _stat([c.recorded_ratio for c in calibrations])
     lines = [
         heading, "",
-        f"What the reward ratio can tell apart: the true experts of the {first.domain} demonstrations above "
-        f"({runs} run(s)) replayed along the true segmentation damaged in known ways, scored as the table scores "
-        "a run (ratio to the experts' greedy replay along the true segmentation; npbrs.analysis.calibration). "
+        f"What the reward ratio can tell apart: the true experts of the {first.domain} demonstrations "
+        f"({runs} run(s)) replayed in them along the true segmentation damaged in known ways, scored as the "
+        "tables score a run (ratio to the experts' greedy replay along the true segmentation; "
+        "npbrs.analysis.calibration). "
         f"Greedy: the experts' deterministic policies; stochastic: Boltzmann experts exp(Q/T), T = "
-        f"{_stat([c.temperature for c in calibrations], 3)} (1 / the fitted emission's tau), mean of "
+        f"{' / '.join(f'{t:g}' for t in dict.fromkeys(c.temperature for c in calibrations))} (1 / the fitted "
+        f"emission's tau), mean of "
         f"{first.num_seeds} action-draw seed(s). Merged A+B: B's steps relabelled A (A's expert acts for both) "
         "or A's relabelled B, the better of the two per column; one skill: the best single expert everywhere; "
         f"shift -{first.shift} / +{first.shift}: every switch {first.shift} steps earlier / later. Figures: "
