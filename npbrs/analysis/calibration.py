@@ -31,7 +31,9 @@ the ``tau`` default of :class:`~npbrs.model.emissions.maxent_irl.MaxEntIRL` (fac
 :class:`~npbrs.model.emissions.receding_horizon_irl.RecedingHorizonIRL` (continuous and task domains), read
 from their signatures (:func:`default_tau`); a caller fitting another ``tau`` passes it. The stochastic
 figure is the mean over ``num_seeds`` action-draw streams ``default_rng([seed, i])``, the same streams for
-every row; its ``stochastic_sd`` is their standard deviation. The denominator is always the greedy experts'
+every row (in a task domain, whose dynamics draw no random numbers, all the rows' labellings are replayed in
+one batch, each in its own copy of the demonstrations, and stream i draws for the whole batch); its
+``stochastic_sd`` is their standard deviation. The denominator is always the greedy experts'
 replay, as :func:`~npbrs.analysis.evaluate.evaluate_segmentation` divides a stochastic replay by it.
 
 Replay is :func:`~npbrs.domains.replay.replay_segmentation` in factored domains (``kind`` "factored") and
@@ -45,6 +47,7 @@ import inspect
 from typing import NamedTuple
 
 import numpy as np
+import xarray as xr
 
 from npbrs.domains.registry import KINDS, domain_from_dataset
 from npbrs.domains.replay import (
@@ -140,8 +143,14 @@ def merged_labels(labels, into: int, merged: int) -> np.ndarray:
     return np.where(labels == merged, into, labels).astype(np.int64)
 
 
-def _replayer(demos, domain, temperature: float):
-    """(experts' greedy reward per trajectory, replay(z, rng or None) -> reward per trajectory)."""
+def _replayer(demos, domain, temperature: float, seed: int):
+    """(experts' greedy reward per trajectory, replay(labellings [(N, T)], stream i or None) -> [reward per
+    trajectory]): greedy with None, else the Boltzmann experts drawing their actions from
+    ``default_rng([seed, i])`` (afresh for every labelling; a task domain's, replayed in one batch, from one)."""
+
+    def rng(stream):
+        return None if stream is None else np.random.default_rng([int(seed), int(stream)])
+
     kind = getattr(domain, "kind", None)
     if kind == "factored":
         from npbrs.domains.experts import DEFAULT_DISCOUNT, greedy_policy, noisy_action_probs, value_iteration
@@ -153,9 +162,10 @@ def _replayer(demos, domain, temperature: float):
         greedy, boltzmann = greedy_policy(q), noisy_action_probs(q, 0.0, temperature)
         expert = float(replay_experts(demos, domain=domain).reward.mean())
 
-        def replay(z, rng):
-            policies = greedy if rng is None else boltzmann
-            return float(replay_segmentation(demos, policies, z, rng=rng, domain=domain).reward.mean())
+        def replay(labelings, stream):
+            policies = greedy if stream is None else boltzmann
+            return [float(replay_segmentation(demos, policies, z, rng=rng(stream), domain=domain).reward.mean())
+                    for z in labelings]
 
         return expert, replay
     if kind in ("continuous", "task"):
@@ -167,13 +177,35 @@ def _replayer(demos, domain, temperature: float):
         greedy = expert_policy(domain)
         expert = float(replay_continuous_experts(demos, domain=domain).reward.mean())
 
-        def replay(z, rng):
-            policy = greedy if rng is None else expert_policy(domain, 0.0, temperature, rng)
-            return float(replay_continuous(demos, policy, z, domain=domain).reward.mean())
+        def policy(stream):
+            return greedy if stream is None else expert_policy(domain, 0.0, temperature, rng(stream))
+
+        def replay(labelings, stream):
+            if kind == "continuous":  # the world's random numbers depend on the batch: one replay each
+                return [float(replay_continuous(demos, policy(stream), z, domain=domain).reward.mean())
+                        for z in labelings]
+            # a task domain's dynamics draw nothing: the labellings replay at once, each in a copy of the demos
+            stacked = xr.concat([demos] * len(labelings), dim="trajectory")
+            reward = replay_continuous(stacked, policy(stream), np.concatenate(labelings), domain=domain).reward
+            return [float(part.mean()) for part in np.split(reward, len(labelings))]
 
         return expert, replay
     raise ConfigError(f"calibration: domain {domain.name!r} is of kind {kind!r}, which the replay "
                       f"machinery does not support (known kinds: {', '.join(KINDS)})")
+
+
+def _row(label: str, measured: dict, ratio) -> dict:
+    """A row from its variants' {name: (greedy reward, [stochastic reward per seed])}: the best variant per
+    column (the largest reward), with every variant's ratios."""
+    greedy = max(g for g, _ in measured.values())
+    best = max(measured.values(), key=lambda m: np.mean(m[1]))[1]
+    spread = float(np.std(best, ddof=1)) if len(best) > 1 else 0.0
+    sd = ratio(spread)
+    return {"row": label, "greedy": ratio(greedy), "stochastic": ratio(float(np.mean(best))),
+            "stochastic_sd": None if sd is None else abs(sd),
+            "greedy_reward": greedy, "stochastic_reward": float(np.mean(best)),
+            "variants": {} if len(measured) == 1 else
+            {name: [ratio(g), ratio(float(np.mean(st)))] for name, (g, st) in measured.items()}}
 
 
 def calibration(demos, *, tau: float | None = None, seed: int = 0, num_seeds: int = DEFAULT_SEEDS,
@@ -217,7 +249,7 @@ def calibration(demos, *, tau: float | None = None, seed: int = 0, num_seeds: in
     if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not np.isfinite(tau) or not tau > 0:
         raise ConfigError(f"calibration: tau must be a positive number, got {tau!r}")
     temperature = 1.0 / float(tau)
-    expert, replay = _replayer(demos, domain, temperature)
+    expert, replay = _replayer(demos, domain, temperature, seed)
     mask = _step_mask(demos)
     truth = np.where(mask, np.asarray(demos["true_skill"].values), 0).astype(np.int64)
     lengths = np.asarray(demos["length"].values)
@@ -226,31 +258,24 @@ def calibration(demos, *, tau: float | None = None, seed: int = 0, num_seeds: in
     def ratio(reward):
         return None if expert == 0 else reward / expert
 
-    def measure(z):
-        stochastic = [replay(z, np.random.default_rng([int(seed), i])) for i in range(int(num_seeds))]
-        return replay(z, None), stochastic
-
-    def row(label, variants: dict):
-        """The row of the best variant per column, with every variant's ratios."""
-        measured = {name: measure(z) for name, z in variants.items()}
-        greedy = max(g for g, _ in measured.values())
-        best = max(measured.values(), key=lambda m: np.mean(m[1]))[1]
-        spread = float(np.std(best, ddof=1)) if len(best) > 1 else 0.0
-        return {"row": label, "greedy": ratio(greedy), "stochastic": ratio(float(np.mean(best))),
-                "stochastic_sd": None if expert == 0 else spread / abs(expert),
-                "greedy_reward": greedy, "stochastic_reward": float(np.mean(best)),
-                "variants": {} if len(measured) == 1 else
-                {name: [ratio(g), ratio(float(np.mean(s)))] for name, (g, s) in measured.items()}}
-
-    rows = [row("experts", {"true": truth})]
+    plan = [("experts", {"true": truth})]
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            rows.append(row(f"merged {names[i]}+{names[j]}",
-                            {f"{names[i]} acts": merged_labels(truth, i, j),
-                             f"{names[j]} acts": merged_labels(truth, j, i)}))
-    rows.append(row("one skill", {f"{name} acts": np.where(mask, k, 0) for k, name in enumerate(names)}))
-    rows.append(row(f"shift -{shift}", {"earlier": shifted_labels(truth, lengths, -shift)}))
-    rows.append(row(f"shift +{shift}", {"later": shifted_labels(truth, lengths, shift)}))
+            plan.append((f"merged {names[i]}+{names[j]}", {f"{names[i]} acts": merged_labels(truth, i, j),
+                                                          f"{names[j]} acts": merged_labels(truth, j, i)}))
+    plan.append(("one skill", {f"{name} acts": np.where(mask, k, 0) for k, name in enumerate(names)}))
+    plan.append((f"shift -{shift}", {"earlier": shifted_labels(truth, lengths, -shift)}))
+    plan.append((f"shift +{shift}", {"later": shifted_labels(truth, lengths, shift)}))
+    labelings = [z for _, variants in plan for z in variants.values()]
+    greedy_all = replay(labelings, None)
+    draws_all = [replay(labelings, i) for i in range(int(num_seeds))]
+
+    rows, start = [], 0
+    for label, variants in plan:
+        measured = {name: (greedy_all[start + v], [draws[start + v] for draws in draws_all])
+                    for v, name in enumerate(variants)}
+        start += len(variants)
+        rows.append(_row(label, measured, ratio))
     recorded = None
     if "reward" in demos:
         recorded = ratio(float(np.where(mask, np.asarray(demos["reward"].values), 0.0).sum(axis=1).mean()))
