@@ -47,7 +47,8 @@ def main(argv=None) -> int:
     lines = [f"# Calibration of the reward ratio: {args.domain}", "",
              f"{args.runs} run(s) of {args.trajectories} trajectories x {args.length} steps, switch probability "
              f"{args.switch_prob} (seeds 0..{args.runs - 1}); {seconds:.1f} s of replay on {os.cpu_count()} "
-             f"CPU core(s), {datetime.datetime.now().isoformat(timespec='minutes')}.", "",
+             f"CPU core(s) (load average {os.getloadavg()[0]:.1f} at the end), "
+             f"{datetime.datetime.now().isoformat(timespec='minutes')}.", "",
              f"Command: `python scripts/calibration.py {argv_text}`", "",
              calibration_section(items).replace("## Calibration", "## Calibration rows", 1)]
     text = "\n".join(lines)
