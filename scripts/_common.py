@@ -176,7 +176,7 @@ def calibration_section(items) -> str:
         return "\n".join(["## Calibration", "", *(f"Calibration rows not computed: {r}" for r in reasons
                                                    or ["no run's demonstrations were found"]), ""])
     section = markdown_section(done)
-    return section + "".join(f"Calibration rows not computed for some runs: {r}\n" for r in reasons)
+    return section + "".join(f"\nCalibration rows not computed for some runs: {r}\n" for r in reasons)
 
 
 # --- segmentation bars -------------------------------------------------------------------------------------

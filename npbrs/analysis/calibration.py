@@ -346,4 +346,8 @@ def markdown_section(calibrations, *, heading: str = "## Calibration") -> str:
         *(f"| {r['row']} | {r['greedy']} | {r['stochastic']} | {r['detail']} |" for r in rows),
         "",
     ]
+    negative = [c.expert_reward for c in calibrations if c.expert_reward < 0]
+    if negative:  # the best variant is the one of the largest reward, so the smallest ratio
+        lines += [f"The experts' reward is negative in {len(negative)} of the {runs} run(s) (at most "
+                  f"{max(negative):.3g} per trajectory): there a larger ratio is a worse replay.", ""]
     return "\n".join(lines)
