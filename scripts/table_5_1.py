@@ -48,6 +48,9 @@ def main(argv=None) -> int:
     parser.add_argument("--drinks", nargs="+", default=list(DRINKS), choices=list(DRINKS))
     parser.add_argument("--max-depth", type=int, default=4, help="most commands searched per subgoal")
     parser.add_argument("--tag", default=None)
+    parser.add_argument("--no-calibration", action="store_true",
+                        help="skip the calibration section (its replays of the 8 drinks demonstrations take "
+                             "minutes: 52 labellings of 7 skills)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
     args = parser.parse_args(argv)
 
@@ -93,7 +96,8 @@ def main(argv=None) -> int:
                      f"{r['without_skills'] if r['made'] else '-'} | {r['teleoperated_mean'] or '-'} | "
                      f"{r['thesis_with']} | {r['thesis_without']} | {r['commands']} |")
     # the reward ratio's calibration on the drinks demonstrations (those the skills are inferred from)
-    lines += ["", calibration_section([calibrate(demos, seed=0)])]
+    lines += ["", calibration_section([calibrate(demos, seed=0) if not args.no_calibration
+                                       else "skipped (--no-calibration)"])]
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(lines[-1])
     print(f"wrote {stem}.md and {stem}.csv")
