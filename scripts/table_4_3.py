@@ -14,6 +14,10 @@ directory under ``--work`` and the table (``OUT/table_4_3.md``, ``.csv``) is wri
 found there, beside the thesis's figures. ``--collect`` only writes the table. The figure
 (``OUT/figure_4_7.png``: the true skills and both chosen segmentations of the first trajectories of run
 ``--figure-run``) is drawn when that run is finished.
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart. Each run keeps its rows in
+``WORK/r<r>/calibration.json``.
 
 Smoke test: ``python scripts/table_4_3.py --runs 1 --trajectories 2 --length 30 --sweeps 2 --out /tmp/t --work /tmp/t/runs``.
 """
@@ -33,8 +37,8 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, plot_segmentations,  # noqa: E402
-                     start_jax, stat)
+from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibration_section,  # noqa: E402
+                     plot_segmentations, run_calibration, start_jax, stat)
 
 __all__ = ["THESIS", "main"]
 
@@ -83,6 +87,7 @@ def run_one(args, r: int) -> None:
         tmp = run_dir / f"demos.{os.getpid()}.nc"
         save_demonstrations(demos, tmp)
         os.replace(tmp, demos_path)
+    run_calibration(run_dir, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
     for dynamics in args.dynamics:
         t0 = time.time()
         cfg = RunConfig(demos=str(demos_path), emission="rhirl", dynamics=dynamics, chains=args.chains,
@@ -133,7 +138,8 @@ def write_table(args, records: list[dict]) -> Path:
               f"included), load average {stat(loads, 1)} on 2 cores. The domain is a reimplementation, so "
               "absolute rewards differ from the thesis's; the ratio to the expert's reward is the comparable "
               "figure. Hamming: after one-to-one alignment of inferred to true skills, unmatched steps count "
-              "as errors."]
+              "as errors.", ""]
+    lines.append(calibration_section(run_calibration(args.work / f"r{r}", r) for r in sorted(by_run)))
     md = args.out / "table_4_3.md"
     md.write_text("\n".join(lines) + "\n")
     with open(args.out / "table_4_3.csv", "w", newline="") as fh:

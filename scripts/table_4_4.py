@@ -12,6 +12,10 @@ Every finished run leaves ``WORK/r<r>/<dynamics>/record.json``; the table (``OUT
 is rewritten from all records under ``--work`` after every run, so runs can be split across processes
 (``--first``) and an interrupted experiment keeps what it finished; ``--collect`` only rewrites the table
 and ``OUT/figure_4_9.png`` (from run ``--figure-run``).
+Below the table, a Calibration section gives the true experts replayed in the same demonstrations with two
+skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what the reward ratio can tell apart. Each run keeps its rows in
+``WORK/r<r>/calibration.json``.
 
 Smoke test: ``python scripts/table_4_4.py --runs 1 --trajectories 2 --sweeps 2 --out /tmp/t44``.
 """
@@ -31,7 +35,8 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import RESULTS, arm_segmentation_figure, start_jax, stat  # noqa: E402
+from _common import (RESULTS, arm_segmentation_figure, calibration_section, run_calibration,  # noqa: E402
+                     start_jax, stat)
 
 __all__ = ["THESIS", "main"]
 
@@ -72,6 +77,7 @@ def run_one(args, arm, r: int) -> None:
     work.mkdir(parents=True, exist_ok=True)
     demos = work / "demos.nc"
     save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
+    run_calibration(work, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
     for dynamics in args.dynamics:
         cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
                         sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
@@ -155,6 +161,9 @@ def write_table(args, records: list[dict]) -> Path:
                  f"{stat([rec.get('load_average') for rec in records], 1)} on {os.cpu_count()} cores; "
                  f"{sum(bool(rec.get('stopped_by_time_limit')) for rec in records)} of {len(records)} stopped by "
                  "the time limit. Per run and model: [table_4_4.csv](table_4_4.csv).")
+    lines.append("")
+    lines.append(calibration_section(run_calibration(args.work / f"r{r}", r)
+                                     for r in sorted({rec["run"] for rec in records})))
     md = args.out / "table_4_4.md"
     md.write_text("\n".join(lines) + "\n")
     return md

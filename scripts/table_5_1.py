@@ -10,6 +10,9 @@ The skills are an exported library (``--skills DIR``, written by ``npbrs skills 
 of an rhirl run on the drinks demonstrations), or with ``--annotated`` the annotated skills' intents (the
 rewards the demonstrations were made with): the second shows what the domain and search allow, the first
 what inference found. Writes ``OUT/table_5_1[_TAG].md`` and ``.csv``.
+Below the table, a Calibration section gives the annotated skills' experts replayed in the drinks
+demonstrations with two skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
+(:mod:`npbrs.analysis.calibration`): what a reward ratio on these demonstrations could tell apart.
 
 Smoke test: ``python scripts/table_5_1.py --annotated --drinks "sugar water" --out /tmp/t51``.
 """
@@ -33,6 +36,7 @@ THESIS = {"sugar water": (5, 101), "coffee with sugar": (10, 203), "cocoa with s
 
 
 def main(argv=None) -> int:
+    from _common import calibrate, calibration_section
     from npbrs.analysis.drink_commands import commands_to_make
     from npbrs.analysis.skills import library_from_weights, load_library
     from npbrs.domains.drinks import DRINKS, DrinksDomain
@@ -44,6 +48,9 @@ def main(argv=None) -> int:
     parser.add_argument("--drinks", nargs="+", default=list(DRINKS), choices=list(DRINKS))
     parser.add_argument("--max-depth", type=int, default=4, help="most commands searched per subgoal")
     parser.add_argument("--tag", default=None)
+    parser.add_argument("--no-calibration", action="store_true",
+                        help="skip the calibration section (its replays of the 8 drinks demonstrations take "
+                             "minutes: 52 labellings of 7 skills)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
     args = parser.parse_args(argv)
 
@@ -88,7 +95,11 @@ def main(argv=None) -> int:
         lines.append(f"| {r['drink']} | {r['with_skills'] if r['made'] else 'not made'} | "
                      f"{r['without_skills'] if r['made'] else '-'} | {r['teleoperated_mean'] or '-'} | "
                      f"{r['thesis_with']} | {r['thesis_without']} | {r['commands']} |")
+    # the reward ratio's calibration on the drinks demonstrations (those the skills are inferred from)
+    lines += ["", calibration_section([calibrate(demos, seed=0) if not args.no_calibration
+                                       else "skipped (--no-calibration)"])]
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(lines[-1])
     print(f"wrote {stem}.md and {stem}.csv")
     return 0
 
