@@ -23,7 +23,9 @@ def _load(name):
 
 @pytest.mark.slow
 def test_table_5_1_smoke(tmp_path):
-    assert _load("table_5_1").main(["--annotated", "--drinks", "sugar water", "--out", str(tmp_path)]) == 0
+    # the calibration replays of the 8 drinks demonstrations take minutes; tests/test_calibration.py checks them
+    assert _load("table_5_1").main(["--annotated", "--drinks", "sugar water", "--no-calibration",
+                                    "--out", str(tmp_path)]) == 0
     assert "sugar water" in (tmp_path / "table_5_1_annotated.md").read_text()
 
 
