@@ -100,12 +100,9 @@ def run_or_reuse(cfg, out: Path, reuse: bool) -> dict:
 
 def stat(values, digits: int) -> str:
     """'mean' or 'mean ± sd' of the non-missing values; '—' when there are none."""
-    values = np.array([v for v in values if v is not None], dtype=float)
-    if values.size == 0:
-        return "—"
-    if values.size == 1:
-        return f"{values[0]:.{digits}f}"
-    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
+    from npbrs.analysis.calibration import mean_sd
+
+    return mean_sd(values, digits)
 
 
 def thesis_reference(thesis: dict, row: str) -> list[str]:

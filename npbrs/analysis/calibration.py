@@ -58,8 +58,8 @@ from npbrs.domains.replay import (
 )
 from npbrs.errors import ConfigError, InputError
 
-__all__ = ["Calibration", "calibration", "default_tau", "markdown_section", "merged_labels", "shifted_labels",
-           "summarize"]
+__all__ = ["Calibration", "calibration", "default_tau", "markdown_section", "mean_sd", "merged_labels",
+           "shifted_labels", "summarize"]
 
 #: the steps the shifted rows move every switch by, by default
 DEFAULT_SHIFT = 5
@@ -282,8 +282,8 @@ def calibration(demos, *, tau: float | None = None, seed: int = 0, num_seeds: in
     return Calibration(domain.name, rows, expert, recorded, temperature, int(num_seeds), int(shift))
 
 
-def _stat(values, digits: int = 3) -> str:
-    """'mean' or 'mean ± sd' (over runs) of the non-missing values; '—' when none."""
+def mean_sd(values, digits: int = 3) -> str:
+    """'mean' or 'mean ± sd' (over runs) of the non-missing values; '—' when none (the tables' format)."""
     values = np.array([v for v in values if v is not None], dtype=float)
     if values.size == 0:
         return "—"
@@ -305,13 +305,14 @@ def summarize(calibrations) -> list[dict]:
     out = []
     for index, label in enumerate(labels):
         rows = [c.rows[index] for c in calibrations]
-        stochastic = _stat([r["stochastic"] for r in rows])
+        stochastic = mean_sd([r["stochastic"] for r in rows])
         if len(rows) == 1 and rows[0]["stochastic"] is not None and calibrations[0].num_seeds > 1:
             stochastic += f" ± {rows[0]['stochastic_sd']:.3f}"
         detail = "; ".join(
-            f"{name}: {_stat([r['variants'][name][0] for r in rows])} / {_stat([r['variants'][name][1] for r in rows])}"
+            f"{name}: {mean_sd([r['variants'][name][0] for r in rows])} / "
+            f"{mean_sd([r['variants'][name][1] for r in rows])}"
             for name in rows[0]["variants"])
-        out.append({"row": label, "greedy": _stat([r["greedy"] for r in rows]), "stochastic": stochastic,
+        out.append({"row": label, "greedy": mean_sd([r["greedy"] for r in rows]), "stochastic": stochastic,
                     "detail": detail})
     return out
 
@@ -325,7 +326,7 @@ def markdown_section(calibrations, *, heading: str = "## Calibration") -> str:
     runs = len(calibrations)
     over = f"mean ± sd over the {runs} runs (each run's stochastic figure the mean over its seeds)" if runs > 1 \
         else f"one run, the stochastic figure ± sd over its {first.num_seeds} seeds"
-    recorded = _stat([c.recorded_ratio for c in calibrations])
+    recorded = mean_sd([c.recorded_ratio for c in calibrations])
     lines = [
         heading, "",
         f"What the reward ratio can tell apart: the true experts of the {first.domain} demonstrations "
