@@ -105,6 +105,12 @@ def stat(values, digits: int) -> str:
     return mean_sd(values, digits)
 
 
+def table_lines(header, rows) -> list[str]:
+    """The lines of a markdown table: ``header`` (column names) and ``rows`` (lists of cell strings)."""
+    return ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|",
+            *("| " + " | ".join(row) + " |" for row in rows)]
+
+
 def thesis_reference(thesis: dict, row: str) -> list[str]:
     """The thesis's reward, ratio to the expert's reward, switches and skills of a table row ('—' x 4 when
     the thesis has no such row)."""

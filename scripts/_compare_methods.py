@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
-                     parse_options, run_or_reuse, start_jax, stat, thesis_reference)
+                     parse_options, run_or_reuse, start_jax, stat, thesis_reference, table_lines)
 from npbrs.analysis.heldout import HELDOUT_COLUMNS, heldout_columns
 
 __all__ = ["HIGHWAY", "METHODS", "QUADCOPTER", "THESIS", "Experiment", "main", "run_experiment"]
@@ -196,9 +196,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
         "per run of the method, compilation included. Thesis columns: section 3.4 (10 runs of 40 min); "
         "its domains were built differently, so compare the ratios rather than the absolute rewards.",
         "",
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join(["---"] * len(header)) + "|",
-        *("| " + " | ".join(row) + " |" for row in rows),
+        *table_lines(header, rows),
         "",
         *(_NOTES[m] for m in args.methods if m in _NOTES),
         "",

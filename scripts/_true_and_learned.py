@@ -16,7 +16,7 @@ from pathlib import Path
 
 from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
                      parse_options, plot_segmentations, read_segmentation, run_or_reuse, start_jax, stat,
-                     thesis_reference)
+                     thesis_reference, table_lines)
 
 __all__ = ["HIGHWAY", "QUADCOPTER", "ROWS", "THESIS", "Experiment", "main", "run_experiment"]
 
@@ -144,9 +144,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
         "per run, compilation and (learned model) model learning included. Thesis columns: 4.3.1 (10 runs); "
         "its domains were built differently, so compare ratios rather than absolute rewards.",
         "",
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join(["---"] * len(header)) + "|",
-        *("| " + " | ".join(row) + " |" for row in rows),
+        *table_lines(header, rows),
         "",
         f"Learned-model reward / true-model reward, per run: "
         + (", ".join(f"{x:.3f}" for x in ratios) + f" (mean {sum(ratios) / len(ratios):.3f})" if ratios else "—")
