@@ -27,10 +27,10 @@ test: $(VENV)/.installed
 	@ldconfig -p 2>/dev/null | grep -q libEGL_mesa || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null) || \
 	  echo "note: Mesa EGL not installed; the arm rendering tests will be skipped"; }
-	$(PY) -m pytest -q -n 2 --dist loadfile tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder tests
 
 test-slow: $(VENV)/.installed
-	$(PY) -m pytest -q -n 2 --dist loadfile -m slow tests
+	$(PY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder -m slow tests
 
 bench: $(VENV)/.installed bench-peers
 	$(PY) benchmarks/bench_planning.py

@@ -22,8 +22,9 @@ def problem():
                      "length": ("trajectory", np.array([40, 35, 30]))})
     em = ARGaussian.from_dataset(ds)
     # the adapter, not the moves, is under test here (they are in test_model_consistency and test_geweke):
-    # without birth/death and split-merge the sweep compiles in a third of the time
-    cfg = SamplerConfig(num_modes=5, birth_death=False, split_merge=False)
+    # without birth/death and split-merge the sweep compiles in a third of the time, and with alpha, gamma and
+    # kappa held at their starting values (the collected values must still be the chain's) in half again
+    cfg = SamplerConfig(num_modes=5, birth_death=False, split_merge=False, sample_hypers=False)
     return BPHMMSampler(em, cfg), em.prepare(ds)
 
 

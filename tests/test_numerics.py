@@ -129,7 +129,7 @@ def test_saturated_truncation_is_counted_and_stays_finite():
     data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, SamplerConfig(num_modes=2, init="unique", num_split_merge=1))
     F0, z0 = sampler.initial_segmentation(data)
-    state = sampler.init(jax.random.key(0), data, F0, z0)
+    state = jax.jit(sampler.init)(jax.random.key(0), data, F0, z0)  # one program, not hundreds op by op
 
     @jax.jit
     def sweeps(state, key):
@@ -157,7 +157,7 @@ def test_feature_probability_at_its_floor_keeps_the_log_joint_finite():
     data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, SamplerConfig(num_modes=4, init="unique"))
     F0, z0 = sampler.initial_segmentation(data)
-    state = sampler.init(jax.random.key(0), data, F0, z0)
+    state = jax.jit(sampler.init)(jax.random.key(0), data, F0, z0)  # one program, not hundreds op by op
     base = float(sampler.log_joint(state, data))
     for dtype in (jnp.float32, jnp.float64):
         floor = jnp.log(jnp.asarray(jnp.finfo(dtype).tiny, dtype))
@@ -299,7 +299,7 @@ def test_inverse_cdf_never_returns_an_unowned_state():
     data = emission.prepare(ds)
     sampler = BPHMMSampler(emission, SamplerConfig(num_modes=3, init="unique"))
     F0, z0 = sampler.initial_segmentation(data)
-    state = sampler.init(jax.random.key(0), data, F0, z0)
+    state = jax.jit(sampler.init)(jax.random.key(0), data, F0, z0)  # one program, not hundreds op by op
     assert np.isfinite(float(sampler.log_joint(state, data)))
     for t in (0, 5):
         bad = state._replace(z=state.z.at[0, t].set(3))

@@ -270,34 +270,37 @@ def test_a_failing_evaluation_is_a_warning_not_a_lost_run(demos, tmp_path, monke
         assert (out / name).exists(), name
 
 
+@pytest.mark.xdist_group("highway_irl")  # the report's highway irl program (tests/conftest.py)
 def test_an_unknown_domain_attribute_with_an_mdp_file_is_ignored_with_a_warning(tmp_path, capsys):
     """The new user's run: a tabular demonstrations file whose attributes say domain = "tabular", run with
-    --mdp, sampled to the end and then lost to "unknown domain 'tabular'" from the evaluation step."""
+    --mdp, sampled to the end and then lost to "unknown domain 'tabular'" from the evaluation step. (The
+    highway's MDP written to a file, and the shape and options of tests/test_report.py's runs, whose compiled
+    program this run reuses.)"""
     from npbrs.cli import main as cli_main
-    from npbrs.domains.tabular import gridworld, save_mdp
+    from npbrs.domains.registry import get_domain
+    from npbrs.domains.tabular import save_mdp
+    from npbrs.io import load_demonstrations
 
-    mdp = gridworld(3, slip=0.0)
-    rng = np.random.default_rng(0)
-    states, actions = np.zeros((2, 16), np.int64), rng.integers(0, 4, size=(2, 16))
-    for i in range(2):
-        for t in range(1, 16):
-            states[i, t] = np.asarray(mdp.next_state)[states[i, t - 1], actions[i, t - 1], 0]
-    ds = xr.Dataset({"state_index": (("trajectory", "time"), states), "action": (("trajectory", "time"), actions),
-                     "length": ("trajectory", np.array([16, 12])),
-                     "true_skill": (("trajectory", "time"), (np.arange(16)[None, :] >= 8).repeat(2, 0).astype(int))},
-                    attrs={"domain": "tabular"})
+    assert cli_main(["simulate", "highway", "--trajectories", "3", "--length", "40", "--seed", "0",
+                     "--out", str(tmp_path / "highway.nc")]) == 0
+    ds = load_demonstrations(tmp_path / "highway.nc")
+    ds.attrs["domain"] = "tabular"
     save_demonstrations(ds, tmp_path / "demos.nc")
-    save_mdp(mdp, tmp_path / "mdp.nc")
+    save_mdp(get_domain("highway").mdp, tmp_path / "mdp.nc")
+    capsys.readouterr()
     out = tmp_path / "r"
-    status = cli_main(["run", str(tmp_path / "demos.nc"), "--mdp", str(tmp_path / "mdp.nc"), "--chains", "1",
-                       "--sweeps", "3", "--num-modes", "3", "--out", str(out), "--quiet"])
+    status = cli_main(["run", str(tmp_path / "demos.nc"), "--mdp", str(tmp_path / "mdp.nc"), "--emission", "irl",
+                       "--chains", "2", "--sweeps", "3", "--num-modes", "6", "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert status == 0, err
     assert "warning:" in err and "domain = 'tabular' names no domain npbrs knows; ignored" in err
     for name in ("draws.nc", "z_draws.nc", "segmentation.nc", "checkpoint.npz", "summary.json"):
         assert (out / name).exists(), name
     summary = json.loads((out / "summary.json").read_text())
-    assert "names no domain npbrs knows" in summary["warning"] and 0.0 <= summary["hamming"] <= 1.0
+    assert "names no domain npbrs knows" in summary["warning"]
+    # the evaluation ran on the file's own labels (no domain, so no reward ratio)
+    assert 0.0 <= summary["hamming"] < 0.5
+    assert summary.get("reward_ratio") is None
 
 
 def test_the_python_api_runs_in_float64_whatever_the_caller_set(demos, tmp_path):

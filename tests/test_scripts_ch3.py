@@ -1,8 +1,10 @@
 """Smoke tests of the chapter 3 scripts (tables 3.1, 3.2 and figures 3.4, 3.7) with tiny arguments.
 
 Every emission runs once across the four scripts (irl and ar in table 3.1, single in table 3.2, subgoal in
-figure 3.7's own run), and figure 3.4 draws table 3.1's runs. The quadcopter scripts (table 3.2, figure
-3.7) are marked slow (about 3 minutes of compilation on 2 cores) and run with ``make test-slow``.
+figure 3.7's own run), and figure 3.4 draws table 3.1's runs. The default suite runs table 3.1 with NPBRS
+alone (its irl program comes from the persistent cache); table 3.1 with its LDS (AR) comparator (a highway AR
+program of its own, about 20 s of compilation) and the quadcopter scripts (table 3.2, figure 3.7; about 3
+minutes of compilation on 2 cores) are marked slow and run with ``make test-slow``.
 """
 
 import csv
@@ -14,6 +16,10 @@ import pytest
 
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
+# table 3.1's runs have the shape and options of tests/test_report.py's highway irl runs, which run before them
+# in the same worker (the xdist group "highway_irl" of tests/conftest.py): the script's irl runs fetch that
+# program from the persistent compilation cache instead of compiling their own
+REPORT_SHAPE = ["--trajectories", "3", "--length", "40", "--sweeps", "2", "--chains", "2", "--num-modes", "6"]
 
 
 def run_script(name, *args, timeout=240):
@@ -23,20 +29,23 @@ def run_script(name, *args, timeout=240):
     return proc.stdout
 
 
-@pytest.fixture(scope="module")
-def table_3_1(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("table_3_1")
-    out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *TINY, "--methods", "irl,ar",
+def _table_3_1(tmp, methods):
+    out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *REPORT_SHAPE, "--methods", methods,
                      "--out", str(tmp / "out"), "--work", str(tmp / "work"))
     return tmp, out
 
 
-def test_table_3_1(table_3_1):
-    tmp, stdout = table_3_1
+@pytest.fixture(scope="module")
+def table_3_1(tmp_path_factory):
+    return _table_3_1(tmp_path_factory.mktemp("table_3_1"), "irl")
+
+
+def _check_table_3_1(tmp, stdout, comparator):
     table = (tmp / "out" / "table_3_1.md").read_text()
     assert table in stdout
-    for row in ("| Expert | 2 |", "| NPBRS | 2 |", "| LDS (AR) | 1 |", "37832"):
+    for row in ("| Expert | 2 |", "| NPBRS | 2 |", "37832") + (("| LDS (AR) | 1 |",) if comparator else ()):
         assert row in table
+    assert ("| LDS (AR) |" in table) == comparator
     # the calibration rows of both runs' demonstrations (npbrs.analysis.calibration), after the table
     calibration = table[table.index("## Calibration"):]
     assert "| experts | 1.000 ± 0.000 |" in calibration  # the greedy experts along the true segmentation
@@ -45,13 +54,27 @@ def test_table_3_1(table_3_1):
         assert row in calibration
     with open(tmp / "out" / "table_3_1.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert [(row["run"], row["method"]) for row in rows] == [("0", "irl"), ("0", "ar"), ("1", "irl")]
+    want = [("0", "irl"), ("0", "ar"), ("1", "irl")] if comparator else [("0", "irl"), ("1", "irl")]
+    assert [(row["run"], row["method"]) for row in rows] == want
     assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
+
+
+def test_table_3_1(table_3_1):
+    _check_table_3_1(*table_3_1, comparator=False)
+
+
+@pytest.mark.slow
+def test_table_3_1_with_its_ar_comparator_and_figure_3_4(tmp_path):
+    tmp, stdout = _table_3_1(tmp_path, "irl,ar")
+    _check_table_3_1(tmp, stdout, comparator=True)
+    run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl,ar", "--show", "2",
+               "--out", str(tmp / "fig"))
+    assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
 
 
 def test_figure_3_4_from_the_table_runs(table_3_1):
     tmp, _ = table_3_1
-    run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl,ar", "--show", "2",
+    run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl", "--show", "2",
                "--out", str(tmp / "fig"))
     assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
 

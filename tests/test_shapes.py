@@ -62,11 +62,13 @@ def _lowered_chunk(demos, **kw):
     from npbrs.inference.sampler import BPHMMSampler
     from npbrs.io import load_demonstrations
 
-    cfg = RunConfig(demos=demos, emission="ar", chains=1, num_modes=4, **kw)
+    # the start does not enter the chunk's program: the unique one, which compiles nothing
+    cfg = RunConfig(demos=demos, emission="ar", chains=1, num_modes=4, init="unique", **kw)
     emission, _, _, data = prepare_data(cfg, load_demonstrations(demos))
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     F0, z0 = sampler.initial_segmentation(data)
-    states = jax.vmap(lambda k: sampler.init(k, data, F0, z0))(jax.random.split(jax.random.key(0), 1))
+    # lowering needs the states' shapes and types only: nothing is compiled
+    states = jax.eval_shape(jax.vmap(lambda k: sampler.init(k, data, F0, z0)), jax.random.split(jax.random.key(0), 1))
     chunk = _make_chunk(sampler, data, cfg.chunk, cfg.anneal, 1)
     return chunk.jitted.lower(states, jax.random.split(jax.random.key(1), 1), 0, 2, data).as_text()
 
