@@ -302,18 +302,23 @@ def _build_chunk(sampler: BPHMMSampler, chunk: int, anneal, chains: int):
         a, b = anneal
         return jnp.clip((t - a) / (b - a), 0.0, 1.0)
 
-    def record(st, info, data):
-        return record_arrays(sweep_record(sampler, st, info, data))
+    @jax.jit
+    def step(st, key, data, h):
+        # one sweep and its record, traced once: the record's shapes below and the loop's body both call it with
+        # the same argument types, so JAX reuses the one trace (tracing a sweep twice was a third of the chunk's
+        # tracing); the nested jit is inlined by XLA, the computation is unchanged
+        st, info = sampler.sweep(key, st, data, h)
+        return st, record_arrays(sweep_record(sampler, st, info, data))
 
     def one_chain(state, key, start, n, data):
         # the record's shapes, by abstract evaluation (nothing of it enters the compiled computation)
-        shapes = jax.eval_shape(lambda st, k, d: record(*sampler.sweep(k, st, d), d), state, key, data)
+        _, shapes = jax.eval_shape(step, state, jax.random.fold_in(key, start), data, hastings(start))
         rec0 = jax.tree.map(lambda x: jnp.zeros((chunk,) + x.shape, x.dtype), shapes)
 
         def body(t, carry):
             st, rec = carry
-            st, info = sampler.sweep(jax.random.fold_in(key, start + t), st, data, hastings(start + t))
-            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, record(st, info, data))
+            st, r = step(st, jax.random.fold_in(key, start + t), data, hastings(start + t))
+            rec = jax.tree.map(lambda buf, v: buf.at[t].set(v), rec, r)
             return st, rec
 
         return jax.lax.fori_loop(0, n, body, (state, rec0))
