@@ -3,9 +3,6 @@ scored on its own training data and on files whose labels are shuffled or whose 
 command line end to end on a tiny real run (npbrs run --holdout, npbrs evaluate)."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +16,6 @@ from npbrs.domains.experts import simulate_switching
 from npbrs.errors import ConfigError, InputError
 from npbrs.io import save_demonstrations
 
-REPO = Path(__file__).resolve().parent.parent
 
 
 def _fake_run(path: Path, demos: Path, z, mask, theta: dict, emission="irl", chains=1, draws=4, **config):
@@ -139,19 +135,27 @@ def test_ar_run_reports_log_density_and_state_dimension_errors(tmp_path):
         evaluate_heldout(run, tmp_path / "wide.nc", write=False)
 
 
-def test_command_line_run_holdout_and_evaluate(tmp_path):
+def test_command_line_run_holdout_and_evaluate(tmp_path, capsys, monkeypatch):
     """A tiny AR run with --holdout, then npbrs evaluate on another file, and a held-out file that fails: a
-    warning for the run (status 0), a one-line error (status 2) for evaluate."""
+    warning for the run (status 0), a one-line error (status 2) for evaluate. The command line's ``main`` in
+    this process (a fresh process per command paid imports and tracing three times; the fresh-process path is
+    tests/test_cli.py's and tests/test_errors_doc.py's)."""
+    from types import SimpleNamespace
+
+    from npbrs.cli import main
+
     ds = tiny.dataset()  # the suite's shared run shape (tests/tiny.py): its program is compiled once
     save_demonstrations(ds, tmp_path / "demos.nc")
     save_demonstrations(ds.isel(trajectory=[1]), tmp_path / "held.nc")
     save_demonstrations(ds.assign(state=(("trajectory", "time", "state_dim"), np.zeros((3, 40, 2)))),
                         tmp_path / "wide.nc")
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    monkeypatch.chdir(tmp_path)
 
     def npbrs(*args):
-        return subprocess.run([sys.executable, "-m", "npbrs", *map(str, args)], capture_output=True, text=True,
-                              env=env, timeout=600, cwd=tmp_path)
+        capsys.readouterr()
+        status = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=status, stdout=out.out, stderr=out.err)
 
     (tmp_path / "run.toml").write_text(tiny.toml("demos.nc", sweeps=4))
     proc = npbrs("run", "--config", "run.toml", "--holdout", "wide.nc", "--quiet", "--out", "r")
