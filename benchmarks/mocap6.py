@@ -6,6 +6,18 @@ errors) and the wall time at which it was reached come from the run's draws. Pri
 writes it, a CSV and a plot into docs/results/.
 
     python benchmarks/mocap6.py --seeds 1 2 3 --time-limit 600 --chains 1
+
+``--heldout``: leave one sequence out instead. Fold i trains on the other five sequences (the file keeps the
+six-sequence time axis, so every fold has the same shapes and shares one compiled sweep) with the held-out
+sequence i as the run's ``holdout`` (npbrs.analysis.heldout): its log predictive density per step under the
+run's kept draws (the ``ar`` emission observes the states, so this is a density, not an accuracy; five of
+the 12 behaviours occur in one sequence only, so a fold may hold out behaviours it never trained on) and the
+Hamming distance of the segmentation inferred for it under the run's behaviours (Hungarian matching within
+that one sequence), beside the same evaluation of the five training sequences (in-sample) and the run's own
+Hamming on them. Writes docs/results/mocap6_heldout.{md,csv} (``--tag``); each fold keeps its row in its run
+directory (``heldout_row.json``), from which ``--collect`` rewrites the table (after rerunning some folds).
+
+    python benchmarks/mocap6.py --heldout --seeds 1 --time-limit 90 --chains 1
 """
 
 from __future__ import annotations
@@ -30,7 +42,15 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     p.add_argument("--runs", default="/tmp/npbrs-mocap6-runs")
     p.add_argument("--tag", default="")
+    p.add_argument("--heldout", action="store_true",
+                   help="leave-one-sequence-out folds (see the module docstring) instead of the full-data runs")
+    p.add_argument("--folds", type=int, nargs="+", default=None,
+                   help="with --heldout, the sequences (0-5) held out in turn (default: all)")
+    p.add_argument("--collect", action="store_true",
+                   help="with --heldout, only write the table from the folds' finished runs under --runs")
     args = p.parse_args(argv)
+    if args.heldout:
+        return heldout_folds(args)
 
     from npbrs._jaxsetup import configure_jax, prepare_environment
 
@@ -102,6 +122,97 @@ def main(argv=None):
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / f"mocap6{tag}.png", dpi=110)
+    return 0
+
+
+def heldout_folds(args) -> int:
+    """``--heldout``: one ``ar`` run per seed and held-out sequence; a Markdown table and a CSV."""
+    from npbrs._jaxsetup import configure_jax, prepare_environment
+
+    prepare_environment()
+    configure_jax()
+    import numpy as np
+
+    from npbrs import RunConfig, run
+    from npbrs.analysis.heldout import evaluate_heldout
+    from npbrs.io import load_mocap6, save_demonstrations
+
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+    full = load_mocap6(args.data)
+    names = full.attrs["sequence_names"].split(",")
+    folds = list(range(len(names))) if args.folds is None else args.folds
+    rows = []
+    for chains in args.chains:
+        for seed in args.seeds:
+            for fold in folds:
+                keep = [i for i in range(len(names)) if i != fold]
+                train, held = full.isel(trajectory=keep), full.isel(trajectory=[fold])
+                train.attrs["sequence_names"] = ",".join(names[i] for i in keep)
+                held.attrs["sequence_names"] = names[fold]
+                train_path, held_path = runs / f"train_without_{fold}.nc", runs / f"heldout_{fold}.nc"
+                save_demonstrations(train, train_path)
+                save_demonstrations(held, held_path)
+                name = runs / f"heldout_c{chains}_s{seed}_f{fold}_{args.init}"
+                if args.collect:
+                    if (name / "heldout_row.json").exists():
+                        rows.append(json.loads((name / "heldout_row.json").read_text()))
+                    continue
+                cfg = RunConfig(demos=str(train_path), emission="ar", chains=chains, sweeps=10**7, seed=seed,
+                                time_limit=args.time_limit, init=args.init, holdout=str(held_path))
+                summary = run(cfg, name, overwrite=True, progress=False)
+                out = summary.get("heldout", {})
+                if "error" in out:
+                    raise SystemExit(f"held-out evaluation of {held_path} failed: {out['error']}")
+                own = evaluate_heldout(name, train_path, write=False)
+                row = {"chains": chains, "seed": seed, "held_out": names[fold],
+                       "held_out_steps": out["steps"], "sweeps": summary["sweeps"], "wall_s": summary["wall_s"],
+                       "skills_chosen": summary["n_skills"], "hamming_chosen": summary["hamming"],
+                       "insample_log_density": own["state_log_density_per_step"],
+                       "insample_hamming": own["hamming"],
+                       "heldout_log_density": out["state_log_density_per_step"],
+                       "heldout_hamming": out["hamming"], "heldout_cp_f1": out["change_point_f1"],
+                       "heldout_skills_used": out["skills_used"],
+                       "heldout_true_skills": int(np.unique(held["true_skill"].values[0, : out["steps"]]).size),
+                       "draws": out["draws"], "load_average": round(os.getloadavg()[0], 2)}
+                rows.append(row)
+                (name / "heldout_row.json").write_text(json.dumps(row, indent=1))
+                print(json.dumps(row), flush=True)
+    if not rows:
+        raise SystemExit(f"no finished held-out fold under {runs}")
+    cols = [c for c in rows[0] if c != "load_average"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+    table = "\n".join(lines)
+
+    def mean(key):
+        return float(np.mean([r[key] for r in rows]))
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = f"_{args.tag}" if args.tag else "_heldout"
+    loads = [r["load_average"] for r in rows if "load_average" in r]
+    machine = (f"{os.cpu_count()} cores, {time.strftime('%Y-%m-%d')}"
+               + (f", load average {min(loads):.1f} to {max(loads):.1f} at the ends of the folds" if loads else ""))
+    text = (f"# mocap6, AR(1), leave one sequence out, init={args.init}\n\nMachine: {machine}. Each row: train on "
+            f"the other five sequences for {args.time_limit:g} s (compile included), score the held-out one "
+            "(npbrs.analysis.heldout, at most 20 kept draws). Log densities are per step of the 12-dimensional "
+            "states as the files hold them (zero-mean per sequence, not variance-normalised: held-out and "
+            "in-sample comparable with each other, not with other data). Five of the 12 behaviours occur in one "
+            "sequence only, so a held-out sequence may hold behaviours its training folds never saw. "
+            "Hamming: after Hungarian matching (held-out: within the one sequence; in-sample: z inferred afresh "
+            "for the five training sequences; chosen: the run's own chosen draw).\n\n"
+            f"{table}\n\nMeans over {len(rows)} fold(s): held-out log density/step "
+            f"{mean('heldout_log_density'):.3f} (in-sample {mean('insample_log_density'):.3f}), held-out Hamming "
+            f"{mean('heldout_hamming'):.3f} (in-sample {mean('insample_hamming'):.3f}, chosen draw "
+            f"{mean('hamming_chosen'):.3f}), held-out change-point F1 {mean('heldout_cp_f1'):.3f}.\n")
+    print(text)
+    (out / f"mocap6{tag}.md").write_text(text)
+    with open(out / f"mocap6{tag}.csv", "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for r in rows:
+            fh.write(",".join(str(r[c]) for c in cols) + "\n")
     return 0
 
 

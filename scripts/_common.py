@@ -1,6 +1,8 @@
 """What the thesis scripts share: their command-line arguments, JAX's start, the figures of a table, runs
-reused when unchanged, a table's calibration section (:mod:`npbrs.analysis.calibration`), and the
-segmentation bars of Figures 3.4, 3.7, 4.3, 4.5, 4.7, 4.9 and 5.3.
+reused when unchanged, a table's calibration section (:mod:`npbrs.analysis.calibration`), its held-out
+columns (:mod:`npbrs.analysis.heldout`: demonstrations simulated with seed :data:`HELDOUT_SEED` + r, which no
+training run uses, scored by each run's ``holdout``), and the segmentation bars of Figures 3.4, 3.7, 4.3,
+4.5, 4.7, 4.9 and 5.3.
 
 A helper, not a script: the scripts import it (``python scripts/NAME.py`` puts ``scripts/`` on the path);
 no script imports another script. A script sets the environment JAX reads before anything imports JAX
@@ -25,10 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["REPO", "RESULTS", "add_demonstration_arguments", "add_run_arguments", "arm_segmentation_figure",
-           "calibrate", "calibration_section", "mode_names", "parse_options", "plot_segmentations",
-           "read_calibration", "read_segmentation", "run_calibration", "run_or_reuse", "skill_colour",
-           "start_jax", "stat", "thesis_reference", "value_runs", "write_calibration"]
+__all__ = ["HELDOUT_SEED", "REPO", "RESULTS", "add_demonstration_arguments", "add_heldout_arguments",
+           "add_run_arguments", "arm_segmentation_figure", "calibrate", "calibration_section", "heldout_cells",
+           "heldout_names", "heldout_note", "heldout_record", "heldout_seed", "mode_names", "parse_options",
+           "plot_segmentations", "read_calibration", "read_segmentation", "run_calibration", "run_or_reuse",
+           "save_heldout", "skill_colour", "start_jax", "stat", "thesis_reference", "value_runs",
+           "write_calibration"]
 
 REPO = Path(__file__).resolve().parent.parent
 #: where the scripts write their tables and figures by default
@@ -182,6 +186,142 @@ def calibration_section(items) -> str:
     return section + "".join(f"\nCalibration rows not computed for some runs: {r}\n" for r in reasons)
 
 
+# --- held-out columns ----------------------------------------------------------------------------------------
+#: run r's held-out demonstrations are simulated with seed HELDOUT_SEED + r; the training runs use seeds 0..R-1
+HELDOUT_SEED = 1000
+
+# figures of the held-out result kept in a table's CSV beside its HELDOUT_COLUMNS: (result key, column name)
+_HELDOUT_EXTRA = (("change_point_precision", "held-out change-point precision"),
+                  ("change_point_recall", "held-out change-point recall"),
+                  ("uniform_action_log_lik_per_step", "held-out uniform log-lik/step"),
+                  ("skills_used", "held-out skills used"),
+                  ("switches_per_trajectory", "held-out switches/traj"),
+                  ("true_switches_per_trajectory", "held-out true switches/traj"))
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
+    return value
+
+
+def add_heldout_arguments(parser: argparse.ArgumentParser, *, default: int = 0,
+                          how: str = "simulated like the training demonstrations", scored: str | None = None) -> None:
+    """``--heldout-trajectories N`` (held-out demonstrations per run, ``how``, seed :data:`HELDOUT_SEED` + r;
+    0: none) and ``--insample`` (the same evaluation on the training demonstrations, for comparison);
+    ``scored`` says how they are scored (default: by every run at its end, as its ``holdout``)."""
+    scored = scored or ("scored by every run at its end (the run's holdout, npbrs.analysis.heldout): held-out "
+                        "columns in the table")
+    parser.add_argument("--heldout-trajectories", type=_count, default=default,
+                        help=f"held-out demonstrations per run ({how}, seed {HELDOUT_SEED} + r, which no training "
+                             f"run uses), {scored}; 0: none (default {default})")
+    parser.add_argument("--insample", action="store_true",
+                        help="with --heldout-trajectories, also score every run by the same evaluation on its "
+                             "own training demonstrations (z inferred afresh under the run's skills): in-sample "
+                             "columns beside the held-out ones")
+
+
+def heldout_seed(run: int) -> int:
+    """The seed of run ``run``'s held-out demonstrations."""
+    return HELDOUT_SEED + int(run)
+
+
+def save_heldout(run_dir: Path, demos) -> Path:
+    """Write a run's held-out demonstrations to ``run_dir/heldout.nc`` (atomically: a process doing the run's
+    other model may write the same file) and return the path."""
+    from npbrs.io import save_demonstrations
+
+    path = Path(run_dir) / "heldout.nc"
+    tmp = path.with_name(f"heldout.{os.getpid()}.nc")
+    save_demonstrations(demos, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def heldout_record(summary: dict, run_dir: Path | None = None, train: Path | None = None) -> dict:
+    """A run's held-out figures as table columns (:func:`npbrs.analysis.heldout.heldout_columns` of its
+    summary, the extra figures a CSV keeps, or ``held-out error`` when the evaluation failed); with
+    ``run_dir`` and ``train`` (its training demonstrations), the same evaluation of those as ``in-sample ...``
+    columns (nothing written in the run directory)."""
+    from npbrs.analysis.heldout import evaluate_heldout, heldout_columns
+
+    result = summary.get("heldout")
+    if not isinstance(result, dict):
+        return {}
+    if "error" in result:
+        return {"held-out error": result["error"]}
+    record = {**heldout_columns(result), **{name: result[key] for key, name in _HELDOUT_EXTRA if key in result}}
+    if run_dir is not None and train is not None:
+        from npbrs.errors import NpbrsError
+
+        try:
+            own = evaluate_heldout(run_dir, train, write=False)
+        except NpbrsError as err:
+            record["held-out error"] = f"in-sample evaluation of {train}: {err}"
+        else:
+            record.update({name.replace("held-out", "in-sample", 1): value
+                           for name, value in heldout_columns(own).items()})
+    return record
+
+
+def heldout_names(records, *, table: bool = True) -> list[str]:
+    """The held-out (then in-sample) column names some record has: those of the table (``table``), else every
+    one a CSV keeps."""
+    from npbrs.analysis.heldout import HELDOUT_COLUMNS
+
+    names = [name for _, name in HELDOUT_COLUMNS]
+    if not table:
+        names += [name for _, name in _HELDOUT_EXTRA] + ["held-out error"]
+    names += [name.replace("held-out", "in-sample", 1) for _, name in HELDOUT_COLUMNS]
+    records = list(records)
+    return [name for name in names if any(name in rec for rec in records)]
+
+
+def heldout_cells(records, names, digits: int = 3) -> list[str]:
+    """One table cell (mean ± sd over the records) per held-out column name."""
+    return [stat([rec.get(name) for rec in records], digits) for name in names]
+
+
+def heldout_note(records, how: str) -> str:
+    """The paragraph under a table that says what its held-out columns are and how the held-out demonstrations
+    were made (``how``); only the failures when it has no held-out column, empty when there were none."""
+    from npbrs.analysis.heldout import DEFAULT_MAX_DRAWS, DEFAULT_TOLERANCE
+
+    records = list(records)
+    names = heldout_names(records)
+    errors = sorted({rec["held-out error"] for rec in records if "held-out error" in rec})
+    failures = "".join(f"\nHeld-out evaluation failed for some runs: {e}" for e in errors)
+    if not names:
+        return failures.lstrip("\n") + ("\n" if failures else "")
+    uniform = sorted({round(rec["held-out uniform log-lik/step"], 3) for rec in records
+                      if rec.get("held-out uniform log-lik/step") is not None})
+    meaning = {
+        "held-out action log-lik/step": "action log-lik/step is the posterior predictive log-likelihood of each "
+                                        "demonstrated action given its state and the steps before it, per step"
+                                        + (f" (a uniform policy scores {', '.join(f'{u:.3f}' for u in uniform)})"
+                                           if uniform else ""),
+        "held-out action accuracy": "action accuracy the fraction of steps whose most probable predicted action "
+                                    "(from the steps before) is the demonstrated one",
+        "held-out log density/step": "log density/step (ar) the log predictive density of the held-out states "
+                                     "per step",
+        "held-out Hamming": "Hamming that of the held-out segmentation (each step's most probable skill) against "
+                            "the held-out labels after Hungarian matching",
+        "held-out change-point F1": f"change-point F1 that of its switches within {DEFAULT_TOLERANCE} steps of "
+                                    "the true ones (precision and recall in the CSV)",
+    }
+    text = (f"Held-out columns (npbrs.analysis.heldout): every run scored at its end on demonstrations it never "
+            f"saw, {how}, seed {HELDOUT_SEED} + r. Under each of the run's kept draws (the second half of its "
+            f"thinned draws, at most {DEFAULT_MAX_DRAWS}: their skills and sticky transitions; the held-out "
+            "labels never enter) forward-backward infers the held-out skills; "
+            + "; ".join(meaning[n] for n in names if n in meaning)
+            + ". Mean ± sd over runs.")
+    if any(name.startswith("in-sample") for name in names):
+        text += (" In-sample columns: the same evaluation of the run's own training demonstrations (z inferred "
+                 "afresh, as for the held-out file).")
+    return text + failures + "\n"
+
+
 # --- segmentation bars -------------------------------------------------------------------------------------
 def read_segmentation(run_dir: Path, demos) -> tuple[np.ndarray, dict[int, int | None]]:
     """A run's chosen segmentation on the dataset's steps (N, T) and {mode: true skill index or None} (its
@@ -275,7 +415,8 @@ def plot_segmentations(demos, result: dict, show: int, title: str, path: Path, l
 def arm_segmentation_figure(demos_path: Path, runs, out: Path, figure: str = "4.9", show: int = 4) -> Path:
     """Figure 4.9 (arm) or 5.3 (drinks): the labelled skills of arm demonstrations beside the runs' chosen
     segmentations, ``runs`` [(label, run directory)]; writes ``out/figure_4_9.png`` (or ``figure_5_3.png``),
-    prints each run's Hamming distance, skills and reward ratio, and returns the figure's path."""
+    prints each run's Hamming distance, skills and reward ratio (and held-out figures, for a run made with
+    ``--holdout``), and returns the figure's path."""
     import matplotlib.pyplot as plt
     import xarray as xr
 
@@ -298,7 +439,7 @@ def arm_segmentation_figure(demos_path: Path, runs, out: Path, figure: str = "4.
                  for m, (name, s, r) in mode_names(labels, np.where(mask, z, -1)).items()}
         rows.append((label, np.where(mask, z, -1), names))
         summary = json.loads((Path(run_dir) / "summary.json").read_text())
-        print(label, {k: summary.get(k) for k in ("hamming", "n_skills", "reward_ratio")})
+        print(label, {k: summary.get(k) for k in ("hamming", "n_skills", "reward_ratio")}, heldout_record(summary))
     legend = ", ".join(f"{k} = {v}" for k, v in meaning.items()) or ", ".join(skills)
     title = f"Figure {figure}: {legend}; grey: no labelled skill holds > 50% of the skill's steps"
     path = out / f"{'figure_4_9' if figure == '4.9' else 'figure_5_3'}.png"

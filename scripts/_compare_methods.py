@@ -14,9 +14,9 @@ import sys
 import time
 from pathlib import Path
 
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
-                     parse_options, run_or_reuse, start_jax, stat, thesis_reference, table_lines)
-from npbrs.analysis.heldout import HELDOUT_COLUMNS, heldout_columns
+from _common import (RESULTS, add_demonstration_arguments, add_heldout_arguments, add_run_arguments, calibrate,
+                     calibration_section, heldout_cells, heldout_names, heldout_note, heldout_record, heldout_seed,
+                     parse_options, run_or_reuse, save_heldout, start_jax, stat, thesis_reference, table_lines)
 
 __all__ = ["HIGHWAY", "METHODS", "QUADCOPTER", "THESIS", "Experiment", "main", "run_experiment"]
 
@@ -88,9 +88,7 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
                         help="directory of the table (.md) and the per-run figures (.csv)")
     parser.add_argument("--work", type=Path, default=None,
                         help=f"directory of the run directories (default runs/{experiment.name})")
-    parser.add_argument("--heldout-trajectories", type=int, default=0,
-                        help="also simulate this many held-out demonstrations per run (seed 1000 + r) and score "
-                             "every run on them (npbrs.analysis.heldout): held-out columns in the table")
+    add_heldout_arguments(parser)
     parser.add_argument("--reuse", action="store_true",
                         help="keep finished runs whose configuration is unchanged")
     args = parser.parse_args(argv)
@@ -121,6 +119,7 @@ def run_experiment(args, experiment: Experiment, calibrations: list | None = Non
     from npbrs.domains.experts import simulate_switching
     from npbrs.io import save_demonstrations
 
+    heldout = getattr(args, "heldout_trajectories", 0)
     records = []
     for r in range(args.runs):
         run_dir = args.work / f"r{r}"
@@ -131,10 +130,9 @@ def run_experiment(args, experiment: Experiment, calibrations: list | None = Non
         if calibrations is not None:
             calibrations.append(calibrate(demos, tau=args.options["irl"].get("tau"), seed=r))
         holdout = None
-        if getattr(args, "heldout_trajectories", 0):
-            holdout = run_dir / "heldout.nc"
-            save_demonstrations(simulate_switching(experiment.domain, args.heldout_trajectories, args.length,
-                                                   args.switch_prob, seed=1000 + r), holdout)
+        if heldout:
+            holdout = save_heldout(run_dir, simulate_switching(experiment.domain, heldout, args.length,
+                                                               args.switch_prob, seed=heldout_seed(r)))
         for method in args.methods:
             if method != "irl" and args.comparator_runs is not None and r >= args.comparator_runs:
                 continue
@@ -142,7 +140,8 @@ def run_experiment(args, experiment: Experiment, calibrations: list | None = Non
             summary = run_method(demos_path, method, args, seed=r, out=run_dir / method, holdout=holdout)
             record = {"run": r, "method": method, **{k: summary.get(k) for k in _FIGURES}}
             if holdout is not None:
-                record.update(heldout_columns(summary))
+                record.update(heldout_record(summary, run_dir / method,
+                                             demos_path if getattr(args, "insample", False) else None))
             records.append(record)
             print(f"[{experiment.name}] run {r} {METHODS[method]}: reward/traj "
                   f"{record['inferred_reward_per_trajectory']:.1f} (expert "
@@ -160,7 +159,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
     first = next(iter(by_method.values()))
     header = ["", "Runs", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
               "Thesis reward", "Thesis ratio", "Thesis switches", "Thesis skills"]
-    extra = [name for _, name in HELDOUT_COLUMNS if any(name in rec for rec in records)]
+    extra = heldout_names(records)
     header += extra
     rows = [["Expert", str(len(first)), stat([rec["expert_reward_per_trajectory"] for rec in first], 1), "1.000",
              stat([rec["true_switches_per_trajectory"] for rec in first], 2),
@@ -173,7 +172,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
                      stat([rec["switches_per_trajectory"] for rec in recs], 2),
                      stat([rec["skills_found"] for rec in recs], 1), stat([rec["hamming"] for rec in recs], 3),
                      stat([rec["wall_s"] for rec in recs], 0), *thesis_reference(thesis, row),
-                     *(stat([rec.get(name) for rec in recs], 3) for name in extra)])
+                     *heldout_cells(recs, extra)])
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     lines = [
         f"# {experiment.caption} (NPBRS and comparators)",
@@ -200,6 +199,8 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
         "",
         *(_NOTES[m] for m in args.methods if m in _NOTES),
         "",
+        heldout_note(records, f"{getattr(args, 'heldout_trajectories', 0)} trajectories x {args.length} steps "
+                              "simulated like the run's own"),
     ]
     if calibrations:
         lines.append(calibration_section(calibrations))
@@ -209,7 +210,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
 def write_csv(records: list[dict], path: Path) -> None:
     """Every run's figures, one row per run and method."""
     with open(path, "w", newline="") as fh:
-        extra = [name for _, name in HELDOUT_COLUMNS if any(name in rec for rec in records)]
+        extra = heldout_names(records, table=False)
         writer = csv.DictWriter(fh, fieldnames=["run", "method", *_FIGURES, *extra])
         writer.writeheader()
         writer.writerows(records)

@@ -14,9 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibrate, calibration_section,
-                     parse_options, plot_segmentations, read_segmentation, run_or_reuse, start_jax, stat,
-                     thesis_reference, table_lines)
+from _common import (RESULTS, add_demonstration_arguments, add_heldout_arguments, add_run_arguments, calibrate,
+                     calibration_section, heldout_cells, heldout_names, heldout_note, heldout_record, heldout_seed,
+                     parse_options, plot_segmentations, read_segmentation, run_or_reuse, save_heldout, start_jax,
+                     stat, thesis_reference, table_lines)
 
 __all__ = ["HIGHWAY", "QUADCOPTER", "ROWS", "THESIS", "Experiment", "main", "run_experiment"]
 
@@ -80,6 +81,7 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
                         help="directory of the table (.md), the per-run figures (.csv) and the figure (.png)")
     parser.add_argument("--work", type=Path, default=None,
                         help=f"directory of the run directories (default runs/{experiment.name})")
+    add_heldout_arguments(parser)
     parser.add_argument("--reuse", action="store_true", help="keep finished runs whose configuration is unchanged")
     args = parser.parse_args(argv)
     args.options = parse_options(parser, args.option, _EMISSIONS)["irl"]
@@ -89,13 +91,14 @@ def parse_args(argv, experiment: Experiment) -> argparse.Namespace:
     return args
 
 
-def run_dynamics(demos_path: Path, dynamics: str, args, seed: int, out: Path) -> dict:
-    """One NPBRS run with the true or the learned model (or its finished run, with ``--reuse``)."""
+def run_dynamics(demos_path: Path, dynamics: str, args, seed: int, out: Path, holdout: Path | None = None) -> dict:
+    """One NPBRS run with the true or the learned model (or its finished run, with ``--reuse``), scored on
+    ``holdout`` at its end when given."""
     from npbrs.inference.run import RunConfig
 
     cfg = RunConfig(demos=str(demos_path), emission="irl", dynamics=dynamics, chains=args.chains,
                     sweeps=args.sweeps, time_limit=args.time_limit, seed=seed, num_modes=args.num_modes,
-                    emission_options=args.options)
+                    emission_options=args.options, holdout=None if holdout is None else str(holdout))
     return run_or_reuse(cfg, out, args.reuse)
 
 
@@ -107,9 +110,12 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
     first = by_row["true"] or by_row["learned"]
     header = ["", "Reward / traj", "Reward ratio", "Switches / traj", "Skills", "Hamming", "Wall s / run",
               "Thesis reward", "Thesis ratio", "Thesis switches", "Thesis skills"]
+    extra = heldout_names(records)
+    header += extra
     rows = [["Expert", stat([rec["expert_reward_per_trajectory"] for rec in first], 1), "1.000",
              stat([rec["true_switches_per_trajectory"] for rec in first], 2),
-             stat([rec["true_skills"] for rec in first], 1), "0", "—", *thesis_reference(thesis, "Expert")]]
+             stat([rec["true_skills"] for rec in first], 1), "0", "—", *thesis_reference(thesis, "Expert"),
+             *(["—"] * len(extra))]]
     for dynamics, recs in by_row.items():
         row = ROWS[dynamics]
         rows.append([row, stat([rec["inferred_reward_per_trajectory"] for rec in recs], 1),
@@ -117,7 +123,7 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
                      stat([rec["switches_per_trajectory"] for rec in recs], 2),
                      stat([rec["skills_found"] for rec in recs], 1), stat([rec["hamming"] for rec in recs], 3),
                      stat([rec["wall_s"] for rec in recs], 0),
-                     *thesis_reference(thesis, row)])
+                     *thesis_reference(thesis, row), *heldout_cells(recs, extra)])
     pairs = {}
     for rec in records:
         pairs.setdefault(rec["run"], {})[rec["dynamics"]] = rec["inferred_reward_per_trajectory"]
@@ -150,6 +156,8 @@ def markdown_table(records: list[dict], args, experiment: Experiment, calibratio
         + (", ".join(f"{x:.3f}" for x in ratios) + f" (mean {sum(ratios) / len(ratios):.3f})" if ratios else "—")
         + f"; thesis {thesis_ratio:.3f} (target: within 5%, >= 0.950).",
         "",
+        heldout_note(records, f"{args.heldout_trajectories} trajectories x {args.length} steps simulated like "
+                              "the run's own (one file per run, scored by each model run on it)"),
     ]
     if calibrations:
         lines.append(calibration_section(calibrations))
@@ -162,7 +170,8 @@ def write_outputs(records: list[dict], args, experiment: Experiment, calibration
     table = markdown_table(records, args, experiment, calibrations)
     (args.out / f"{experiment.name}.md").write_text(table)
     with open(args.out / f"{experiment.name}.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES])
+        writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES,
+                                                *heldout_names(records, table=False)])
         writer.writeheader()
         writer.writerows(records)
     return table
@@ -184,10 +193,16 @@ def run_experiment(args, experiment: Experiment, calibrations: list | None = Non
         demos = simulate_switching(args.domain, args.trajectories, args.length, args.switch_prob, seed=r)
         save_demonstrations(demos, demos_path)
         calibrations.append(calibrate(demos, tau=args.options.get("tau"), seed=r))
+        holdout = None
+        if args.heldout_trajectories:
+            holdout = save_heldout(run_dir, simulate_switching(args.domain, args.heldout_trajectories, args.length,
+                                                               args.switch_prob, seed=heldout_seed(r)))
         for dynamics in ROWS:
             t0 = time.time()
-            summary = run_dynamics(demos_path, dynamics, args, seed=r, out=run_dir / dynamics)
+            summary = run_dynamics(demos_path, dynamics, args, seed=r, out=run_dir / dynamics, holdout=holdout)
             record = {"run": r, "dynamics": dynamics, **{k: summary.get(k) for k in _FIGURES}}
+            if holdout is not None:
+                record.update(heldout_record(summary, run_dir / dynamics, demos_path if args.insample else None))
             records.append(record)
             print(f"[{experiment.name}] run {r} {ROWS[dynamics]}: reward/traj "
                   f"{record['inferred_reward_per_trajectory']:.1f} (expert "

@@ -5,7 +5,10 @@ One panel per demonstration, one bar per segmentation: the labels first, then ea
 segmentation (``--run LABEL=RUN_DIR``, e.g. ``"True model=runs/arm/true"``). An inferred skill takes the
 letter of the labelled skill holding more than half of its steps (the thesis's labelling), numbered
 (C1, C2, ...) when several share it; grey when none does. The figure goes to ``OUT/figure_4_9.png`` (arm)
-or ``OUT/figure_5_3.png`` (drinks, ``--figure 5.3``).
+or ``OUT/figure_5_3.png`` (drinks, ``--figure 5.3``). Each run's Hamming distance, skills and reward ratio
+are printed, with its held-out figures when it was made with ``--holdout`` (the drinks: ``npbrs simulate
+drinks --seed 1000 --out heldout.nc``, the same 8 drinks teleoperated again, then ``npbrs run demos.nc --config
+drinks_rhirl.toml --holdout heldout.nc``; ``scripts/table_5_1.py --run RUN`` scores a finished run).
 
 Smoke test: ``python scripts/figure_4_9.py --demos demos.nc --out /tmp/f`` (labels only).
 """

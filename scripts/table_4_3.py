@@ -37,8 +37,9 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import (RESULTS, add_demonstration_arguments, add_run_arguments, calibration_section,  # noqa: E402
-                     plot_segmentations, run_calibration, start_jax, stat)
+from _common import (RESULTS, add_demonstration_arguments, add_heldout_arguments, add_run_arguments,  # noqa: E402
+                     calibration_section, heldout_cells, heldout_names, heldout_note, heldout_record, heldout_seed,
+                     plot_segmentations, run_calibration, save_heldout, start_jax, stat)
 
 __all__ = ["THESIS", "main"]
 
@@ -65,6 +66,7 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--work", type=Path, default=Path("runs") / "table_4_3", help="run directories")
     parser.add_argument("--figure-run", type=int, default=0, help="the run whose segmentations Figure 4.7 shows")
     parser.add_argument("--collect", action="store_true", help="only write the table from finished runs")
+    add_heldout_arguments(parser, how="boat demonstrations simulated like the run's own")
     args = parser.parse_args(argv)
     args.dynamics = [d.strip() for d in args.dynamics.split(",") if d.strip()]
     if not args.dynamics or set(args.dynamics) - set(ROWS):
@@ -88,13 +90,21 @@ def run_one(args, r: int) -> None:
         save_demonstrations(demos, tmp)
         os.replace(tmp, demos_path)
     run_calibration(run_dir, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
+    holdout = None
+    if args.heldout_trajectories:
+        holdout = save_heldout(run_dir, simulate_switching(get_domain("boat"), args.heldout_trajectories, args.length,
+                                                           args.switch_prob, seed=heldout_seed(r)))
     for dynamics in args.dynamics:
         t0 = time.time()
         cfg = RunConfig(demos=str(demos_path), emission="rhirl", dynamics=dynamics, chains=args.chains,
-                        sweeps=args.sweeps, time_limit=args.time_limit, seed=r, num_modes=args.num_modes)
+                        sweeps=args.sweeps, time_limit=args.time_limit, seed=r, num_modes=args.num_modes,
+                        holdout=None if holdout is None else str(holdout))
         summary = run(cfg, run_dir / dynamics, overwrite=True, progress=False)
         record = {"run": r, "dynamics": dynamics, **{k: summary.get(k) for k in _FIGURES},
                   "load_average": os.getloadavg()[0]}
+        if holdout is not None:
+            record.update(heldout_record(summary, run_dir / dynamics, demos_path if args.insample else None))
+            record["heldout_trajectories"] = args.heldout_trajectories
         (run_dir / dynamics / "record.json").write_text(json.dumps(record, indent=2))
         print(f"[table_4_3] run {r} {ROWS[dynamics]}: ratio {record['reward_ratio']:.3f}, skills "
               f"{record['skills_found']}, switches {record['switches_per_trajectory']:.2f}, Hamming "
@@ -110,9 +120,10 @@ def collect(args) -> list[dict]:
 def write_table(args, records: list[dict]) -> Path:
     """The Markdown table (means ± sd over runs, beside the thesis) and the per-run CSV."""
     args.out.mkdir(parents=True, exist_ok=True)
+    extra = heldout_names(records)
     header = ("| | reward / trajectory | ratio to expert | switches / trajectory | skills | Hamming | runs | "
-              "thesis reward | thesis ratio | thesis switches | thesis skills |")
-    lines = ["# Table 4.3: the boat domain (rhirl emission)", "", header, "|" + "---|" * 11]
+              "thesis reward | thesis ratio | thesis switches | thesis skills |" + "".join(f" {n} |" for n in extra))
+    lines = ["# Table 4.3: the boat domain (rhirl emission)", "", header, "|" + "---|" * (11 + len(extra))]
     by_run = {}
     for rec in records:
         by_run.setdefault(rec["run"], rec)
@@ -120,7 +131,7 @@ def write_table(args, records: list[dict]) -> Path:
     true_sw = [rec["true_switches_per_trajectory"] for rec in by_run.values()]
     ref = THESIS["Expert"]
     lines.append(f"| Expert | {stat(expert, 1)} | 1 | {stat(true_sw, 2)} | 3 | 0 | {len(by_run)} | "
-                 f"{ref['reward']} | 1 | {ref['switches']} | {ref['skills']} |")
+                 f"{ref['reward']} | 1 | {ref['switches']} | {ref['skills']} |" + " — |" * len(extra))
     for dynamics, row in ROWS.items():
         recs = [rec for rec in records if rec["dynamics"] == dynamics]
         if not recs:
@@ -130,7 +141,8 @@ def write_table(args, records: list[dict]) -> Path:
             f"| {row} | {stat([r['inferred_reward_per_trajectory'] for r in recs], 1)} | "
             f"{stat([r['reward_ratio'] for r in recs], 3)} | {stat([r['switches_per_trajectory'] for r in recs], 2)} | "
             f"{stat([r['skills_found'] for r in recs], 1)} | {stat([r['hamming'] for r in recs], 3)} | {len(recs)} | "
-            f"{ref['reward']} | {ref['reward'] / THESIS['Expert']['reward']:.3f} | {ref['switches']} | {ref['skills']} |")
+            f"{ref['reward']} | {ref['reward'] / THESIS['Expert']['reward']:.3f} | {ref['switches']} | "
+            f"{ref['skills']} |" + "".join(f" {cell} |" for cell in heldout_cells(recs, extra)))
     walls = [r["wall_s"] for r in records]
     sweeps = [r["sweeps"] for r in records]
     loads = [r.get("load_average") for r in records]
@@ -139,11 +151,17 @@ def write_table(args, records: list[dict]) -> Path:
               "absolute rewards differ from the thesis's; the ratio to the expert's reward is the comparable "
               "figure. Hamming: after one-to-one alignment of inferred to true skills, unmatched steps count "
               "as errors.", ""]
+    sizes = sorted({rec["heldout_trajectories"] for rec in records if rec.get("heldout_trajectories")})
+    note = heldout_note(records, f"{'/'.join(map(str, sizes)) or '?'} boat trajectories per run simulated like the "
+                                 "run's own (one file per run, scored by each model run on it)")
+    if note:
+        lines += [note]
     lines.append(calibration_section(run_calibration(args.work / f"r{r}", r) for r in sorted(by_run)))
     md = args.out / "table_4_3.md"
     md.write_text("\n".join(lines) + "\n")
     with open(args.out / "table_4_3.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES, "load_average"])
+        writer = csv.DictWriter(fh, fieldnames=["run", "dynamics", *_FIGURES, "load_average",
+                                                *heldout_names(records, table=False)])
         writer.writeheader()
         for rec in records:
             writer.writerow({k: rec.get(k) for k in writer.fieldnames})

@@ -35,7 +35,8 @@ from npbrs._jaxsetup import prepare_environment
 prepare_environment()  # one XLA host device per core so that chains run in parallel (before jax is imported)
 
 import numpy as np  # noqa: E402
-from _common import (RESULTS, arm_segmentation_figure, calibration_section, run_calibration,  # noqa: E402
+from _common import (RESULTS, add_heldout_arguments, arm_segmentation_figure, calibration_section,  # noqa: E402
+                     heldout_names, heldout_note, heldout_record, heldout_seed, run_calibration, save_heldout,
                      start_jax, stat)
 
 __all__ = ["THESIS", "main"]
@@ -62,6 +63,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--figure-run", type=int, default=None, help="the run Figure 4.9 shows (default: --first)")
     parser.add_argument("--collect", action="store_true", help="only write the table and figure from finished runs")
+    add_heldout_arguments(parser, how="arm demonstrations of the same task by the same planner experts, another "
+                                      "seed drawing their starts")
     args = parser.parse_args(argv)
     if args.figure_run is None:
         args.figure_run = args.first
@@ -78,10 +81,14 @@ def run_one(args, arm, r: int) -> None:
     demos = work / "demos.nc"
     save_demonstrations(arm.simulate(args.trajectories, seed=r), demos)
     run_calibration(work, r, refresh=True)  # the calibration rows of the demonstrations the runs segment
+    holdout = None
+    if args.heldout_trajectories:  # the task is fixed; another seed draws other demonstrations of it
+        holdout = save_heldout(work, arm.simulate(args.heldout_trajectories, seed=heldout_seed(r))).resolve()
     for dynamics in args.dynamics:
         cfg = RunConfig(demos=str(demos.resolve()), emission="rhirl", dynamics=dynamics, chains=args.chains,
                         sweeps=args.sweeps, time_limit=args.time_limit, seed=r, chunk=args.chunk,
-                        emission_options={"horizon": args.horizon, "discount": arm.params.discount})
+                        emission_options={"horizon": args.horizon, "discount": arm.params.discount},
+                        holdout=None if holdout is None else str(holdout))
         start = time.perf_counter()
         summary = run(cfg, work / dynamics, overwrite=True, progress=False)
         record = {"run": r, "dynamics": dynamics, "sweeps": summary["sweeps"],
@@ -94,6 +101,9 @@ def run_one(args, arm, r: int) -> None:
                   "expert_switches": summary.get("true_switches_per_trajectory"),
                   "skills": summary.get("skills_found", summary.get("n_skills")),
                   "hamming": summary.get("hamming"), "load_average": os.getloadavg()[0]}
+        if holdout is not None:
+            record.update(heldout_record(summary, work / dynamics, demos.resolve() if args.insample else None))
+            record["heldout_trajectories"] = args.heldout_trajectories
         (work / dynamics / "record.json").write_text(json.dumps(record, indent=2))
         print(json.dumps(record), flush=True)
 
@@ -125,17 +135,17 @@ def write_table(args, records: list[dict]) -> Path:
     """The Markdown table (mean ± sd over runs beside the thesis) and the per-run CSV."""
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "table_4_4.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(_FIELDS))
+        writer = csv.DictWriter(fh, fieldnames=[*_FIELDS, *heldout_names(records, table=False)])
         writer.writeheader()
         for rec in records:
-            writer.writerow({k: rec.get(k) for k in _FIELDS})
+            writer.writerow({k: rec.get(k) for k in writer.fieldnames})
     present = [d for d in ROWS if any(rec["dynamics"] == d for rec in records)]
     by = {d: [rec for rec in records if rec["dynamics"] == d] for d in present}
     first = {rec["run"]: rec for rec in records}.values()  # one record per run for the expert's figures
 
     def col(key, dynamics):
         digits = {"reward_ratio": 3, "hamming": 3, "skills": 1, "rhat_log_joint": 2}.get(key, 2)
-        return stat([rec[key] for rec in by[dynamics]], digits)
+        return stat([rec.get(key) for rec in by[dynamics]], 3 if key.startswith(("held-out", "in-sample")) else digits)
 
     runs = len({rec["run"] for rec in records})
     lines = ["# Table 4.4: NPBRS (rhirl) on the robot arm", "",
@@ -154,6 +164,8 @@ def write_table(args, records: list[dict]) -> Path:
     lines.append("| Hamming | 0 | " + " | ".join(col("hamming", d) for d in present) + " | | | |")
     lines.append("| R-hat of the log joint (second half) | | " + " | ".join(col("rhat_log_joint", d) for d in present)
                  + " | | | |")
+    for name in heldout_names(records):
+        lines.append(f"| {name[0].upper()}{name[1:]} | | " + " | ".join(col(name, d) for d in present) + " | | | |")
     lines.append("| Runs | " + str(runs) + " | " + " | ".join(str(len(by[d])) for d in present) + " | 10 | 10 | 10 |")
     lines.append("")
     lines.append(f"Per run: {stat([rec['sweeps'] for rec in records], 1)} sweeps, "
@@ -162,6 +174,12 @@ def write_table(args, records: list[dict]) -> Path:
                  f"{sum(bool(rec.get('stopped_by_time_limit')) for rec in records)} of {len(records)} stopped by "
                  "the time limit. Per run and model: [table_4_4.csv](table_4_4.csv).")
     lines.append("")
+    sizes = sorted({rec["heldout_trajectories"] for rec in records if rec.get("heldout_trajectories")})
+    note = heldout_note(records, f"{'/'.join(map(str, sizes)) or '?'} arm demonstrations per run of the same task by "
+                                 "the same planner experts from other starts (the task is fixed), one file per run "
+                                 "scored by both models")
+    if note:
+        lines += [note]
     lines.append(calibration_section(run_calibration(args.work / f"r{r}", r)
                                      for r in sorted({rec["run"] for rec in records})))
     md = args.out / "table_4_4.md"

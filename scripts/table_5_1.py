@@ -14,6 +14,14 @@ Below the table, a Calibration section gives the annotated skills' experts repla
 demonstrations with two skills merged, one skill, and switches shifted 5 steps, greedy and Boltzmann
 (:mod:`npbrs.analysis.calibration`): what a reward ratio on these demonstrations could tell apart.
 
+With ``--run RUN`` (the drinks run the skills were exported from, ``npbrs run demos.nc --config
+drinks_rhirl.toml``) a Held-out section follows: the drinks demonstrations are fixed (3 coffee with sugar, 3
+hot chocolate, 2 mocha), so the held-out ones are the same drinks teleoperated again with seed 1000 (other
+starts and other keyboard slips; ``--heldout-trajectories``, default 8), written to ``RUN/heldout.nc`` and
+scored by the run (:func:`npbrs.analysis.heldout.evaluate_heldout`, which writes ``RUN/heldout.json``; the
+run's own ``heldout`` when it was made with ``--holdout RUN/heldout.nc``). ``--insample`` adds the same
+evaluation of the run's training demonstrations.
+
 Smoke test: ``python scripts/table_5_1.py --annotated --drinks "sugar water" --out /tmp/t51``.
 """
 
@@ -36,7 +44,7 @@ THESIS = {"sugar water": (5, 101), "coffee with sugar": (10, 203), "cocoa with s
 
 
 def main(argv=None) -> int:
-    from _common import calibrate, calibration_section
+    from _common import add_heldout_arguments, calibrate, calibration_section
     from npbrs.analysis.drink_commands import commands_to_make
     from npbrs.analysis.skills import library_from_weights, load_library
     from npbrs.domains.drinks import DRINKS, DrinksDomain
@@ -52,6 +60,10 @@ def main(argv=None) -> int:
                         help="skip the calibration section (its replays of the 8 drinks demonstrations take "
                              "minutes: 52 labellings of 7 skills)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent.parent / "docs" / "results")
+    parser.add_argument("--run", type=Path, default=None,
+                        help="the drinks run the skills came from: a Held-out section with its held-out figures")
+    add_heldout_arguments(parser, default=8, how="with --run: the drinks teleoperated again, other starts and "
+                                                 "keyboard slips", scored="scored by the run: a Held-out section")
     args = parser.parse_args(argv)
 
     if args.annotated:
@@ -98,10 +110,43 @@ def main(argv=None) -> int:
     # the reward ratio's calibration on the drinks demonstrations (those the skills are inferred from)
     lines += ["", calibration_section([calibrate(demos, seed=0) if not args.no_calibration
                                        else "skipped (--no-calibration)"])]
+    if args.run is not None:
+        lines += ["", *heldout_section(args, domain)]
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(lines[-1])
     print(f"wrote {stem}.md and {stem}.csv")
     return 0
+
+
+def heldout_section(args, domain) -> list[str]:
+    """The Held-out section: the run ``args.run`` scored on the drinks teleoperated again (seed 1000)."""
+    import json
+
+    from _common import (heldout_cells, heldout_names, heldout_note, heldout_record, heldout_seed, save_heldout,
+                         table_lines)
+    from npbrs.analysis.heldout import evaluate_heldout
+    from npbrs.errors import NpbrsError
+    from npbrs.inference.config import read_config
+
+    if not args.heldout_trajectories:
+        return ["## Held-out", "", "Not measured (--heldout-trajectories 0).", ""]
+    path = (args.run / "heldout.nc").resolve()
+    summary = json.loads((args.run / "summary.json").read_text())
+    done = summary.get("heldout") if isinstance(summary.get("heldout"), dict) else {}
+    if done.get("demos") != str(path) or "error" in done or not path.exists():  # not scored on this file yet
+        save_heldout(args.run, domain.simulate(args.heldout_trajectories, seed=heldout_seed(0)))
+        try:
+            summary["heldout"] = evaluate_heldout(args.run, path)
+        except NpbrsError as err:  # the table is still written, saying why
+            summary["heldout"] = {"demos": str(path), "error": str(err)}
+    record = heldout_record(summary, args.run, Path(read_config(args.run).demos) if args.insample else None)
+    names = heldout_names([record])
+    how = (f"{args.heldout_trajectories} drinks demonstrations (the run's drinks, teleoperated again: other starts "
+           "and keyboard slips)")
+    return ["## Held-out", "", f"Run {args.run} ({summary.get('emission')}, {summary.get('sweeps')} sweeps, "
+            f"{summary.get('n_skills')} skills; in-sample Hamming {summary.get('hamming')}).", "",
+            *(table_lines(names, [heldout_cells([record], names)]) if names else []), "",
+            heldout_note([record], how)]
 
 
 if __name__ == "__main__":

@@ -1,7 +1,9 @@
 """Smoke tests of the arm and drinks scripts with tiny arguments (slow: make test-slow)."""
 
+import csv
 import importlib.util
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -42,8 +44,16 @@ def test_arm_pictures_smoke(tmp_path):
 
 @pytest.mark.slow
 def test_table_4_4_smoke(tmp_path):
-    assert _load("table_4_4").main(["--runs", "1", "--trajectories", "2", "--sweeps", "2", "--work",
-                                    str(tmp_path / "work"), "--out", str(tmp_path)]) == 0
+    assert _load("table_4_4").main(["--runs", "1", "--trajectories", "2", "--sweeps", "2", "--heldout-trajectories",
+                                    "2", "--work", str(tmp_path / "work"), "--out", str(tmp_path)]) == 0
     rows = (tmp_path / "table_4_4.csv").read_text().splitlines()
     assert len(rows) == 3 and (tmp_path / "figure_4_9.png").exists()
+    # held-out rows: 2 arm demonstrations from other starts (seed 1000), scored by both models
+    with open(tmp_path / "table_4_4.csv") as fh:
+        records = list(csv.DictReader(fh))
+    table = (tmp_path / "table_4_4.md").read_text()
+    for name in ("held-out action log-lik/step", "held-out action accuracy", "held-out Hamming",
+                 "held-out change-point F1"):
+        assert f"| {name[0].upper()}{name[1:]} |" in table
+        assert all(math.isfinite(float(rec[name])) for rec in records), name
     assert json.loads((tmp_path / "work" / "r0" / "true" / "summary.json").read_text())["emission"] == "rhirl"

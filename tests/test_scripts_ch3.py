@@ -6,6 +6,7 @@ figure 3.7's own run), and figure 3.4 draws table 3.1's runs. The quadcopter scr
 """
 
 import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -26,8 +27,9 @@ def run_script(name, *args, timeout=240):
 @pytest.fixture(scope="module")
 def table_3_1(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("table_3_1")
+    # held-out demonstrations of the training shape (2 x 30): their evaluation reuses the compiled programs
     out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *TINY, "--methods", "irl,ar",
-                     "--out", str(tmp / "out"), "--work", str(tmp / "work"))
+                     "--heldout-trajectories", "2", "--out", str(tmp / "out"), "--work", str(tmp / "work"))
     return tmp, out
 
 
@@ -47,6 +49,22 @@ def test_table_3_1(table_3_1):
         rows = list(csv.DictReader(fh))
     assert [(row["run"], row["method"]) for row in rows] == [("0", "irl"), ("0", "ar"), ("1", "irl")]
     assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
+    # held-out columns (npbrs.analysis.heldout) from demonstrations of seed 1000 + r: finite for NPBRS; the
+    # ar emission on the highway's discrete demonstrations cannot be scored, which the table says
+    header = next(line for line in table.splitlines() if line.startswith("|  | Runs |"))
+    for name in ("held-out action log-lik/step", "held-out action accuracy", "held-out Hamming",
+                 "held-out change-point F1"):
+        assert name in header
+        irl = [float(row[name]) for row in rows if row["method"] == "irl"]
+        assert len(irl) == 2 and all(math.isfinite(x) for x in irl)
+        assert [row[name] for row in rows if row["method"] == "ar"] == [""]
+    for row in (row for row in rows if row["method"] == "irl"):  # log-probabilities of discrete actions
+        assert float(row["held-out action log-lik/step"]) <= 0 and 0 <= float(row["held-out action accuracy"]) <= 1
+        assert float(row["held-out uniform log-lik/step"]) == -math.log(3)  # the highway's 3 actions
+    assert "not supported" in next(row["held-out error"] for row in rows if row["method"] == "ar")
+    assert "Held-out columns (npbrs.analysis.heldout)" in table and "seed 1000 + r" in table
+    assert "Held-out evaluation failed for some runs" in table
+    assert (tmp / "work" / "r1" / "heldout.nc").exists()
 
 
 def test_figure_3_4_from_the_table_runs(table_3_1):

@@ -4,6 +4,7 @@ table scripts compile the irl sweep twice (about 2 to 5 minutes on 2 loaded core
 quadcopter) and the quadcopter's accuracy figure plans its experts on 11,664 states: those are marked slow."""
 
 import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,19 @@ import pytest
 
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
+
+
+#: the held-out figures every table gains (npbrs.analysis.heldout), for the action-observing emissions
+HELDOUT = ("held-out action log-lik/step", "held-out action accuracy", "held-out Hamming", "held-out change-point F1")
+
+
+def assert_heldout(table: str, rows: list[dict]) -> None:
+    """The table's held-out columns and note are there and every run has finite held-out figures."""
+    assert "Held-out columns (npbrs.analysis.heldout)" in table
+    for name in HELDOUT:
+        assert name in table
+        assert rows and all(math.isfinite(float(row[name])) for row in rows), name
+    assert all(float(row["held-out action log-lik/step"]) <= 0 for row in rows)
 
 
 def run_script(name, *args, timeout=1800):
@@ -45,7 +59,7 @@ def test_accuracy_figures(tmp_path, script, policies):
 @pytest.mark.slow
 def test_table_4_1_and_figure_4_3(tmp_path):
     stdout = run_script("table_4_1.py", "--runs", "1", *TINY, "--show", "1", "--out", str(tmp_path / "out"),
-                        "--work", str(tmp_path / "work"))
+                        "--work", str(tmp_path / "work"), "--heldout-trajectories", "2")
     table = (tmp_path / "out" / "table_4_1.md").read_text()
     assert table in stdout
     for row in ("| Expert |", "| True model |", "| Learned model |", "35418", "37554"):
@@ -54,7 +68,9 @@ def test_table_4_1_and_figure_4_3(tmp_path):
     for row in ("| experts | 1.000 |", "| merged collide+right |", "| one skill |", "| shift -5 |", "| shift +5 |"):
         assert row in calibration
     with open(tmp_path / "out" / "table_4_1.csv") as fh:
-        assert [row["dynamics"] for row in csv.DictReader(fh)] == ["true", "learned"]
+        rows = list(csv.DictReader(fh))
+    assert [row["dynamics"] for row in rows] == ["true", "learned"]
+    assert_heldout(table, rows)  # one held-out file of the training shape, scored by both models
     assert (tmp_path / "out" / "figure_4_3.png").stat().st_size > 0
     assert (tmp_path / "work" / "r0" / "learned" / "summary.json").exists()
 
@@ -75,7 +91,7 @@ def test_table_4_3_runs_in_float64_and_collects(tmp_path):
     JAX's float32 default), then --collect rebuilds the table and Figure 4.7 from the run's record."""
     work, out = tmp_path / "work", tmp_path / "out"
     run_script("table_4_3.py", "--runs", "1", "--trajectories", "2", "--length", "30", "--sweeps", "2",
-               "--dynamics", "true", "--work", str(work), "--out", str(out))
+               "--dynamics", "true", "--heldout-trajectories", "2", "--work", str(work), "--out", str(out))
     import json
 
     assert json.loads((work / "r0" / "true" / "summary.json").read_text())["precision"] == "float64"
@@ -89,3 +105,5 @@ def test_table_4_3_runs_in_float64_and_collects(tmp_path):
     for row in ("| experts | 1.000 |", "| one skill |", "| shift -5 |", "| shift +5 |"):
         assert row in calibration
     assert (out / "figure_4_7.png").stat().st_size > 0
+    with open(out / "table_4_3.csv") as fh:  # the held-out figures come back from the run's record.json
+        assert_heldout(table, list(csv.DictReader(fh)))
