@@ -8,6 +8,7 @@ minutes of compilation on 2 cores) are marked slow and run with ``make test-slow
 """
 
 import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -30,8 +31,9 @@ def run_script(name, *args, timeout=240):
 
 
 def _table_3_1(tmp, methods):
+    # held-out demonstrations of the training length: their evaluation reuses the compiled programs
     out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *REPORT_SHAPE, "--methods", methods,
-                     "--out", str(tmp / "out"), "--work", str(tmp / "work"))
+                     "--heldout-trajectories", "2", "--out", str(tmp / "out"), "--work", str(tmp / "work"))
     return tmp, out
 
 
@@ -57,6 +59,23 @@ def _check_table_3_1(tmp, stdout, comparator):
     want = [("0", "irl"), ("0", "ar"), ("1", "irl")] if comparator else [("0", "irl"), ("1", "irl")]
     assert [(row["run"], row["method"]) for row in rows] == want
     assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
+    # held-out columns (npbrs.analysis.heldout) from demonstrations of seed 1000 + r: finite for NPBRS; the
+    # ar emission on the highway's discrete demonstrations cannot be scored, which the table says
+    header = next(line for line in table.splitlines() if line.startswith("|  | Runs |"))
+    for name in ("held-out action log-lik/step", "held-out action accuracy", "held-out Hamming",
+                 "held-out change-point F1"):
+        assert name in header
+        irl = [float(row[name]) for row in rows if row["method"] == "irl"]
+        assert len(irl) == 2 and all(math.isfinite(x) for x in irl)
+        assert [row[name] for row in rows if row["method"] == "ar"] == ([""] if comparator else [])
+    for row in (row for row in rows if row["method"] == "irl"):  # log-probabilities of discrete actions
+        assert float(row["held-out action log-lik/step"]) <= 0 and 0 <= float(row["held-out action accuracy"]) <= 1
+        assert float(row["held-out uniform log-lik/step"]) == -math.log(3)  # the highway's 3 actions
+    assert "Held-out columns (npbrs.analysis.heldout)" in table and "seed 1000 + r" in table
+    if comparator:
+        assert "not supported" in next(row["held-out error"] for row in rows if row["method"] == "ar")
+        assert "Held-out evaluation failed for some runs" in table
+    assert (tmp / "work" / "r1" / "heldout.nc").exists()
 
 
 def test_table_3_1(table_3_1):
