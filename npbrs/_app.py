@@ -125,7 +125,8 @@ def run(
     mdp: Optional[Path] = typer.Option(None, "--mdp", help="tabular MDP netCDF (discrete domains)"),
     dynamics: Optional[str] = typer.Option(None, "--dynamics", help="true | learned  [default: true]"),
     chains: Optional[int] = typer.Option(None, "--chains", help="number of chains  [default: one per CPU core]"),
-    sweeps: Optional[int] = typer.Option(None, "--sweeps", help="sweeps per chain  [default: 200]"),
+    sweeps: Optional[int] = typer.Option(
+        None, "--sweeps", help="sweeps per chain  [default: 200; with --time-limit, as many as fit in the time]"),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="seconds, compile included"),
     seed: Optional[int] = typer.Option(None, "--seed", help="random seed  [default: 0]"),
     num_modes: Optional[int] = typer.Option(None, "--num-modes", help="truncation K  [default: 20]"),
@@ -140,6 +141,9 @@ def run(
                                  "[default: the emission's, 0.95]"),
     holdout: Optional[Path] = typer.Option(
         None, "--holdout", help="held-out demonstrations scored at the end (heldout.json; a failure only warns)"),
+    init: Optional[str] = typer.Option(
+        None, "--init", help="where the chains start: auto (agglomerative for ar, fitted for irl, subgoal and rhirl, "
+                             "unique for single) | agglomerative | fitted | unique  [default: auto]"),
     init_spread: Optional[str] = typer.Option(
         None, "--init-spread", help="overdispersed (every chain from its own start, chain 0 from the usual one) | "
                                     "same (every chain from one start)  [default: overdispersed]"),
@@ -163,7 +167,8 @@ def run(
     cfg = load_config(config) if config else RunConfig()
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
                      seed=seed, num_modes=num_modes, features=features, num_features=num_features,
-                     discount=discount, holdout=None if holdout is None else str(holdout), init_spread=init_spread)
+                     discount=discount, holdout=None if holdout is None else str(holdout), init=init,
+                     init_spread=init_spread)
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)

@@ -1,6 +1,8 @@
 """Per-chain (overdispersed) starts and the convergence of z across chains: label-invariant distances between
 chains' segmentations, and verdicts that use what is valid for the run's mode (a map run's log joint is not)."""
 
+import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -178,4 +180,88 @@ def test_a_bad_init_spread_is_a_config_error_naming_it(tmp_path, value):
     path = tmp_path / "run.toml"
     path.write_text(f"init_spread = {value}\n")
     with pytest.raises(ConfigError, match="init_spread"):
+        load_config(path)
+
+
+# --- the fitted start of the reward emissions (npbrs.inference.init_fitted) -----------------------------------
+def _reward_emission(name):
+    """(emission, data, true z) of a small problem for each reward emission: 4 x 60 steps of two goal skills on a
+    4 x 4 gridworld (irl, subgoal, single), 2 x 60 random steps of the 1-d toy lookahead model (rhirl)."""
+    from goal_gridworld import demonstrations
+
+    from npbrs.domains.tabular import gridworld
+    from npbrs.inference.emissions import EMISSIONS
+
+    if name == "rhirl":
+        from test_rhirl import ToyModel, toy_dataset
+
+        model = ToyModel(num_actions=3, num_successors=2)
+        ds = toy_dataset(model, num_traj=2, length=60)
+        emission = EMISSIONS["rhirl"](model, horizon=2, propose_steps=10)
+        return emission, emission.prepare(ds), None
+    ds = demonstrations(np.random.default_rng(0), 4, [0, 15], N=4, T=60, switch=0.05)
+    cls = EMISSIONS[name]
+    emission = cls.from_dataset(gridworld(4), ds, **({} if name == "subgoal" else {"propose_steps": 10}))
+    return emission, emission.prepare(ds), ds["true_skill"].values
+
+
+@pytest.mark.parametrize("name", ["irl", "subgoal", "single", "rhirl"])
+def test_the_fitted_start_is_a_valid_start_for_every_reward_emission(name):
+    from npbrs.inference.init import chain_segmentations
+    from npbrs.inference.metrics import hamming_distance
+
+    emission, data, truth = _reward_emission(name)
+    mask = np.asarray(data.mask)
+    K = 6
+    F, z = chain_segmentations(emission, data, K, 3, seed=1, base="fitted", window=8)
+    assert F.shape == (3, mask.shape[0], K) and z.shape == (3,) + mask.shape and z.dtype == np.int32
+    for c in range(3):  # F owns exactly the modes z uses, a slot stays free for births
+        for i in range(mask.shape[0]):
+            assert set(np.flatnonzero(F[c, i])) == set(np.unique(z[c, i][mask[i]]).tolist())
+        assert 1 <= F[c].any(0).sum() <= K - 1 and z[c].min() >= 0 and z[c].max() < K
+    assert not np.array_equal(z[1], z[0]) and not np.array_equal(z[2], z[1])  # the chains' starts differ
+    again = chain_segmentations(emission, data, K, 3, seed=1, base="fitted", window=8)
+    assert all(np.array_equal(a, b) for a, b in zip((F, z), again))  # drawn from the seed
+    other = chain_segmentations(emission, data, K, 3, seed=2, base="fitted", window=8)
+    assert np.array_equal(other[1][0], z[0]) and not np.array_equal(other[1][1], z[1])  # chain 0: no draw
+    if name in ("irl", "subgoal"):  # two goal skills: the start already finds them
+        assert hamming_distance(z[0], truth, mask) <= 0.15
+
+
+def test_the_starts_each_emission_gets_by_default():
+    from npbrs.inference.emissions import EMISSIONS
+    from npbrs.inference.init import start_of
+
+    got = {name: start_of("auto", cls) for name, cls in EMISSIONS.items()}
+    assert got == {"ar": "agglomerative", "irl": "fitted", "subgoal": "fitted", "single": "unique",
+                   "rhirl": "fitted"}
+    # the value every run before the fitted start recorded keeps its meaning: the reward emissions from unique
+    assert {name: start_of("agglomerative", cls) for name, cls in EMISSIONS.items()} == {
+        "ar": "agglomerative", "irl": "unique", "subgoal": "unique", "single": "unique", "rhirl": "unique"}
+
+
+def test_a_run_written_before_the_fitted_start_resumes_from_its_own_start(tmp_path):
+    from npbrs.inference import rundir
+    from npbrs.inference.config import RunConfig, read_config
+
+    old = dataclasses.asdict(RunConfig(demos="demos.nc", emission="irl"))
+    for key in ("init", "init_window", "sweeps"):
+        del old[key]
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    cfg = read_config(tmp_path)
+    assert cfg.init == "agglomerative" and cfg.init_window == 0 and rundir.config_path(tmp_path).exists()
+
+
+@pytest.mark.parametrize("toml, option", [('init = "fitted"\nemission = "ar"', "init 'fitted'"),
+                                          ('init = "kmeans"', "init must be one of"),
+                                          ('emission = "irl"\ninit_window = 1', "init_window"),
+                                          ("init_window = -3", "init_window"),
+                                          ("init_window = 2.5", "init_window")])
+def test_bad_start_options_are_config_errors_naming_them(tmp_path, toml, option):
+    from npbrs.errors import ConfigError
+    from npbrs.inference.run import load_config
+
+    path = tmp_path / "run.toml"
+    path.write_text(toml + "\n")
+    with pytest.raises(ConfigError, match=option):
         load_config(path)

@@ -53,7 +53,7 @@ import numpy as np
 import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
-from npbrs.inference.record import LABEL_INVARIANT, MOVES  # the one record's names (re-exported here)
+from npbrs.inference.record import LABEL_INVARIANT, MOVES, THETA_DEPENDENT  # the record's names (re-exported)
 from npbrs.inference.rundir import Run, load_run  # the run directory's reader (re-exported: users load runs here)
 
 __all__ = [
@@ -70,10 +70,6 @@ __all__ = [
     "THETA_DEPENDENT",
     "run_mode",
 ]
-
-#: quantities that point fits of the skills' parameters keep moving after z is stable (left out of the verdict
-#: of map-mode runs)
-THETA_DEPENDENT = ("log_joint", "log_likelihood")
 
 #: fewer kept draws per chain than this leave R-hat and ESS undefined
 MIN_DRAWS = 4

@@ -14,11 +14,16 @@ from dataclasses import dataclass, field
 from npbrs.errors import ConfigError
 from npbrs.inference import guards, rundir
 from npbrs.inference.emissions import EMISSIONS
-from npbrs.inference.init import SPREADS
+from npbrs.inference.init import INITS, SPREADS
 from npbrs.inference.state import SamplerConfig
 from npbrs.model.bp_hmm import HyperPrior
 
-__all__ = ["RunConfig", "load_config", "read_config", "sampler_config"]
+__all__ = ["DEFAULT_SWEEPS", "MAX_TIMED_SWEEPS", "RunConfig", "load_config", "read_config", "sampler_config"]
+
+#: sweeps per chain of a run given neither ``sweeps`` nor ``time_limit``
+DEFAULT_SWEEPS = 200
+#: the most sweeps per chain of a run given ``time_limit`` and no ``sweeps`` (it ends at its time)
+MAX_TIMED_SWEEPS = 1_000_000
 
 
 @dataclass
@@ -31,7 +36,8 @@ class RunConfig:
     mdp : tabular MDP netCDF for irl/subgoal/single (default: the simulated domain's own model)
     dynamics : true (the domain's model) or learned (a model learned from the demonstrations)
     chains : number of chains, run in parallel over the CPU cores (default: one per core)
-    sweeps : sweeps per chain
+    sweeps : sweeps per chain; None (unset, the default) for 200, or with ``time_limit`` for as many as fit in the
+        time, at most :data:`MAX_TIMED_SWEEPS` (see :meth:`RunConfig.sweep_limit`)
     time_limit : seconds from the command's start (compile included) after which the run ends cleanly
     seed : random seed
     num_modes : K, the truncation of the beta process
@@ -51,7 +57,14 @@ class RunConfig:
         (see npbrs.domains.demonstrations)
     num_features : the number of radial basis functions of continuous demonstrations (k-means centres); 0, the
         default, for min(16, max(4, 2 state_dim))
-    init : starting segmentation, agglomerative (conjugate emissions) or unique (see npbrs.inference.init)
+    init : where the chains start (npbrs.inference.init): auto (the default: agglomerative for conjugate
+        emissions, fitted for irl, subgoal and rhirl, unique for single), agglomerative (windows merged by
+        collapsed marginal likelihood; conjugate emissions, unique for the others: the default of runs written
+        before fitted starts existed), fitted (emissions with a point fit, irl, subgoal, single and rhirl:
+        windows fitted by MAP IRL and merged while the held-out action log-likelihood does not fall, see
+        npbrs.inference.init_fitted) or unique (sequence i in feature i)
+    init_window : the window length of the agglomerative and fitted starts in steps; 0, the default, for 10 (the
+        fitted start lengthens them for long data, to fit at most 128 windows)
     init_spread : overdispersed (the default: chain 0 starts from ``init``'s segmentation, every other chain from
         its own, a randomly varied agglomeration or random merges and splits of the start, so that R-hat across
         chains can see chains that stay where they began) or same (every chain from ``init``'s segmentation,
@@ -77,7 +90,7 @@ class RunConfig:
     mdp: str | None = None
     dynamics: str = "true"
     chains: int = field(default_factory=lambda: os.cpu_count() or 1)
-    sweeps: int = 200
+    sweeps: int | None = None
     time_limit: float | None = None
     seed: int = 0
     num_modes: int = 20
@@ -94,7 +107,8 @@ class RunConfig:
     dynamics_options: dict = field(default_factory=dict)
     features: str = "auto"
     num_features: int = 0
-    init: str = "agglomerative"
+    init: str = "auto"
+    init_window: int = 0
     init_spread: str = "overdispersed"
     pad_time: bool = True
     discount: float | None = None
@@ -110,7 +124,7 @@ class RunConfig:
         if self.dynamics not in ("true", "learned"):
             raise ConfigError(f"--dynamics must be 'true' or 'learned', got {self.dynamics!r}")
         for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_modes < 2:
             raise ConfigError(f"num_modes must be >= 2 (births and splits need a free slot), got {self.num_modes}")
@@ -121,8 +135,14 @@ class RunConfig:
         if not self.features or (":" not in self.features and self.features not in ("auto", "rbf", "onehot")):
             raise ConfigError(f"--features {self.features!r}: give auto, rbf, onehot or a Python function as "
                               "package.module:function")
-        if self.init not in ("agglomerative", "unique"):
-            raise ConfigError(f"init must be 'agglomerative' or 'unique', got {self.init!r}")
+        if self.init not in INITS:
+            raise ConfigError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
+        if self.init == "fitted" and not EMISSIONS[self.emission].fits:
+            raise ConfigError(f"init 'fitted' needs an emission with a point fit (irl, subgoal, single, rhirl); the "
+                              f"{self.emission} emission has none: use init 'agglomerative' or 'unique'")
+        if self.init_window < 0 or self.init_window == 1:
+            raise ConfigError(f"init_window must be 0 (the default, 10 steps) or a window of >= 2 steps, got "
+                              f"{self.init_window}")
         if self.init_spread not in SPREADS:
             raise ConfigError(f"init_spread must be one of {', '.join(SPREADS)}, got {self.init_spread!r}")
         if self.num_split_merge < 0:
@@ -147,6 +167,13 @@ class RunConfig:
         if self.anneal and (len(self.anneal) != 2 or not 0 <= self.anneal[0] < self.anneal[1]):
             raise ConfigError(f"anneal must be [start, end] with 0 <= start < end, got {self.anneal}")
         return self
+
+    def sweep_limit(self) -> int:
+        """The sweeps per chain the run does at most: ``sweeps`` when set, else :data:`MAX_TIMED_SWEEPS` with a
+        time limit (the run ends at its time) and :data:`DEFAULT_SWEEPS` without one."""
+        if self.sweeps is not None:
+            return int(self.sweeps)
+        return MAX_TIMED_SWEEPS if self.time_limit is not None else DEFAULT_SWEEPS
 
 
 def load_config(path) -> RunConfig:
@@ -181,6 +208,7 @@ def read_config(run_dir) -> RunConfig:
                           f"{sorted(set(raw) - known) if isinstance(raw, dict) else raw!r})")
     raw.setdefault("pad_time", False)  # runs written before shape buckets existed were not padded
     raw.setdefault("init_spread", "same")  # and runs written before per-chain starts started from one
+    raw.setdefault("init", "agglomerative")  # and before the fitted start, reward emissions from unique
     return RunConfig(**raw)
 
 
@@ -188,5 +216,5 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
     """The sampler's static configuration (truncation, moves, starting segmentation) of a run's options."""
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
-        split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init,
+        split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
     )

@@ -40,15 +40,15 @@ def check_config_types(cfg) -> None:
 
     Booleans must be booleans; whole-number options (``chains``, ``sweeps``, ...) integers (not booleans,
     not floats); seconds (``time_limit``, ``checkpoint_every``) real numbers; paths strings; ``anneal`` a
-    list of numbers and ``emission_options`` a table (dict) with string keys. ``mdp``, ``time_limit``,
-    ``discount`` and ``holdout`` may be None (unset).
+    list of numbers and ``emission_options`` a table (dict) with string keys. ``mdp``, ``sweeps``,
+    ``time_limit``, ``discount`` and ``holdout`` may be None (unset).
 
     Raises
     ------
     ConfigError
         Naming the option, the value given and the type expected.
     """
-    optional = {"mdp", "time_limit", "discount", "holdout"}
+    optional = {"mdp", "sweeps", "time_limit", "discount", "holdout"}
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if value is None and f.name in optional:
@@ -56,6 +56,8 @@ def check_config_types(cfg) -> None:
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         if f.name in ("time_limit", "discount"):
             default = 0.0
+        if f.name == "sweeps":
+            default = 0
         if f.name in ("mdp", "holdout"):
             default = ""
         if isinstance(default, bool):

@@ -10,6 +10,19 @@ log m(X_a + X_b) - log m(X_a) - log m(X_b), until no merge gains or at most ``ma
 remain in use. The clusters become the features (F) and the modes (z). The chain then corrects the start;
 it only decides where the sampler begins, never what it targets.
 
+``fitted`` (emissions with a point fit: irl, subgoal, single, rhirl; :mod:`npbrs.inference.init_fitted`): the
+same windows (10 steps by default, longer for long data), each fitted by the emission's MAP fit (all windows in
+one batched fit), then merged greedily by held-out action log-likelihood (a window scored under another's fit,
+against its own two-fold cross-validated score) while a merge costs at most the sticky transition prior's price
+of an extra skill, 0.038 nats per step. Under this start the sampler's first update of theta begins at the
+clusters' fits.
+
+``auto`` (the default) is ``agglomerative`` for conjugate emissions (ar), ``fitted`` for irl, subgoal and rhirl,
+and ``unique`` for single, whose likelihood does not depend on z (every mode has the same reward after an update).
+The value ``agglomerative`` keeps the meaning it had before the fitted start (``unique`` for the non-conjugate
+emissions), so a run written then, whose configuration says ``agglomerative`` (or nothing), resumes from its own
+start.
+
 Chains of one run start apart (:func:`chain_segmentations`, ``init_spread = "overdispersed"``, the default) or
 all from the same segmentation (``"same"``, the behaviour before per-chain starts; then only theta and eta
 differ). Chain 0 always starts from the configured segmentation above, exactly as before, so a one-chain run is
@@ -19,7 +32,8 @@ unchanged by the option. Chain c >= 1 starts from its own segmentation, drawn wi
 1. its base: for the agglomerative start, the agglomeration rerun with a window of round(window * 2^u) steps,
    u ~ U(-1, 1), a random phase (every sequence's first window is 1..window steps long) and a limit of
    max_fraction ~ U(0.3, 0.8) of the K slots (so the base differs in its cuts and in its number of skills);
-   for the unique start, the unique segmentation;
+   for the fitted start the same with u ~ U(0, 1) (windows up to twice as long, never shorter, so that every
+   chain's windows fit chain 0's compiled fit); for the unique start, the unique segmentation;
 2. random merges: the base's B skills are mapped onto m ~ U{ceil(B/2), ..., B} groups at random (every group
    keeps at least one skill);
 3. random splits: every group, with probability 1/2 and while fewer than K - 1 slots are in use, is split: each
@@ -37,13 +51,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from npbrs.inference.init_fitted import DEFAULT_WINDOW, fitted_labels, fitted_window, window_labels, window_slots
 from npbrs.model.emissions.base import Emission
 
-__all__ = ["SPREADS", "agglomerative_segmentation", "chain_segmentations", "perturb_segmentation",
-           "unique_segmentation"]
+__all__ = ["FITTED_BY_DEFAULT", "INITS", "SPREADS", "agglomerative_segmentation", "chain_segmentations",
+           "features_of", "fitted_segmentation", "perturb_segmentation", "start_of", "unique_segmentation"]
 
 #: the values of ``init_spread``: every chain from its own start, or all from one
 SPREADS = ("overdispersed", "same")
+#: the values of ``init`` (module docstring)
+INITS = ("auto", "agglomerative", "fitted", "unique")
+#: the emissions whose ``auto`` start is the fitted one
+FITTED_BY_DEFAULT = ("irl", "subgoal", "rhirl")
 
 
 def unique_segmentation(mask: np.ndarray, num_modes: int):
@@ -55,7 +74,7 @@ def unique_segmentation(mask: np.ndarray, num_modes: int):
     return F, np.broadcast_to(slot[:, None], (N, T)).astype(np.int32).copy()
 
 
-def agglomerative_segmentation(emission: Emission, data, num_modes: int, window: int = 10,
+def agglomerative_segmentation(emission: Emission, data, num_modes: int, window: int = DEFAULT_WINDOW,
                                max_fraction: float = 0.6, phase=None):
     """F (N, K) and z (N, T) from greedy Bayesian agglomeration of windows (see the module docstring).
 
@@ -63,18 +82,7 @@ def agglomerative_segmentation(emission: Emission, data, num_modes: int, window:
     long (default 0: windows start at step 0)."""
     mask = np.asarray(data.mask)
     N, T = mask.shape
-    labels = -np.ones((N, T), np.int64)
-    w = 0
-    for i in range(N):
-        n = int(mask[i].sum())
-        first = window - int(phase[i]) if phase is not None else window
-        starts = [0] + list(range(first, n, window)) if n > 0 else []
-        if len(starts) > 1 and n - starts[-1] < window // 2:  # fold a short tail into its neighbour
-            starts.pop()
-        for a, b in zip(starts, starts[1:] + [n]):
-            labels[i, a:b] = w
-            w += 1
-    M = w
+    labels, M = window_labels(mask, window, phase)
     onehot = np.zeros((N, T, M))
     valid = labels >= 0
     onehot[valid, labels[valid]] = 1.0
@@ -107,10 +115,15 @@ def agglomerative_segmentation(emission: Emission, data, num_modes: int, window:
     slots = {c: k for k, c in enumerate(np.flatnonzero(alive))}
     z = np.zeros((N, T), np.int32)
     z[valid] = [slots[cluster[l]] for l in labels[valid]]
-    F = np.zeros((N, num_modes), bool)
-    for i in range(N):
-        F[i, np.unique(z[i][mask[i]])] = True
-    return F, z
+    return features_of(z, mask, num_modes), z
+
+
+def fitted_segmentation(emission: Emission, data, num_modes: int, window: int = DEFAULT_WINDOW,
+                        max_fraction: float = 0.6, phase=None, slots: int | None = None):
+    """F (N, K) and z (N, T) of the fitted start with windows of ``window`` steps
+    (:func:`npbrs.inference.init_fitted.fitted_labels`, whose arguments these are)."""
+    z = fitted_labels(emission, data, num_modes, window, max_fraction, phase, slots)
+    return features_of(z, np.asarray(data.mask), num_modes), z
 
 
 def _merge_rows(x, a, b):
@@ -155,28 +168,52 @@ def perturb_segmentation(z: np.ndarray, mask: np.ndarray, num_modes: int, rng: n
     return features_of(z, mask, num_modes), z
 
 
+def start_of(init: str, emission: Emission) -> str:
+    """The start ``init`` gives ``emission``: "agglomerative", "fitted" or "unique" (see :data:`INITS`)."""
+    if init not in INITS:
+        raise ValueError(f"init must be one of {INITS}, got {init!r}")
+    if init == "auto":
+        return "agglomerative" if emission.conjugate else "fitted" if emission.name in FITTED_BY_DEFAULT else "unique"
+    if init == "agglomerative":
+        return "agglomerative" if emission.conjugate else "unique"
+    return init
+
+
 def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, seed: int, base: str = "agglomerative",
-                        window: int = 10, spread: str = "overdispersed"):
+                        window: int = 0, spread: str = "overdispersed"):
     """The starting segmentations of ``chains`` chains: F (C, N, K) and z (C, N, T) (module docstring).
 
-    Chain 0's is the ``base`` start (``agglomerative`` for conjugate emissions, else ``unique``); with
+    Chain 0's is the ``base`` start (:func:`start_of`) with windows of ``window`` steps (0: the default,
+    :data:`~npbrs.inference.init_fitted.DEFAULT_WINDOW`, lengthened for long data by the fitted start's
+    :func:`~npbrs.inference.init_fitted.fitted_window`); with
     ``spread = "same"`` every chain's is; with ``"overdispersed"`` chain c >= 1 has its own, drawn from
     ``numpy.random.default_rng([seed, c])``.
     """
     if spread not in SPREADS:
         raise ValueError(f"spread must be one of {SPREADS}, got {spread!r}")
     mask = np.asarray(data.mask)
-    agglomerate = base == "agglomerative" and emission.conjugate
-    F0, z0 = (agglomerative_segmentation(emission, data, num_modes, window=window) if agglomerate
-              else unique_segmentation(mask, num_modes))
+    start = start_of(base, emission)
+    window = window or DEFAULT_WINDOW
+    if start == "agglomerative":
+        F0, z0 = agglomerative_segmentation(emission, data, num_modes, window=window)
+    elif start == "fitted":
+        window = fitted_window(mask, window)
+        slots = window_slots(mask, window)  # one program for every chain's windows (as long or longer)
+        F0, z0 = fitted_segmentation(emission, data, num_modes, window, slots=slots)
+    else:
+        F0, z0 = unique_segmentation(mask, num_modes)
     Fs, zs = [F0], [z0]
     for c in range(1, chains if spread == "overdispersed" else 0):
         rng = np.random.default_rng([seed, c])
-        if agglomerate:
+        if start == "agglomerative":
             w = max(2, int(round(window * 2.0 ** rng.uniform(-1.0, 1.0))))
             _, zb = agglomerative_segmentation(emission, data, num_modes, window=w,
                                                max_fraction=float(rng.uniform(0.3, 0.8)),
                                                phase=rng.integers(0, w, mask.shape[0]))
+        elif start == "fitted":
+            w = int(round(window * 2.0 ** rng.uniform(0.0, 1.0)))
+            _, zb = fitted_segmentation(emission, data, num_modes, window=w, max_fraction=float(rng.uniform(0.3, 0.8)),
+                                        phase=rng.integers(0, w, mask.shape[0]), slots=slots)
         else:
             zb = z0
         F, z = perturb_segmentation(zb, mask, num_modes, rng)

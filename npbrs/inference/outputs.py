@@ -19,8 +19,9 @@ from npbrs.inference import rundir
 from npbrs.inference.checkpoint import Sampled
 from npbrs.inference.record import MOVES, SCALAR_FIELDS
 from npbrs.inference.metrics import count_skills, count_switches, least_squares_segmentation, z_convergence
+from npbrs.inference.stationarity import moving_traces
 
-__all__ = ["MOVES", "RunResults", "failed_chains_note", "write_outputs"]
+__all__ = ["MOVES", "RunResults", "failed_chains_note", "still_moving_note", "write_outputs"]
 
 
 
@@ -55,6 +56,14 @@ def failed_chains_note(failures: list) -> str:
             + ", ".join(f"chain {f['chain']} at sweep {f['sweep']}" for f in failures))
 
 
+def still_moving_note(stationarity: dict) -> str:
+    """The summary's warning about label-invariant traces still moving at the end (npbrs.inference.stationarity)."""
+    return (f"the run ended while {', '.join(stationarity['moving'])} were still moving (the means of the first and "
+            f"second half of the kept draws differ by more than {stationarity['threshold']:g} Monte Carlo standard "
+            "errors): its draws are not yet from the stationary distribution; continue it (npbrs run --resume RUN "
+            "--sweeps N) or run longer")
+
+
 def write_outputs(out: Path, cfg, emission, results: RunResults) -> dict:
     """Write draws.nc, z_draws.nc and segmentation.nc, then summary.json; returns the summary."""
     s, mask = results.sampled, results.mask
@@ -87,6 +96,9 @@ def write_outputs(out: Path, cfg, emission, results: RunResults) -> dict:
         "hamming_to_consensus_per_chain": [round(float(x), 6) for x in zc["hamming"].mean(1)],
         "n_skills_per_chain": [round(float(x), 3) for x in zc["n_skills"].mean(1)],
     }
+    stationarity = moving_traces(posterior, summary["emission_mode"])
+    if stationarity is not None:
+        summary["stationarity"] = stationarity
     if results.compile_info is not None:
         summary["compile"] = results.compile_info
     if getattr(emission, "demonstrations_model", None) is not None:
@@ -98,6 +110,8 @@ def write_outputs(out: Path, cfg, emission, results: RunResults) -> dict:
     if summary["saturated_births"]:
         warnings_.append(f"the truncation saturated: {summary['saturated_births']} births found all "
                          f"{cfg.num_modes} feature slots in use; rerun with a larger --num-modes")
+    if stationarity is not None and stationarity["moving"]:
+        warnings_.append(still_moving_note(stationarity))
     if results.failures:
         summary["failed_chains"] = results.failures
         summary["healthy_chains"] = [int(c) for c in results.healthy]

@@ -34,6 +34,7 @@ __all__ = [
     "FINITE_FIELDS",
     "INFO_PREFIX",
     "LABEL_INVARIANT",
+    "THETA_DEPENDENT",
 ]
 
 
@@ -113,6 +114,9 @@ SCALAR_FIELDS = ("log_joint", "n_features", "n_skills", "alpha", "gamma", "kappa
 #: the label-invariant quantities of a run's posterior group whose convergence diagnostics judge: the scalars
 #: above, the summed log-likelihood and, where the demonstrations have true skills, the Hamming distance
 LABEL_INVARIANT = ("log_joint", "log_likelihood", "n_skills", "n_features", "alpha", "gamma", "kappa", "hamming")
+#: the label-invariant quantities that MAP point fits of the skills' parameters keep moving after z is stable (the
+#: convergence verdict of map-mode runs leaves them out, npbrs.analysis.diagnostics)
+THETA_DEPENDENT = ("log_joint", "log_likelihood")
 #: the records that must stay finite in a healthy chain
 FINITE_FIELDS = ("log_joint", "seq_log_lik", "alpha", "gamma", "kappa")
 #: the prefix of the counts' names in a run's flat records (``info_flip_accepted``, ...)

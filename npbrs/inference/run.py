@@ -163,13 +163,15 @@ class _Clock:
 
 def _sample(cfg: RunConfig, out: Path, chunk_fn, chain_keys, sampled: Sampled, names, truth, mask, t_start: float,
             progress: bool):
-    """(sampled, clock): chunks of sweeps until ``cfg.sweeps`` or the time limit, checkpointed on the way."""
+    """(sampled, clock): chunks of sweeps until ``cfg.sweep_limit()`` or the time limit, checkpointed on the way."""
     clock = _Clock(cfg.time_limit, t_start)
     wall_before, last_ckpt = sampled.wall, time.time()
-    bar = _Progress(cfg.sweeps, cfg.chains, enabled=progress)
+    limit = cfg.sweep_limit()
+    bar = _Progress(None if cfg.sweeps is None and cfg.time_limit is not None else limit, cfg.chains,
+                    enabled=progress)
     bar.update(sampled.sweeps, sampled.records)
-    while sampled.sweeps < cfg.sweeps:
-        n = clock.sweeps_next(min(cfg.chunk, cfg.sweeps - sampled.sweeps), bool(sampled.records))
+    while sampled.sweeps < limit:
+        n = clock.sweeps_next(min(cfg.chunk, limit - sampled.sweeps), bool(sampled.records))
         if n == 0:
             break
         t0 = time.time()
@@ -182,7 +184,7 @@ def _sample(cfg: RunConfig, out: Path, chunk_fn, chain_keys, sampled: Sampled, n
                                            (cfg.chains, n))
         sampled = _append(cfg, sampled, states, rec, n, names, truth, mask)
         bar.update(sampled.sweeps, sampled.records)
-        if time.time() - last_ckpt >= cfg.checkpoint_every and sampled.sweeps < cfg.sweeps:
+        if time.time() - last_ckpt >= cfg.checkpoint_every and sampled.sweeps < limit:
             checkpoint.save(out, sampled._replace(wall=wall_before + time.time() - t_start))
             last_ckpt = time.time()
     bar.close()
@@ -359,7 +361,8 @@ class _Progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         self.p = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} sweeps"),
+            TextColumn("[bold]{task.description}"), BarColumn(),
+            TextColumn("{task.completed} sweeps" if total is None else "{task.completed}/{task.total} sweeps"),
             TextColumn("{task.fields[rate]}"), TextColumn("log joint {task.fields[lj]}"),
             TextColumn("skills {task.fields[sk]}"), TimeElapsedColumn(), TimeRemainingColumn(),
             transient=False,

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from numpyro.infer.util import log_density
 
 from npbrs.inference.moves import births, conditionals, flips, marginals, splitmerge
-from npbrs.inference.init import agglomerative_segmentation, chain_segmentations, unique_segmentation
+from npbrs.inference.init import chain_segmentations, start_of
 from npbrs.inference.state import BirthDeathInfo, BPHMMState, FlipInfo, SamplerConfig, SplitMergeInfo, SweepInfo
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
@@ -50,7 +49,8 @@ class BPHMMSampler:
     def init(self, key, data, F=None, z=None) -> BPHMMState:
         """A starting state from features F (N, K) and modes z (N, T) (default: the configured ``init``, see
         :mod:`npbrs.inference.init`): theta and eta from their conditionals given z, omega from its
-        conditional given F, hyperparameters at their configured starting values."""
+        conditional given F, hyperparameters at their configured starting values. Under the fitted start the
+        emission's update of theta begins at the modes' point fits given z rather than at prior draws."""
         cfg = self.config
         K = cfg.num_modes
         dtype = jnp.result_type(float)
@@ -60,6 +60,8 @@ class BPHMMSampler:
         z = jnp.asarray(z, jnp.int32)
         k_theta, k_prior, k_eta, k_omega = jax.random.split(key, 4)
         theta0 = self.emission.sample_prior(k_prior, K)
+        if start_of(cfg.init, self.emission) == "fitted":
+            theta0 = self.emission.fit(data, z, K)
         theta = self.emission.update(k_theta, theta0, data, z)
         alpha = jnp.asarray(cfg.init_alpha, dtype)
         gamma = jnp.asarray(cfg.init_gamma, dtype)
@@ -69,12 +71,10 @@ class BPHMMSampler:
         return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
 
     def initial_segmentation(self, data):
-        """(F, z) of the configured starting point (numpy; not jittable for ``agglomerative``)."""
-        cfg = self.config
-        mask = np.asarray(data.mask)
-        if cfg.init == "agglomerative" and self.emission.conjugate:
-            return agglomerative_segmentation(self.emission, data, cfg.num_modes, window=cfg.init_window)
-        return unique_segmentation(mask, cfg.num_modes)
+        """(F, z) of the configured starting point, chain 0's of :meth:`initial_segmentations` (numpy; not
+        jittable for the agglomerative and fitted starts)."""
+        F, z = self.initial_segmentations(data, 1, 0, "same")
+        return F[0], z[0]
 
     def initial_segmentations(self, data, chains: int, seed: int, spread: str = "overdispersed"):
         """F (C, N, K) and z (C, N, T): every chain's start (:func:`npbrs.inference.init.chain_segmentations`);

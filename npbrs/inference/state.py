@@ -160,9 +160,11 @@ class SamplerConfig:
     sample_hypers : sample alpha, gamma, kappa (else fixed at their initial values)
     hyper_steps, hyper_step_size : random-walk MH steps on (log gamma, log kappa) per sweep and their scale
     init_alpha, init_gamma, init_kappa : starting values (the reference's 5, 1, 25)
-    init : starting segmentation, "agglomerative" (conjugate emissions; windows merged by marginal
+    init : starting segmentation, "auto" (agglomerative for conjugate emissions, fitted for irl, subgoal and
+        rhirl, unique otherwise), "agglomerative" (conjugate emissions, windows merged by marginal likelihood;
+        unique for the others), "fitted" (emissions with a point fit: windows fitted and merged by held-out
         likelihood) or "unique" (one feature per sequence); see :mod:`npbrs.inference.init`
-    init_window : window length of the agglomerative start
+    init_window : window length of the agglomerative and fitted starts (0: the default, 10 steps)
     """
 
     num_modes: int = 20
@@ -178,5 +180,5 @@ class SamplerConfig:
     init_alpha: float = 5.0
     init_gamma: float = 1.0
     init_kappa: float = 25.0
-    init: str = "agglomerative"
-    init_window: int = 10
+    init: str = "auto"
+    init_window: int = 0

@@ -36,10 +36,14 @@ Optional, with defaults:
   an expensive computation (the irl emission solves the M policies in one call);
 - ``suff_stats(data, weights)``, ``log_marginal(stats)``, ``point_estimate(stats)``: conjugate emissions
   (``conjugate = True``) integrate theta out for the collapsed split-merge move and the agglomerative start;
+- ``fit(data, z, num_modes) -> theta``: deterministic point estimates of every mode given assignments z (a
+  MAP reward, the most probable goal), for the fitted start of chains (:mod:`npbrs.inference.init_fitted`);
+  emissions that have one set ``fits = True``;
 - ``describe(theta) -> dict`` (default: the parameters' named leaves) and ``restore(description)``: what a
   run directory stores and how parameters come back from it.
 
-Class attributes: ``name`` (the command line's), ``exact_update``, ``conjugate`` and ``time_offset`` (below).
+Class attributes: ``name`` (the command line's), ``exact_update``, ``conjugate``, ``fits`` and ``time_offset``
+(below).
 """
 
 from __future__ import annotations
@@ -89,6 +93,8 @@ class Emission(abc.ABC):
     exact_update: bool = True
     #: True when suff_stats / log_marginal / point_estimate are available (collapsed split-merge)
     conjugate: bool = False
+    #: True when :meth:`fit` is available (the fitted start of chains)
+    fits: bool = False
     #: number of leading steps of every sequence that are only regressors (AR order); the HMM's step t
     #: corresponds to the dataset's time index t + time_offset
     time_offset: int = 0
@@ -169,6 +175,12 @@ class Emission(abc.ABC):
     def point_estimate(self, stats: PyTree) -> PyTree:
         """Posterior-mean parameters of every mode given sufficient statistics."""
         raise NotImplementedError(f"emission {self.name!r} is not conjugate")
+
+    def fit(self, data: PyTree, z: jnp.ndarray, num_modes: int) -> PyTree:
+        """Deterministic point estimates of ``num_modes`` modes given the assignments z (N, T) of the scored steps
+        (``fits`` emissions): the fit a proposal makes from a window, from the same starting point, for every
+        mode at once. A mode with no steps gets the fit to no data. Jittable."""
+        raise NotImplementedError(f"emission {self.name!r} has no point fit")
 
     # --- reporting and storage -----------------------------------------------------------------------
     def describe(self, theta: PyTree) -> dict:

@@ -37,7 +37,8 @@ fresh draw (rather than the MAP w = 0, a uniform policy) keeps unused slots dist
 
 Proposal for a new mode from a window of steps (weights): w_fit is the same Adam fit started from w = 0
 and V = 0 with ``propose_steps`` steps (deterministic, so :meth:`log_proposal` recomputes it exactly);
-then w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0, and tau* = ``tau`` (or from its prior).
+then w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0, and tau* = ``tau`` (or from its prior). :meth:`fit`
+(the fitted start of chains) is that fit for every mode given assignments z, with tau_k = ``tau``.
 """
 
 from __future__ import annotations
@@ -142,6 +143,7 @@ class MaxEntIRL(Emission):
     name = "irl"
     observes, reads, discount_interval = "actions", "state_index", "[0, 1)"
     update_mode, policy = "option", "boltzmann"
+    fits = True
 
     @classmethod
     def from_dataset(cls, mdp: TabularMDP, dataset, **options) -> "MaxEntIRL":
@@ -324,11 +326,20 @@ class MaxEntIRL(Emission):
 
     def _window_fits(self, data, weights):
         """The deterministic Adam fits to M windows (M, N, T) at once, from w = 0 and V = 0: (M, F)."""
-        counts = self._counts(data, jnp.moveaxis(weights, 0, -1))
-        num = weights.shape[0]
+        return self._fits_from_zero(self._counts(data, jnp.moveaxis(weights, 0, -1)))
+
+    def _fits_from_zero(self, counts):
+        """``propose_steps`` Adam steps from w = 0 and V = 0 for the counts (M, S, A) of M modes: (M, F)."""
+        num = counts.shape[0]
         w0 = jnp.zeros((num, self.num_weights), counts.dtype)
         v0 = jnp.zeros((num, self.mdp.num_states), counts.dtype)
         return self._fit(w0, jnp.full((num,), self.tau), counts, v0, self.propose_steps)
+
+    def fit(self, data: IRLData, z, num_modes: int) -> IRLParams:
+        """The proposals' window fit (from w = 0, ``propose_steps`` Adam steps) of every mode given z (N, T), with
+        tau_k = ``tau``: the MAP rewards of the fitted start."""
+        w = self._fits_from_zero(self._mode_counts(data, z, num_modes))
+        return self.params(w, jnp.full((num_modes,), self.tau, w.dtype))
 
     def _log_q(self, w, tau, w_fit):
         log_q = optim.mixture_log_density(w, w_fit, self.proposal_scale, self.prior_scale)

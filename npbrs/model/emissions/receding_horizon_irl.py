@@ -37,7 +37,8 @@ Base measure p0: w_k ~ N(0, prior_scale^2 I); tau fixed. Updates given z (weight
   kernel (``exact_update`` True).
 A mode with no steps is redrawn from p0. Proposal for a new mode from a window of steps: the same Adam fit
 from w = 0 with ``propose_steps`` steps (deterministic, so :meth:`log_proposal` recomputes it), then
-w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0.
+w* ~ 0.5 N(w_fit, proposal_scale^2 I) + 0.5 p0. :meth:`fit` (the fitted start of chains) is that fit, from
+w = 0 with ``propose_steps`` steps, of every mode given assignments z.
 """
 
 from __future__ import annotations
@@ -126,6 +127,7 @@ class RecedingHorizonIRL(Emission):
 
     name = "rhirl"
     observes, discount_interval, update_mode, policy = "actions", "(0, 1]", "option", "planner"
+    fits = True
 
     def __init__(
         self,
@@ -329,6 +331,14 @@ class RecedingHorizonIRL(Emission):
             w = self._mala(key_w, theta.w, flat, mode, weight, data.phi_sq)
         empty = jax.ops.segment_sum(weight, mode, num_modes) == 0
         return RHIRLParams(jnp.where(empty[:, None], self._prior_w(key_prior, num_modes), w), theta.tau)
+
+    def fit(self, data: RHIRLData, z, num_modes: int) -> RHIRLParams:
+        """``propose_steps`` Adam steps from w = 0 towards the MAP of every mode given z (N, T), tau_k = ``tau``."""
+        flat = self._flat(data)
+        dtype = jnp.result_type(float)
+        w0 = jnp.zeros((num_modes, self.num_weights), dtype)
+        w = self._fit(w0, flat, jnp.clip(z.reshape(-1), 0, num_modes - 1), flat[3].astype(dtype), self.propose_steps)
+        return RHIRLParams(w, jnp.full((num_modes,), self.tau, dtype))
 
     def _window_fit(self, data, weights):
         """The MAP fit of one mode to the steps weighted by ``weights`` (N, T), from w = 0. Only the

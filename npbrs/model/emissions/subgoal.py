@@ -15,7 +15,8 @@ data sets (held-out ones) are then prepared against the same candidates.
 
 p0 is uniform over candidates; ``update`` is the exact Gibbs draw
 p(g_k | z, data) propto exp(sum_{t: z_t = k} log pi_g(a_t | s_t)) (an empty mode draws from p0), so
-``exact_update`` is True. ``propose`` draws g from 0.5 p(g | window) + 0.5 p0.
+``exact_update`` is True. ``propose`` draws g from 0.5 p(g | window) + 0.5 p0. :meth:`fit` (the fitted start
+of chains) is the most probable goal of every mode given its steps.
 """
 
 from __future__ import annotations
@@ -93,6 +94,7 @@ class Subgoal(Emission):
     observes, reads, discount_interval = "actions", "state_index", "[0, 1)"
     policy = "subgoal"
     exact_update = True
+    fits = True
 
     def __init__(self, mdp: TabularMDP, discount: float = 0.95, tau: float = 5.0, num_iters: int | None = None,
                  goal_reward: float = 1.0, goals=None, chunk: int = 64):
@@ -204,6 +206,11 @@ class Subgoal(Emission):
         num_modes = theta.goal.shape[0]
         scores = self._goal_scores(data, jax.nn.one_hot(jnp.clip(z, 0, num_modes - 1), num_modes))
         return SubgoalParams(jax.random.categorical(key, scores).astype(jnp.int32))
+
+    def fit(self, data: SubgoalData, z, num_modes: int) -> SubgoalParams:
+        """The most probable goal of every mode given z (N, T): argmax_g sum_{t: z_t = k} log pi_g(a_t | s_t)."""
+        scores = self._goal_scores(data, jax.nn.one_hot(jnp.clip(z, 0, num_modes - 1), num_modes))
+        return SubgoalParams(jnp.argmax(scores, axis=-1).astype(jnp.int32))
 
     def _log_q(self, data, weights):
         """log (0.5 p(g | window) + 0.5 / G) for every candidate: (G,)."""
