@@ -47,7 +47,8 @@ SHARED_GROUPS = {
 # test_heldout and test_starts, handed out later, fetch it from the persistent cache
 HEAVY_FIRST = ("test_run.py", "highway_irl", "test_model_consistency.py", "test_faults.py", "test_geweke.py",
                "test_kernel.py", "test_recovery.py", "test_heldout.py", "test_irl.py", "test_input_properties.py",
-               "test_errors_doc.py", "test_numerics.py", "test_sweep.py", "test_cli.py", "test_shapes.py")
+               "test_errors_doc.py", "test_numerics.py", "test_irl_segmentation.py", "test_sweep.py", "test_cli.py",
+               "test_own_demonstrations.py", "test_shapes.py")
 
 
 def _group_of_module(basename: str) -> str:
