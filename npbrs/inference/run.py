@@ -94,11 +94,12 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, resume: boo
         rundir.create(out, overwrite)
         rundir.write_config(out, cfg)
     sampler = BPHMMSampler(emission, sampler_config(cfg))
-    chain_keys, states = _initial_states(sampler, data, cfg)
+    from_checkpoint = resume and rundir.checkpoint_path(out).exists()
+    chain_keys, states = _initial_states(sampler, data, cfg, shapes_only=from_checkpoint)
     chunk_fn = _make_chunk(sampler, data, cfg.chunk, cfg.anneal, cfg.chains)
     mask = np.asarray(data_out.mask)
-    names = sorted(emission.describe(jax.tree.map(lambda x: x[0], states.theta)))
-    if resume and rundir.checkpoint_path(out).exists():
+    names = sorted(jax.eval_shape(lambda theta: emission.describe(jax.tree.map(lambda x: x[0], theta)), states.theta))
+    if from_checkpoint:
         sampled = checkpoint.load(out, states)
     else:
         described = jax.vmap(emission.describe)(states.theta)
@@ -118,17 +119,23 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, resume: boo
     return RunResult(write_outputs(out, cfg, emission, results), emission, ds)
 
 
-def _initial_states(sampler: BPHMMSampler, data, cfg: RunConfig):
-    """(chain keys (C, 2), initial states of every chain)."""
+def _initial_states(sampler: BPHMMSampler, data, cfg: RunConfig, shapes_only: bool = False):
+    """(chain keys (C, 2), initial states of every chain); with ``shapes_only`` the states' shapes and dtypes
+    only (a run resumed from its checkpoint, whose states come from there: its start, which the fitted start
+    spends seconds of fits on, is neither computed nor compiled)."""
     C = cfg.chains
     chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
     init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
-    # every chain's start (C, N, K) and (C, N, T), arguments of the init program (never constants in it)
-    F0, z0 = sampler.initial_segmentations(data, C, cfg.seed, cfg.init_spread)
     # one compiled program, shared with the process's later runs of an equal sampler (eagerly, the emission's
     # fits would leave a compiled scan in JAX's caches for every run of a process)
     init_all = programs.shared("init", (sampler,), lambda: jax.jit(
         jax.vmap(lambda k, d, F, z: sampler.init(k, d, F, z), in_axes=(0, None, 0, 0))))
+    if shapes_only:
+        (N, T), K = data.mask.shape, sampler.config.num_modes
+        return chain_keys, jax.eval_shape(init_all, init_keys, data, jax.ShapeDtypeStruct((C, N, K), bool),
+                                          jax.ShapeDtypeStruct((C, N, T), jnp.int32))
+    # every chain's start (C, N, K) and (C, N, T), arguments of the init program (never constants in it)
+    F0, z0 = sampler.initial_segmentations(data, C, cfg.seed, cfg.init_spread)
     return chain_keys, init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
 
 
