@@ -164,8 +164,8 @@ def worker_moves(domain, args) -> list[dict]:
         "theta update": (jax.jit(em.update), key, st.theta, data, st.z),
         "eta": (jax.jit(moves.sample_eta), key, st.F, st.z, mask, st.gamma, st.kappa),
         "omega, alpha": (jax.jit(lambda k, F, a: moves.sample_omega_alpha(k, F, a, scfg)), key, st.F, st.alpha),
-        "gamma, kappa": (jax.jit(lambda k, F, e, g, kk: moves.sample_gamma_kappa(k, F, e, g, kk, scfg)),
-                         key, st.F, st.eta, st.gamma, st.kappa),
+        "gamma, kappa": (jax.jit(lambda k, F, z, m, g, kk: moves.sample_gamma_kappa(k, F, z, m, g, kk, scfg)),
+                         key, st.F, st.z, mask, st.gamma, st.kappa),
     }
     if em.conjugate and scfg.split_merge:
         jobs["split-merge (one proposal)"] = (jax.jit(lambda k, s, d: moves.split_merge(k, s, d, em, 1.0)),

@@ -116,6 +116,14 @@ def _jacobian_dropped(f):
     return broken
 
 
+def _alpha_jacobian_dropped(f):
+    # the random walk on log alpha without the Jacobian log alpha
+    def broken(la, *rest):
+        return f(la, *rest) - la
+
+    return broken
+
+
 def _eta_transposed(f):
     # eta_i | z, F with the transition counts transposed (n_kj for n_jk): z and its mask read backwards
     def broken(key, F, z, mask, gamma, kappa):
@@ -147,6 +155,8 @@ MUTANTS = (
            "splitmerge._split_merge_log_hastings", _split_slot_dropped),
     Mutant("jacobian", "gamma/kappa: the Jacobian log gamma + log kappa of the log random walk missing",
            "conditionals._gamma_kappa_log_target", _jacobian_dropped),
+    Mutant("alpha_jacobian", "alpha: the Jacobian log alpha of the log random walk missing",
+           "conditionals._alpha_log_target", _alpha_jacobian_dropped),
     Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "conditionals.sample_eta",
            _eta_transposed),
     Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "conditionals.sample_eta", _eta_prior),

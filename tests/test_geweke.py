@@ -69,7 +69,7 @@ def test_two_dimensional_states_get_it_right():
 # the mutants this test sees at its size on every key of docs/results/geweke_power.md; of the others, unique_U
 # and birth_q (max |z| 2.4 to 3.4: the terms matter only in rare births) are caught by the exact birth/death
 # frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants by nothing
-DETECTED = ("birth_log_E", "partner", "split_log_E", "jacobian")
+DETECTED = ("birth_log_E", "partner", "split_log_E", "jacobian", "alpha_jacobian")
 
 
 @pytest.mark.slow

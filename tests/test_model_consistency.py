@@ -263,6 +263,61 @@ def test_feature_prior_is_the_model_integrated_over_omega(F, alpha):
     np.testing.assert_allclose(float(log_feature_prior_collapsed(jnp.asarray(F), alpha)), total, rtol=1e-9)
 
 
+@pytest.mark.parametrize(
+    "F",
+    [
+        [[1, 0, 1, 0], [1, 1, 0, 0], [0, 1, 0, 0]],
+        [[1, 1, 1, 1], [1, 0, 0, 0], [1, 0, 0, 1]],
+        [[0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]],
+    ],
+)
+def test_alpha_move_targets_the_collapsed_feature_prior(F):
+    """The log alpha random walk's target differs between any two alphas exactly as log Ga(alpha) + log alpha
+    (the Jacobian) + log p(F | alpha) with omega integrated out (:func:`log_feature_prior_collapsed`, itself
+    checked against the model by quadrature above)."""
+    from npbrs.inference.moves.conditionals import _alpha_log_target
+
+    F = jnp.asarray(F, bool)
+    m = F.sum(0).astype(float)
+
+    def ref(a):
+        prior = dist.Gamma(HYPER.alpha_shape, HYPER.alpha_rate).log_prob(a)
+        return float(prior + jnp.log(a) + log_feature_prior_collapsed(F, a))
+
+    alphas = [0.3, 1.5, 7.0]
+    got = [float(_alpha_log_target(jnp.log(a), HYPER, m, F.shape[0])) for a in alphas]
+    want = [ref(a) for a in alphas]
+    np.testing.assert_allclose(np.diff(got), np.diff(want), rtol=1e-12, atol=1e-12)
+
+
+def test_gamma_kappa_move_targets_the_collapsed_switching_prior():
+    """The (log gamma, log kappa) random walk's target differs between any two (gamma, kappa) exactly as their
+    Gamma priors + the Jacobian log gamma + log kappa + log p(z | F, gamma, kappa) with eta integrated out
+    (:func:`log_z_prior_collapsed`, checked above against the Polya urn on every path and against the model's
+    chain averaged over eta), on z that visit every owned feature of sequences of different lengths."""
+    from npbrs.inference.moves.conditionals import _gamma_kappa_log_target
+    from npbrs.model.bp_hmm import transition_counts
+
+    F = jnp.array([[1, 0, 1, 1], [1, 1, 0, 0], [0, 0, 0, 1]], bool)
+    z = jnp.array([[0, 0, 2, 2, 3, 0, 0, 3], [1, 1, 1, 0, 0, 0, 1, 0], [3, 3, 3, 3, 3, 3, 0, 0]], jnp.int32)
+    mask = jnp.array([[1] * 8, [1] * 8, [1] * 6 + [0] * 2], bool)
+    Ff = F.astype(float)
+    owned = (Ff[:, :, None] * Ff[:, None, :]) > 0
+    counts = transition_counts(z, mask, 4)
+
+    def ref(g, k):
+        prior = (dist.Gamma(HYPER.gamma_shape, HYPER.gamma_rate).log_prob(g)
+                 + dist.Gamma(HYPER.kappa_shape, HYPER.kappa_rate).log_prob(k))
+        return float(prior + jnp.log(g) + jnp.log(k) + log_z_prior_collapsed(z, F, mask, g, k))
+
+    points = [(0.4, 1.0), (1.2, 2.0), (3.0, 25.0), (0.05, 0.3)]
+    got = [float(_gamma_kappa_log_target(jnp.log(g), jnp.log(k), HYPER, counts, owned, Ff.sum(-1)))
+           for g, k in points]
+    want = [ref(g, k) for g, k in points]
+    assert np.all(np.isfinite(want))
+    np.testing.assert_allclose(np.diff(got), np.diff(want), rtol=1e-12, atol=1e-10)
+
+
 # --- (c) the collapsed switching prior ------------------------------------------------------------------------
 
 

@@ -44,7 +44,8 @@ class SweepCounts(NamedTuple):
     flip_* : shared-feature flips (every (i, k) pair is tried once)
     birth_*, death_* : reversible-jump births and deaths of unique features (one try per sequence)
     split_*, merge_* : split-merge proposals
-    hyper_accepted : accepted (gamma, kappa) random-walk steps out of ``hyper_tried``
+    hyper_accepted : accepted random-walk steps on the hyperparameters (log alpha; log gamma and log kappa)
+      out of ``hyper_tried``
     saturated : births refused because every one of the K slots was in use (raise K if non-zero)
     """
 
@@ -72,7 +73,8 @@ def sweep_counts(info: SweepInfo) -> SweepCounts:
         death_accepted=bd.death_accepted, death_tried=bd.death_tried,
         split_accepted=sm.split_accepted, split_tried=sm.split_tried,
         merge_accepted=sm.merge_accepted, merge_tried=sm.merge_tried,
-        hyper_accepted=info.hyper.accepted, hyper_tried=info.hyper.tried,
+        hyper_accepted=info.hyper.accepted + info.omega_alpha.accepted,
+        hyper_tried=info.hyper.tried + info.omega_alpha.tried,
         saturated=bd.saturated,
     )
 

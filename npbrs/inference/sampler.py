@@ -67,7 +67,7 @@ class BPHMMSampler:
         gamma = jnp.asarray(cfg.init_gamma, dtype)
         kappa = jnp.asarray(cfg.init_kappa, dtype)
         eta = conditionals.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
-        log_omega, _ = conditionals.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
+        log_omega, _, _ = conditionals.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
         return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
 
     def initial_segmentation(self, data):
@@ -112,7 +112,7 @@ class BPHMMSampler:
         state, theta_info = conditionals.update_theta(k_theta, state, data, em)
         state, eta_info = conditionals.update_eta(k_eta, state, mask)
         state, omega_info = conditionals.update_omega_alpha(k_omega, state, cfg)
-        state, hyper = conditionals.update_gamma_kappa(k_hyp, state, cfg)
+        state, hyper = conditionals.update_gamma_kappa(k_hyp, state, mask, cfg)
         info = SweepInfo(flip=flip, birth_death=bd, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
                          omega_alpha=omega_info, hyper=hyper)
         return state, info

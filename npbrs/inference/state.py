@@ -99,7 +99,8 @@ class SplitMergeInfo(NamedTuple):
 
 
 class HyperInfo(NamedTuple):
-    """What the random walk on (log gamma, log kappa) (:func:`npbrs.inference.moves.update_gamma_kappa`) did.
+    """What the random walk on (log gamma, log kappa) (:func:`npbrs.inference.moves.update_gamma_kappa`) did;
+    the draw of eta | z, F, gamma, kappa after it is exact.
 
     accepted : (), steps accepted
     tried : (), steps taken (the configured ``hyper_steps``; 0 when the hyperparameters are held fixed)
@@ -119,8 +120,16 @@ class EtaInfo(NamedTuple):
 
 
 class OmegaAlphaInfo(NamedTuple):
-    """The draws of omega | F and alpha | omega (:func:`npbrs.inference.moves.update_omega_alpha`) report
-    nothing: exact Gibbs draws."""
+    """What the random walk on log alpha (:func:`npbrs.inference.moves.update_omega_alpha`) did; the draw of
+    omega | F, alpha after it is exact. A run's records count these steps with the (gamma, kappa) steps
+    (``hyper_accepted`` / ``hyper_tried``).
+
+    accepted : (), steps accepted
+    tried : (), steps taken (the configured ``hyper_steps``; 0 when the hyperparameters are held fixed)
+    """
+
+    accepted: jnp.ndarray
+    tried: jnp.ndarray
 
 
 class SweepInfo(NamedTuple):
@@ -131,7 +140,8 @@ class SweepInfo(NamedTuple):
     birth_death : :class:`BirthDeathInfo`, reversible-jump births and deaths of unique features
     z : :class:`ZInfo`, the FFBS of z
     split_merge : :class:`SplitMergeInfo`, counts over the sweep's split-merge proposals
-    theta, eta, omega_alpha : :class:`ThetaInfo`, :class:`EtaInfo`, :class:`OmegaAlphaInfo` (empty)
+    theta, eta : :class:`ThetaInfo`, :class:`EtaInfo` (empty)
+    omega_alpha : :class:`OmegaAlphaInfo`, the log alpha random-walk steps
     hyper : :class:`HyperInfo`, the (gamma, kappa) random-walk steps
 
     The flat counts a run records (``flip_accepted``, ..., ``saturated``) are

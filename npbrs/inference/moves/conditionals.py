@@ -7,8 +7,9 @@ sweep, which reads its arguments from the state and writes the draw back.
 - :func:`update_z`: z_i | F, eta, theta, X by blocked forward-filter backward-sample;
 - :func:`update_theta`: theta | z, X (the emission's update);
 - :func:`update_eta`: eta | z, F;
-- :func:`update_omega_alpha`: omega | F, then alpha | omega;
-- :func:`update_gamma_kappa`: (gamma, kappa) | owned eta by random-walk MH, the unowned eta redrawn.
+- :func:`update_omega_alpha`: alpha | F by random-walk MH with omega integrated out, then omega | F, alpha;
+- :func:`update_gamma_kappa`: (gamma, kappa) | z, F by random-walk MH with eta integrated out, then
+  eta | z, F, gamma, kappa.
 """
 
 from __future__ import annotations
@@ -105,94 +106,119 @@ def update_eta(key, state: BPHMMState, mask) -> tuple[BPHMMState, EtaInfo]:
     return state._replace(eta=sample_eta(key, state.F, state.z, mask, state.gamma, state.kappa)), EtaInfo()
 
 
+def _alpha_log_target(la, hyper, m, N):
+    r"""The log density of log alpha given F with omega integrated out: the Ga(a, b) prior, the Jacobian
+    log alpha of the log transform, and the finite Beta-Bernoulli marginal of each feature's column,
+    :math:`B(\alpha/K + m_k, N - m_k + 1) / B(\alpha/K, 1)`, up to a constant (m: (K,) owner counts)."""
+    K = m.shape[0]
+    a = jnp.exp(la)
+    ak = a / K
+    lp = _log_gamma_prior(a, hyper.alpha_shape, hyper.alpha_rate) + la
+    lp += jnp.sum(gammaln(ak + m) - gammaln(ak + N + 1.0) + jnp.log(ak))
+    return lp
+
+
+def _random_walk(key, log_target, x0, steps, step_size):
+    """``steps`` random-walk Metropolis steps on the vector x (in log space) with N(0, step_size^2) proposals.
+    Returns (x, accepted steps)."""
+    dtype = x0.dtype
+
+    def step(carry, kk):
+        x, cur, acc = carry
+        k_prop, k_u = jax.random.split(kk)
+        prop = x + step_size * jax.random.normal(k_prop, x.shape, dtype)
+        new = log_target(prop)
+        ok = jnp.log(jax.random.uniform(k_u, dtype=dtype)) < new - cur
+        return (jnp.where(ok, prop, x), jnp.where(ok, new, cur), acc + ok), None
+
+    carry = (x0, log_target(x0), jnp.zeros((), jnp.int32))
+    (x, _, acc), _ = jax.lax.scan(step, carry, jax.random.split(key, steps))
+    return x, acc
+
+
 def sample_omega_alpha(key, F, alpha, config: SamplerConfig):
-    r"""omega_k | F ~ Beta(alpha/K + m_k, N - m_k + 1) (in log space), then, if hyperparameters are sampled,
-    alpha | omega ~ Ga(a + K, b - (1/K) sum_k log omega_k) (conjugate in the finite model). The returned
-    log omega is at least the log of the smallest normal float, so that omega = exp(log omega) > 0."""
+    r"""If hyperparameters are sampled, alpha | F by random-walk MH on log alpha with omega integrated out
+    (:func:`_alpha_log_target`, ``hyper_steps`` steps); then omega_k | F, alpha ~ Beta(alpha/K + m_k, N - m_k + 1)
+    (in log space). Together an exact draw of the block (alpha, omega) | F: alpha from its marginal kernel,
+    omega from its exact conditional. (Alternating alpha | omega with omega | alpha instead mixes slowly: the
+    unowned features' omega pin alpha.) The returned log omega is at least the log of the smallest normal
+    float, so that omega = exp(log omega) > 0. Returns (log omega, alpha, accepted alpha steps)."""
     N, K = F.shape
     dtype = jnp.result_type(float)
     k_w, k_a = jax.random.split(key)
     m = F.sum(0).astype(dtype)
+    acc = jnp.zeros((), jnp.int32)
+    if config.sample_hypers:
+        h = config.hyper
+        la, acc = _random_walk(k_a, lambda x: _alpha_log_target(x[0], h, m, N),
+                               jnp.log(jnp.asarray(alpha, dtype))[None], config.hyper_steps, config.hyper_step_size)
+        alpha = jnp.exp(la[0])
     shapes = jnp.concatenate([alpha / K + m, N - m + 1.0])
     lg = jax.random.loggamma(k_w, shapes, dtype=dtype)
     log_omega = lg[:K] - jnp.logaddexp(lg[:K], lg[K:])
-    if config.sample_hypers:
-        h = config.hyper
-        rate = h.alpha_rate - jnp.sum(log_omega) / K
-        alpha = jax.random.gamma(k_a, h.alpha_shape + K, dtype=dtype) / rate
-    return jnp.maximum(log_omega, jnp.log(jnp.finfo(dtype).tiny)), alpha
+    return jnp.maximum(log_omega, jnp.log(jnp.finfo(dtype).tiny)), alpha, acc
 
 
 def update_omega_alpha(key, state: BPHMMState, config: SamplerConfig) -> tuple[BPHMMState, OmegaAlphaInfo]:
     """The move of :func:`sample_omega_alpha` with ``state``'s F and alpha. Returns (state with the new log
     omega and alpha, :class:`OmegaAlphaInfo`)."""
-    log_omega, alpha = sample_omega_alpha(key, state.F, state.alpha, config)
-    return state._replace(log_omega=log_omega, alpha=alpha), OmegaAlphaInfo()
+    log_omega, alpha, acc = sample_omega_alpha(key, state.F, state.alpha, config)
+    tried = jnp.asarray(config.hyper_steps if config.sample_hypers else 0, jnp.int32)
+    return state._replace(log_omega=log_omega, alpha=alpha), OmegaAlphaInfo(accepted=acc, tried=tried)
 
 
 def _log_gamma_prior(x, shape, rate):
     return shape * jnp.log(rate) - gammaln(shape) + (shape - 1.0) * jnp.log(x) - rate * x
 
 
-def _gamma_kappa_log_target(lg, lk, hyper, n_diag, s_diag, n_off, s_off):
-    r"""The log density of (log gamma, log kappa) given the owned entries of eta: Gamma priors, the Jacobian
-    log gamma + log kappa of the log transform, and n_diag (n_off) owned diagonal (off-diagonal) entries with
-    log sums s_diag (s_off) of their Ga(gamma + kappa, 1) (Ga(gamma, 1)) densities, up to a constant."""
+def _gamma_kappa_log_target(lg, lk, hyper, counts, owned, num_f):
+    r"""The log density of (log gamma, log kappa) given z and F with eta integrated out: Gamma priors, the
+    Jacobian log gamma + log kappa of the log transform, and for every owned row j of every sequence i the
+    Dirichlet-multinomial of its transition counts n_ijk over the sequence's features with concentrations
+    gamma + kappa [j = k] (:func:`npbrs.model.bp_hmm.log_z_prior_collapsed` without its first-state term),
+    up to a constant. counts: (N, K, K); owned: (N, K, K) booleans; num_f: (N,) features per sequence."""
     g, k = jnp.exp(lg), jnp.exp(lk)
+    K = counts.shape[-1]
     lp = _log_gamma_prior(g, hyper.gamma_shape, hyper.gamma_rate) + lg
     lp += _log_gamma_prior(k, hyper.kappa_shape, hyper.kappa_rate) + lk
-    lp += (g + k - 1.0) * s_diag - n_diag * gammaln(g + k)
-    lp += (g - 1.0) * s_off - n_off * gammaln(g)
-    return lp
+    conc = g + k * jnp.eye(K, dtype=counts.dtype)
+    cells = jnp.where(owned, gammaln(conc + counts) - gammaln(conc), 0.0).sum(-1)  # (N, K)
+    row_conc = (num_f * g + k)[:, None]
+    rows = gammaln(row_conc) - gammaln(row_conc + counts.sum(-1)) + cells
+    row_owned = owned.any(-1)
+    return lp + jnp.sum(jnp.where(row_owned, rows, 0.0))
 
 
-def sample_gamma_kappa(key, F, eta, gamma, kappa, config: SamplerConfig):
-    r"""(gamma, kappa) | owned eta by random-walk MH on (log gamma, log kappa), the unowned entries integrated
-    out; then the unowned entries of eta are redrawn from their prior given the new values.
+def sample_gamma_kappa(key, F, z, mask, gamma, kappa, config: SamplerConfig):
+    r"""(gamma, kappa) | z, F by random-walk MH on (log gamma, log kappa) with eta integrated out
+    (:func:`_gamma_kappa_log_target`, ``hyper_steps`` steps), then every entry of eta | z, F, gamma, kappa
+    (:func:`sample_eta`). Together an exact draw of the block (gamma, kappa, eta) | z, F: the hyperparameters
+    from their marginal kernel, eta from its exact conditional. (Alternating (gamma, kappa) | eta with
+    eta | gamma, kappa instead mixes slowly: the owned eta pin gamma and kappa.)
 
-    Target: :math:`p(\gamma)p(\kappa)\prod_{(i,j,k)\ \text{owned}} \mathrm{Ga}(\eta_{ijk}; \gamma + \kappa[j=k], 1)`.
     Returns (gamma, kappa, eta, accepted)."""
     N, K = F.shape
     dtype = jnp.result_type(float)
     h = config.hyper
     Ff = F.astype(dtype)
     owned = (Ff[:, :, None] * Ff[:, None, :]) > 0
-    log_eta = jnp.log(jnp.maximum(eta, jnp.finfo(dtype).tiny))
-    eye = jnp.eye(K, dtype=dtype)
-    n_diag = jnp.sum(owned * eye)
-    n_off = jnp.sum(owned * (1 - eye))
-    s_diag = jnp.sum(jnp.where(owned, log_eta, 0.0) * eye)
-    s_off = jnp.sum(jnp.where(owned, log_eta, 0.0) * (1 - eye))
-
-    def log_target(lg, lk):
-        return _gamma_kappa_log_target(lg, lk, h, n_diag, s_diag, n_off, s_off)
-
-    k_steps, k_prior = jax.random.split(key)
-
-    def step(carry, kk):
-        lg, lk, cur, acc = carry
-        k_prop, k_u = jax.random.split(kk)
-        dg, dk = config.hyper_step_size * jax.random.normal(k_prop, (2,), dtype)
-        new = log_target(lg + dg, lk + dk)
-        ok = jnp.log(jax.random.uniform(k_u, dtype=dtype)) < new - cur
-        return (jnp.where(ok, lg + dg, lg), jnp.where(ok, lk + dk, lk), jnp.where(ok, new, cur), acc + ok), None
-
-    lg0, lk0 = jnp.log(gamma), jnp.log(kappa)
-    carry = (lg0, lk0, log_target(lg0, lk0), jnp.zeros((), jnp.int32))
-    (lg, lk, _, acc), _ = jax.lax.scan(step, carry, jax.random.split(k_steps, config.hyper_steps))
-    gamma, kappa = jnp.exp(lg), jnp.exp(lk)
-    shapes = jnp.broadcast_to(gamma + kappa * eye, (N, K, K))
-    fresh = _positive(jnp.exp(jax.random.loggamma(k_prior, shapes, dtype=dtype)))
-    return gamma, kappa, jnp.where(owned, eta, fresh), acc
+    counts = transition_counts(z, mask, K)
+    num_f = Ff.sum(-1)
+    k_steps, k_eta = jax.random.split(key)
+    x0 = jnp.stack([jnp.log(jnp.asarray(gamma, dtype)), jnp.log(jnp.asarray(kappa, dtype))])
+    x, acc = _random_walk(k_steps, lambda x: _gamma_kappa_log_target(x[0], x[1], h, counts, owned, num_f), x0,
+                          config.hyper_steps, config.hyper_step_size)
+    gamma, kappa = jnp.exp(x[0]), jnp.exp(x[1])
+    return gamma, kappa, sample_eta(k_eta, F, z, mask, gamma, kappa), acc
 
 
-def update_gamma_kappa(key, state: BPHMMState, config: SamplerConfig) -> tuple[BPHMMState, HyperInfo]:
+def update_gamma_kappa(key, state: BPHMMState, mask, config: SamplerConfig) -> tuple[BPHMMState, HyperInfo]:
     """The move of :func:`sample_gamma_kappa` with ``state``'s F, eta, gamma and kappa, when the configuration
     samples the hyperparameters (else the state unchanged and zero counts). Returns (state with the new
     gamma, kappa and eta, :class:`HyperInfo`)."""
     if not config.sample_hypers:
         zero = jnp.zeros((), jnp.int32)
         return state, HyperInfo(accepted=zero, tried=zero)
-    gamma, kappa, eta, acc = sample_gamma_kappa(key, state.F, state.eta, state.gamma, state.kappa, config)
+    gamma, kappa, eta, acc = sample_gamma_kappa(key, state.F, state.z, mask, state.gamma, state.kappa, config)
     return state._replace(gamma=gamma, kappa=kappa, eta=eta), HyperInfo(
         accepted=acc, tried=jnp.asarray(config.hyper_steps, jnp.int32))
