@@ -25,6 +25,7 @@ from npbrs.model.bp_hmm import (
     bp_hmm_model,
     log_feature_prior_collapsed,
     log_z_prior_collapsed,
+    transition_counts,
 )
 from npbrs.model.emissions.ar_gaussian import ARGaussian, ARParams
 
@@ -296,7 +297,6 @@ def test_gamma_kappa_move_targets_the_collapsed_switching_prior():
     (:func:`log_z_prior_collapsed`, checked above against the Polya urn on every path and against the model's
     chain averaged over eta), on z that visit every owned feature of sequences of different lengths."""
     from npbrs.inference.moves.conditionals import _gamma_kappa_log_target
-    from npbrs.model.bp_hmm import transition_counts
 
     F = jnp.array([[1, 0, 1, 1], [1, 1, 0, 0], [0, 0, 0, 1]], bool)
     z = jnp.array([[0, 0, 2, 2, 3, 0, 0, 3], [1, 1, 1, 0, 0, 0, 1, 0], [3, 3, 3, 3, 3, 3, 0, 0]], jnp.int32)
@@ -388,6 +388,59 @@ def test_z_prior_is_the_model_chain_averaged_over_eta():
         exact = float(jnp.exp(log_z_prior_collapsed(z, F.astype(bool), mask, GAMMA, KAPPA)))
         zscore = (probs.mean() - exact) / (probs.std(ddof=1) / np.sqrt(num))
         assert abs(zscore) < Z_MAX, (z, probs.mean(), exact, zscore)
+
+
+def _eta_conditional_zscores(draw_eta):
+    """z-scores of eta | z, F drawn 4,000 times by ``draw_eta`` against the exact conditional: for every owned
+    row, pi_j = eta_j / sum_k eta_jk ~ Dir(gamma + kappa [j = k] + n_jk) over the owned k and the row's sum
+    C_j ~ Ga(K_i gamma + kappa, 1) (the likelihood of z sees pi only); every unowned entry ~ Ga(gamma +
+    kappa [j = k], 1). Transitions are asymmetric (n_01 = 3, n_10 = 0), so transposed counts show."""
+    F = jnp.array([[1, 0, 1], [1, 1, 1]], bool)
+    z = jnp.array([[0, 2, 0, 2, 0, 2, 2, 0], [0, 1, 1, 2, 0, 1, 0, 1]], jnp.int32)
+    mask = jnp.array([[1] * 8, [1] * 6 + [0] * 2], bool)
+    num = 4_000
+    etas = np.asarray(jax.jit(jax.vmap(lambda k: draw_eta(k, F, z, mask, GAMMA, KAPPA)))(
+        jax.random.split(jax.random.key(11), num)))
+    counts = np.asarray(transition_counts(z, mask, K))
+    Fn = np.asarray(F)
+    zs = []
+    for i in range(2):
+        own = np.flatnonzero(Fn[i])
+        for j in range(K):
+            conc = GAMMA + KAPPA * (np.arange(K) == j)
+            if not Fn[i, j]:
+                mean = var = conc  # Ga(conc, 1) entries
+                x = etas[:, i, j]
+                zs += list((x.mean(0) - mean) / np.sqrt(var / num))
+                continue
+            a = conc[own] + counts[i, j, own]
+            pi = etas[:, i, j, own] / etas[:, i, j, own].sum(-1, keepdims=True)
+            mean, var = a / a.sum(), a * (a.sum() - a) / (a.sum() ** 2 * (a.sum() + 1))
+            zs += list((pi.mean(0) - mean) / np.sqrt(var / num))
+            shape_c = len(own) * GAMMA + KAPPA
+            c = etas[:, i, j, own].sum(-1)
+            zs.append((c.mean() - shape_c) / np.sqrt(shape_c / num))
+            unowned = np.setdiff1d(np.arange(K), own)
+            if unowned.size:
+                x = etas[:, i, j, unowned]
+                zs += list((x.mean(0) - conc[unowned]) / np.sqrt(conc[unowned] / num))
+    return np.array(zs)
+
+
+def test_eta_draws_are_the_exact_conditional_and_the_eta_mutants_are_not():
+    """sample_eta draws eta | z, F exactly (means of the normalised rows, their sums and the unowned entries,
+    z-scores over 4,000 draws), and the two mutants of the eta update that the Geweke test cannot see
+    (tests/geweke_mutations.py: counts transposed, counts ignored) fail the same check."""
+    import geweke_mutations as gm
+    from npbrs.inference.moves import conditionals
+
+    zs = _eta_conditional_zscores(lambda *a: conditionals.sample_eta(*a))
+    assert np.all(np.abs(zs) < Z_MAX), np.round(zs, 2)
+    for mutant in (m for m in gm.MUTANTS if m.name.startswith("eta_")):
+        with gm.applied(mutant):
+            bad = _eta_conditional_zscores(lambda *a: conditionals.sample_eta(*a))
+        print(mutant.name, np.round(np.max(np.abs(bad)), 1))
+        assert np.max(np.abs(bad)) > Z_MAX, (mutant.name, np.round(bad, 2))
 
 
 # --- (d) flips: z summed out, omega held ------------------------------------------------------------------
