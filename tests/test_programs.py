@@ -62,3 +62,52 @@ def test_the_cache_keeps_the_most_recent_programs_only():
     assert programs.shared("test", (programs.MAX_PROGRAMS + 1,), object) is made[-1]
     assert programs.shared("test", (0,), object) is not made[0]  # evicted, built again
     programs.clear()
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_the_chunk_compiled_ahead_is_the_one_its_first_call_uses(devices):
+    """The run driver compiles its chunk on a thread while the chains' start is computed
+    (npbrs.inference.run._compile_ahead). The program it compiles must be the one the loop's first call then
+    runs, for chains on one device and split over two (a mismatch of shapes, weak types or shardings would
+    compile a second program, and the ahead compile would only cost time): after the ahead compile and the real
+    call, the jitted function holds one executable."""
+    import jax
+
+    from npbrs.inference import run as run_module
+    from npbrs.inference.shapes import CompileCounter
+
+    CompileCounter.snapshot()  # its listeners registered before the ahead compile
+
+    if devices > jax.local_device_count():
+        pytest.skip("needs two host devices (tests/conftest.py)")
+    if not jax.config.jax_compilation_cache_dir:
+        pytest.skip("the suite's persistent compilation cache is not set (tests/conftest.py sets it)")
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:devices]), ("chain",))
+    sharding = None if devices == 1 else jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("chain"))
+
+    @jax.jit
+    def chunk(states, keys, start, n, data):
+        return states["x"] * data + start + n + keys[:, :1].astype(states["x"].dtype), states["k"] + 1
+
+    def call(states, keys, start, n):
+        if sharding is not None:
+            states, keys = jax.device_put((states, keys), sharding)
+        return chunk(states, keys, start, n, jnp.ones(3))
+
+    call.jitted, call.chain_sharding = chunk, sharding
+    states = {"x": jnp.zeros((2, 3)), "k": jnp.zeros((2,), jnp.int32)}
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    ahead = run_module._compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3))
+    assert ahead is not None
+    ahead.join()
+    assert ahead.seconds is not None
+    if sharding is not None:
+        jax.device_put((states, keys), sharding)  # the small programs that split the arrays, compiled here
+    before = CompileCounter.snapshot()
+    call(states, keys, 0, 1)
+    call(states, keys, 3, 2)
+    after = CompileCounter.since(before)
+    assert after["compiles"] == 0 and after["cache_hits"] == 0, after  # neither compiled nor fetched again
+    assert chunk._cache_size() == 1
+    # a chunk compiled already is not compiled again
+    assert run_module._compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3)) is None
