@@ -263,15 +263,18 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
 
     from _common import plot_segmentations
 
+    from npbrs.analysis.metrics import hamming_many_to_one
+
     args.out.mkdir(parents=True, exist_ok=True)
     truth = demos["true_skill"].values
     mask = np.arange(demos.sizes["time"])[None, :] < demos["length"].values[:, None]
     rows = []
     for method, (z, labels, summary) in result.items():
-        # many-to-one: every inferred skill read as the true skill holding most of its steps (None: an error)
-        mapped = np.vectorize(lambda k: -1 if labels.get(int(k)) is None else labels[int(k)])(z)
+        # many-to-one: every inferred skill read as the true skill holding more than half of its steps (none:
+        # an error), npbrs.analysis.metrics.hamming_many_to_one with the thesis's threshold
+        error = hamming_many_to_one(z, truth, mask, threshold=0.5)
         rows.append({"method": METHODS[method][0], "hamming": round(float(summary["hamming"]), 4),
-                     "many_to_one_error": round(float(np.mean(mapped[mask] != truth[mask])), 4),
+                     "many_to_one_error": round(float(error), 4),
                      "skills_found": int(summary["n_skills"]), "true_skills": int(summary["true_skills"]),
                      "sweeps": int(summary["sweeps"]), "chains": int(summary.get("chains", args.chains)),
                      "wall_s": round(float(summary["wall_s"]), 1)})

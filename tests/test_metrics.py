@@ -13,6 +13,7 @@ from npbrs.analysis.metrics import (
     count_skills,
     count_switches,
     hamming_distance,
+    hamming_many_to_one,
     least_squares_segmentation,
     majority_labels,
 )
@@ -80,6 +81,53 @@ def test_one_state_per_sequence_on_mocap6_matches_published_figure():
     h = hamming_distance(z_est, ds["true_skill"].values, mask)
     assert 0.77 < h < 0.79
     assert hamming_distance(ds["true_skill"].values, ds["true_skill"].values, mask) == 0.0
+
+
+def test_many_to_one_hand_computed_cases():
+    # Co-occurrence as above, [[2, 0, 0], [1, 4, 0], [0, 0, 2]]: each row's largest count, 2 + 4 + 2 of 9.
+    assert hamming_many_to_one(Z_EST, Z_TRUE, MASK) == pytest.approx(1 / 9)
+    # A true behaviour split into two estimated ones costs nothing many-to-one, half the steps one-to-one.
+    mask = np.ones((1, 6), dtype=bool)
+    z_true = np.array([[0, 0, 0, 0, 1, 1]])
+    z_split = np.array([[4, 4, 6, 6, 8, 8]])
+    assert hamming_many_to_one(z_split, z_true, mask) == 0.0
+    assert hamming_distance(z_split, z_true, mask) == pytest.approx(2 / 6)
+    # Two true behaviours merged into one estimated: the minority's steps are errors either way.
+    z_merged = np.array([[3, 3, 3, 3, 3, 3]])
+    assert hamming_many_to_one(z_merged, z_true, mask) == pytest.approx(2 / 6)
+    assert hamming_distance(z_merged, z_true, mask) == pytest.approx(2 / 6)
+    # Est 1 holds true (0, 0, 1, 2, 2, 2) -> 3 of 6 right (true 2); est 2 holds true (1, 1) -> 2 of 2.
+    z_est = np.array([[1, 1, 1, 1, 1, 1, 2, 2]])
+    z_true = np.array([[0, 0, 1, 2, 2, 2, 1, 1]])
+    mask = np.ones((1, 8), dtype=bool)
+    assert hamming_many_to_one(z_est, z_true, mask) == pytest.approx(3 / 8)
+    # one-to-one: 1 -> 2 (3 steps), 2 -> 1 (2 steps); the same 5 of 8 here
+    assert hamming_distance(z_est, z_true, mask) == pytest.approx(3 / 8)
+    # Masked-out steps are not read (the padding's garbage labels would otherwise count).
+    z_est2, z_true2 = Z_EST.copy(), Z_TRUE.copy()
+    z_est2[1, 4], z_true2[1, 4] = 5, 77
+    assert hamming_many_to_one(z_est2, z_true2, MASK) == pytest.approx(1 / 9)
+
+
+def test_many_to_one_threshold_and_bounds():
+    # est 1: true (0, 0, 3, 3) exactly half and half, not "more than half" -> all 4 steps errors with 0.5;
+    # est 2: true (3, 3) -> right.
+    z_est = np.array([[1, 1, 1, 1, 2, 2]])
+    z_true = np.array([[0, 0, 3, 3, 3, 3]])
+    mask = np.ones((1, 6), dtype=bool)
+    assert hamming_many_to_one(z_est, z_true, mask) == pytest.approx(2 / 6)
+    assert hamming_many_to_one(z_est, z_true, mask, threshold=0.5) == pytest.approx(4 / 6)
+    with pytest.raises(ValueError, match="threshold"):
+        hamming_many_to_one(z_est, z_true, mask, threshold=1.0)
+    # never above one-to-one; one label per step scores 0 many-to-one
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        z_true = rng.integers(0, 4, size=(2, 30))
+        z_est = rng.integers(0, 7, size=(2, 30))
+        mask = rng.random((2, 30)) < 0.8
+        assert hamming_many_to_one(z_est, z_true, mask) <= hamming_distance(z_est, z_true, mask) + 1e-12
+    unique = np.arange(60).reshape(2, 30)
+    assert hamming_many_to_one(unique, z_true, mask) == 0.0
 
 
 def test_majority_labels():

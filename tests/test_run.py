@@ -61,6 +61,11 @@ def test_run_directory_and_summary(demos, tmp_path):
     best = max(sum(int(np.sum((found == k) & (truth == j))) for j, k in enumerate(perm))
                for perm in itertools.permutations(range(5), 2))
     assert on_disk["hamming"] == pytest.approx(1.0 - best / mask.sum(), abs=1e-12)
+    # many-to-one: every found skill read as the true skill holding most of its steps
+    most = sum(max(int(np.sum((found == k) & (truth == j))) for j in np.unique(truth)) for k in np.unique(found))
+    assert on_disk["hamming_many_to_one"] == pytest.approx(1.0 - most / mask.sum(), abs=1e-12)
+    assert on_disk["hamming_many_to_one"] <= on_disk["hamming"] + 1e-12
+    assert on_disk["true_skills"] == np.unique(truth).size
     post = _posterior(out)
     assert post["log_joint"].shape == (2, 8)
     assert np.all(np.isfinite(post["log_joint"]))

@@ -15,6 +15,7 @@ from npbrs.inference.metrics import (  # noqa: F401
     count_skills,
     count_switches,
     hamming_distance,
+    hamming_many_to_one,
     least_squares_segmentation,
     majority_labels,
     z_convergence,

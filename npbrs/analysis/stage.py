@@ -4,7 +4,9 @@ The driver (:mod:`npbrs.inference.run`) writes a run directory whose summary say
 their own. :func:`evaluate_run` then reads the finished run and adds to ``summary.json``
 
 - with true skills in the demonstrations: ``hamming`` (of the chosen segmentation, after the one-to-one
-  Hungarian alignment), ``true_skills`` and ``true_switches_per_trajectory``;
+  Hungarian alignment), ``hamming_many_to_one`` (every inferred skill read as the true skill holding most of
+  its steps, so splitting a true skill costs nothing: read it beside ``n_skills``), ``true_skills`` and
+  ``true_switches_per_trajectory``;
 - for demonstrations simulated in a domain npbrs knows: the replay figures of
   :func:`npbrs.analysis.evaluate.evaluate_segmentation` (``reward_ratio``, ``skill_labels``, ...);
 - with ``holdout`` in the configuration: the held-out scores (:mod:`npbrs.analysis.heldout`), also in
@@ -24,7 +26,7 @@ import numpy as np
 from npbrs.errors import InputError, NpbrsError
 from npbrs.inference import rundir
 from npbrs.inference.config import RunConfig, read_config
-from npbrs.inference.metrics import count_skills, count_switches, hamming_distance
+from npbrs.inference.metrics import count_skills, count_switches, hamming_distance, hamming_many_to_one
 
 __all__ = ["RunConfig", "evaluate_run", "resume", "run"]
 
@@ -113,6 +115,7 @@ def _evaluate_segmentation(run_dir: Path, summary: dict, cfg: RunConfig, ds, emi
         off = emission.time_offset
         truth = np.asarray(ds["true_skill"].values)[:, off : off + mask.shape[1]].astype(np.int64)
         figures["hamming"] = float(hamming_distance(z_best, truth, mask))
+        figures["hamming_many_to_one"] = float(hamming_many_to_one(z_best, truth, mask))
         figures["true_skills"] = int(count_skills(truth, mask))
         figures["true_switches_per_trajectory"] = float(np.mean(count_switches(truth, mask)))
     try:

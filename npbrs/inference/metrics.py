@@ -7,6 +7,8 @@ row-major order (sequence by sequence, time within sequence), M = mask.sum() of 
 
 - :func:`hamming_distance` / :func:`align_labels`: the normalised Hamming distance after a one-to-one
   (Hungarian) alignment of estimated to true labels, pooled over sequences (Fox et al. 2014).
+- :func:`hamming_many_to_one`: the error when every estimated label is read as the true label holding most of
+  its steps (several estimated labels may map to one true label, so splitting a true behaviour costs nothing).
 - :func:`majority_labels`: the thesis's labelling of an inferred skill by the true skill holding more
   than half of its steps.
 - :func:`count_switches`, :func:`count_skills`: the thesis's table columns.
@@ -26,6 +28,7 @@ from scipy.optimize import linear_sum_assignment
 __all__ = [
     "hamming_distance",
     "align_labels",
+    "hamming_many_to_one",
     "majority_labels",
     "count_switches",
     "count_skills",
@@ -83,6 +86,44 @@ def align_labels(z_est: np.ndarray, z_true: np.ndarray, mask: np.ndarray) -> dic
     est_labels, true_labels, counts = _contingency(est, true)
     rows, cols = linear_sum_assignment(counts, maximize=True)
     return {int(est_labels[r]): int(true_labels[c]) for r, c in zip(rows, cols)}
+
+
+def hamming_many_to_one(z_est: np.ndarray, z_true: np.ndarray, mask: np.ndarray,
+                        threshold: float | None = None) -> float:
+    r"""Normalised Hamming distance after a many-to-one map of estimated to true labels.
+
+    With co-occurrence counts :math:`C_{et}` over the M pooled masked steps, every estimated label e is read
+    as the true label :math:`\arg\max_t C_{et}` holding most of its steps (ties: the smallest true label),
+    so several estimated labels may map to one true label and a true behaviour split into several estimated
+    ones costs nothing:
+
+    .. math:: h_{m:1} = 1 - \frac{1}{M} \sum_e \max_t C_{et}.
+
+    It is a lower bound of :func:`hamming_distance` (the one-to-one map is one of the many-to-one maps), and
+    0 for any refinement of the truth (one estimated label per step would score 0): read it beside the
+    one-to-one figure and the number of estimated labels. With ``threshold`` (e.g. 0.5, the thesis's
+    "more than half", as :func:`majority_labels`), an estimated label whose largest share of its steps is
+    not above the threshold maps to nothing and all its steps count as errors.
+
+    Parameters
+    ----------
+    z_est, z_true : int arrays (N, T)
+    mask : bool array (N, T), at least one True
+    threshold : float in [0, 1), optional
+
+    Returns
+    -------
+    float
+        In [0, 1].
+    """
+    if threshold is not None and not 0.0 <= threshold < 1.0:
+        raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+    est, true = _masked_pair(z_est, z_true, mask)
+    _, _, counts = _contingency(est, true)
+    best = counts.max(axis=1)
+    if threshold is not None:
+        best = np.where(best / counts.sum(axis=1) > threshold, best, 0)
+    return float(1.0 - best.sum() / est.size)
 
 
 def majority_labels(
