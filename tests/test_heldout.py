@@ -80,11 +80,12 @@ def test_unseen_demonstrations_and_no_labels(highway_run):
     root, run, _, held = highway_run
     result = evaluate_heldout(run, root / "held.nc", tolerance=3, write=False)
     assert result["hamming"] < 0.2 and result["tolerance"] == 3
+    assert 0.0 <= result["hamming_many_to_one"] <= result["hamming"] + 1e-12
     assert set(heldout_columns(result)) == {"held-out action log-lik/step", "held-out action accuracy",
                                             "held-out Hamming", "held-out change-point F1"}
     save_demonstrations(held.drop_vars("true_skill"), root / "unlabelled.nc")
     bare = evaluate_heldout(run, root / "unlabelled.nc", write=False)
-    assert "hamming" not in bare and "change_point_f1" not in bare
+    assert "hamming" not in bare and "hamming_many_to_one" not in bare and "change_point_f1" not in bare
     assert bare["action_log_lik_per_step"] == result["action_log_lik_per_step"]
 
 

@@ -29,7 +29,8 @@ smoothed p_d(z_t | y). Then:
   (computed from the past only, so it is a prediction);
 - **segmentation** (when the file has ``true_skill``): per draw, each step's most probable mode under the
   smoother, scored by the Hamming distance after Hungarian alignment (:func:`~npbrs.analysis.metrics.
-  hamming_distance`) and by change-point precision, recall and F1 within ``tolerance`` steps
+  hamming_distance`; ``hamming_many_to_one`` beside it, :func:`~npbrs.analysis.metrics.hamming_many_to_one`)
+  and by change-point precision, recall and F1 within ``tolerance`` steps
   (:func:`~npbrs.analysis.metrics.change_point_scores`); the figures are means over the draws (labels differ
   between draws, so the draws' marginals are never averaged).
 
@@ -227,7 +228,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
     import jax
     import jax.numpy as jnp
 
-    from npbrs.analysis.metrics import change_point_scores, count_switches, hamming_distance
+    from npbrs.analysis.metrics import change_point_scores, count_switches, hamming_distance, hamming_many_to_one
     from npbrs.inference import guards
     from npbrs.model.messages import forward_backward
     from npbrs.io import load_demonstrations
@@ -309,6 +310,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
         scores = [change_point_scores(z, truth, mask, tolerance=int(tolerance)) for z in decoded]
         result.update({
             "hamming": float(np.mean([hamming_distance(z, truth, mask) for z in decoded])),
+            "hamming_many_to_one": float(np.mean([hamming_many_to_one(z, truth, mask) for z in decoded])),
             "change_point_precision": float(np.mean([s["precision"] for s in scores])),
             "change_point_recall": float(np.mean([s["recall"] for s in scores])),
             "change_point_f1": float(np.mean([s["f1"] for s in scores])),

@@ -48,7 +48,12 @@ class RunConfig:
     z_thin : keep z (and the emission parameters) every z_thin sweeps
     chunk : sweeps per jitted call (progress and time-limit granularity)
     checkpoint_every : seconds between checkpoints (0: after every chunk)
-    emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl)
+    emission_options : extra keyword arguments of the emission (e.g. discount, tau for irl; for ar, scale of
+        the prior scale S0 = scale * cov(first differences), nu and col_precision, see ARGaussian)
+    hyper : Gamma(shape, rate) hyperpriors of the beta process and the transitions, replacing those of
+        :class:`npbrs.model.bp_hmm.HyperPrior` that are given (alpha_shape, alpha_rate, gamma_shape, gamma_rate,
+        kappa_shape, kappa_rate; default alpha ~ Ga(1, 0.2), gamma ~ Ga(1, 1), kappa ~ Ga(1, 0.02)): alpha sets
+        how many skills a sequence has, kappa how sticky the skills are (docs/results/real_recordings.md)
     dynamics_options : keyword arguments of the learned model of continuous domains (num_successors,
         n_estimators, max_samples; see npbrs.domains.continuous.learned_lookahead)
     features : the reward features of demonstrations without a simulated domain or --mdp (dynamics
@@ -104,6 +109,7 @@ class RunConfig:
     chunk: int = 25
     checkpoint_every: float = 120.0
     emission_options: dict = field(default_factory=dict)
+    hyper: dict = field(default_factory=dict)
     dynamics_options: dict = field(default_factory=dict)
     features: str = "auto"
     num_features: int = 0
@@ -162,6 +168,13 @@ class RunConfig:
             if given is not None and given != self.discount:
                 raise ConfigError(f"--discount {self.discount} and emission_options discount = {given} disagree; "
                                   "give one of them")
+        unknown = sorted(set(self.hyper) - set(HyperPrior._fields))
+        if unknown:
+            raise ConfigError(f"hyper: unknown hyperprior(s) {', '.join(unknown)}; known: "
+                              f"{', '.join(HyperPrior._fields)}")
+        for key, value in self.hyper.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or value == float("inf"):
+                raise ConfigError(f"hyper: {key} must be a positive finite number, got {value!r}")
         if self.precision not in ("float64", "float32"):
             raise ConfigError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
         if self.anneal and (len(self.anneal) != 2 or not 0 <= self.anneal[0] < self.anneal[1]):
@@ -215,6 +228,6 @@ def read_config(run_dir) -> RunConfig:
 def sampler_config(cfg: RunConfig) -> SamplerConfig:
     """The sampler's static configuration (truncation, moves, starting segmentation) of a run's options."""
     return SamplerConfig(
-        num_modes=cfg.num_modes, hyper=HyperPrior(), flips=cfg.flips, birth_death=cfg.birth_death,
+        num_modes=cfg.num_modes, hyper=HyperPrior(**{k: float(v) for k, v in cfg.hyper.items()}), flips=cfg.flips, birth_death=cfg.birth_death,
         split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
     )
