@@ -2,7 +2,9 @@
 
 Each run is ``npbrs run`` through the Python API with a time limit (compile time included); the Hamming
 distance of every sweep's z to the human labels (Hungarian alignment, pooled, unmatched states counted as
-errors) and the wall time at which it was reached come from the run's draws. Prints a Markdown table and
+errors) and the wall time at which it was reached come from the run's draws; beside the chosen draw's
+one-to-one Hamming, its many-to-one Hamming (``hamming_m2o_chosen``: every inferred behaviour read as the human
+label holding most of its steps) and the number of behaviours found and labelled. Prints a Markdown table and
 writes it, a CSV and a plot into docs/results/.
 
     python benchmarks/mocap6.py --seeds 1 2 3 --time-limit 600 --chains 1
@@ -82,6 +84,9 @@ def main(argv=None):
             row = {"chains": chains, "seed": seed, "sweeps": summary["sweeps"], "wall_s": summary["wall_s"],
                    "hamming_chosen": summary["hamming"], "skills_chosen": summary["n_skills"],
                    "sweeps_per_s": summary["sweeps"] / summary["wall_s"]}
+            # many-to-one (every inferred behaviour read as its majority label) and the true behaviour count
+            row["hamming_m2o_chosen"] = summary["hamming_many_to_one"]
+            row["true_skills"] = summary["true_skills"]
             for t in checkpoints:
                 if t <= args.time_limit + 1:
                     sel = elapsed[0] <= t
@@ -168,10 +173,12 @@ def heldout_folds(args) -> int:
                 row = {"chains": chains, "seed": seed, "held_out": names[fold],
                        "held_out_steps": out["steps"], "sweeps": summary["sweeps"], "wall_s": summary["wall_s"],
                        "skills_chosen": summary["n_skills"], "hamming_chosen": summary["hamming"],
+                       "hamming_m2o_chosen": summary["hamming_many_to_one"],
                        "insample_log_density": own["state_log_density_per_step"],
                        "insample_hamming": own["hamming"],
                        "heldout_log_density": out["state_log_density_per_step"],
-                       "heldout_hamming": out["hamming"], "heldout_cp_f1": out["change_point_f1"],
+                       "heldout_hamming": out["hamming"], "heldout_hamming_m2o": out["hamming_many_to_one"],
+                       "heldout_cp_f1": out["change_point_f1"],
                        "heldout_skills_used": out["skills_used"],
                        "heldout_true_skills": int(np.unique(held["true_skill"].values[0, : out["steps"]]).size),
                        "draws": out["draws"], "load_average": round(os.getloadavg()[0], 2)}
@@ -183,7 +190,8 @@ def heldout_folds(args) -> int:
     cols = [c for c in rows[0] if c != "load_average"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+        lines.append("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols)
+                     + " |")  # rows collected from folds run before a column existed leave it blank
     table = "\n".join(lines)
 
     def mean(key):
@@ -212,7 +220,7 @@ def heldout_folds(args) -> int:
     with open(out / f"mocap6{tag}.csv", "w") as fh:
         fh.write(",".join(cols) + "\n")
         for r in rows:
-            fh.write(",".join(str(r[c]) for c in cols) + "\n")
+            fh.write(",".join(str(r.get(c, "")) for c in cols) + "\n")
     return 0
 
 
