@@ -44,6 +44,8 @@ GRID = {
     "alpha~Ga(1,1)": {"hyper": {"alpha_rate": 1.0}},
     "S0 scale 2": {"emission_options": {"scale": 2.0}},
     "S0 scale 8": {"emission_options": {"scale": 8.0}},
+    "kappa~Ga(1,0.002), S0 scale 8": {"hyper": {"kappa_rate": 0.002}, "emission_options": {"scale": 8.0}},
+    "kappa~Ga(1,0.002), standardised": {"hyper": {"kappa_rate": 0.002}, "standardise": True},
 }
 
 
@@ -166,8 +168,12 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     p.add_argument("--time-limit", type=float, default=120.0)
+    p.add_argument("--sweeps", type=int, default=None,
+                   help="at most this many sweeps per run as well (settings that compile anew then get as many "
+                        "sweeps as those that load the compiled sweep from the cache, with a longer --time-limit)")
     p.add_argument("--grid", action="store_true", help="the granularity grid (module docstring)")
-    p.add_argument("--settings", nargs="+", default=None, help="with --grid, these settings of GRID only")
+    p.add_argument("--settings", nargs="*", default=None,
+                   help="with --grid, run these settings of GRID only (none: only rewrite the table from the runs)")
     p.add_argument("--hmm-only", action="store_true", help="only the HMM rows (seconds)")
     p.add_argument("--hmm-restarts", type=int, default=5)
     p.add_argument("--mocap6", default=None, help="mocap6 folder: add the HMM on mocap6 (12 states)")
@@ -181,7 +187,7 @@ def main(argv=None) -> int:
     prepare_environment()
     configure_jax()
     from npbrs import RunConfig, run
-    from npbrs.analysis.granularity import run_grid
+    from npbrs.analysis.granularity import choose_by_heldout, run_grid
     from npbrs.io import load_demonstrations
 
     runs = Path(args.runs)
@@ -195,9 +201,9 @@ def main(argv=None) -> int:
                  "heldout_log_density: the held-out posterior-predictive log density per step of the states as "
                  "recorded (npbrs: npbrs.analysis.heldout; HMM: its forward log-likelihood per step).")
     if args.grid:
-        base = RunConfig(demos=str(train_path), emission="ar", chains=1, sweeps=None, time_limit=args.time_limit,
+        base = RunConfig(demos=str(train_path), emission="ar", chains=1, sweeps=args.sweeps, time_limit=args.time_limit,
                          holdout=str(held_path))
-        names = args.settings or list(GRID)
+        names = list(GRID) if args.settings is None else args.settings  # --settings with none: only the table
         for seed in args.seeds:
             settings, offsets = {}, {}
             for name in names:
@@ -206,15 +212,23 @@ def main(argv=None) -> int:
                     std_train, std_held, offsets[name] = data_files(runs, standardise=True)
                     changes.update(demos=str(std_train), holdout=str(std_held))
                 settings[name] = {"seed": seed, **changes}
-            rows = run_grid(base, settings, runs / f"grid_s{seed}", offsets=offsets)
-            rows = [{**npbrs_row(json.loads((runs / f"grid_s{seed}" / r["setting"] / "summary.json").read_text()),
-                                 r["setting"], seed, offsets.get(r["setting"], 0.0)), "chosen": r["chosen"]}
-                    for r in rows]
-            for row in rows:
+            if settings:
+                run_grid(base, settings, runs / f"grid_s{seed}", offsets=offsets)
+            # the table: every setting of GRID run so far for this seed (also by earlier calls), chosen among all
+            rows = []
+            for name in GRID:
+                path = runs / f"grid_s{seed}" / name / "summary.json"
+                if path.exists():
+                    offset = data_files(runs, standardise=True)[2] if GRID[name].get("standardise") else 0.0
+                    rows.append(npbrs_row(json.loads(path.read_text()), name, seed, offset))
+            chosen = choose_by_heldout(rows)
+            for i, row in enumerate(rows):
+                row["chosen"] = i == chosen
                 print(json.dumps(row), flush=True)
+            limit = f"at most {args.time_limit:g} s" + (f" and {args.sweeps} sweeps" if args.sweeps else "")
             write(out, f"basicmotions_grid{tag}_s{seed}", "BasicMotions: granularity settings of the ar emission, "
-                  "chosen by held-out log density", data_text + f" One chain, {args.time_limit:g} s per setting "
-                  "(compile included). chosen: the largest held-out log density per step "
+                  "chosen by held-out log density", data_text + f" One chain, {limit} per setting "
+                  "(compile included; see the sweeps column). chosen: the largest held-out log density per step "
                   "(npbrs.analysis.granularity.choose_by_heldout); the labels do not enter the choice.", rows)
         return 0
 

@@ -124,3 +124,28 @@ def test_choose_by_heldout():
     assert choose_by_heldout([{"x": 2.0}, {"x": 5.0}], key="x") == 1
     with pytest.raises(ValueError, match="no row has a finite"):
         choose_by_heldout(rows[2:4])
+
+
+@pytest.mark.slow
+def test_run_grid_scores_every_setting_and_marks_the_choice(tiny_ar_demos, tmp_path):
+    """Two settings that share one compiled sweep (the prior scale S0 is an argument of the program), each
+    scored on held-out demonstrations; the chosen row is the one with the best held-out density."""
+    import json
+
+    import tiny
+
+    from npbrs.analysis.granularity import run_grid
+
+    base = RunConfig(demos=tiny_ar_demos, **tiny.RUN, sweeps=4, seed=1, z_thin=1,
+                     holdout=tiny_ar_demos)
+    rows = run_grid(base, {"fine": {"emission_options": {"scale": 0.1}}, "coarse": {"emission_options": {"scale": 50.0}}},
+                    tmp_path, offsets={"coarse": -100.0})
+    assert [r["setting"] for r in rows] == ["fine", "coarse"]
+    for row in rows:
+        held = json.loads((tmp_path / row["setting"] / "summary.json").read_text())["heldout"]
+        offset = -100.0 if row["setting"] == "coarse" else 0.0
+        assert row["heldout_log_density"] == pytest.approx(held["state_log_density_per_step"] + offset)
+        assert row["true_skills"] == 2 and 0.0 <= row["hamming_many_to_one"] <= row["hamming"] <= 1.0
+    assert [r["chosen"] for r in rows] == [True, False]  # the offset sinks "coarse"
+    with pytest.raises(ValueError, match="offsets for settings not in the grid"):
+        run_grid(base, {"fine": {}}, tmp_path, offsets={"other": 1.0})
