@@ -124,7 +124,8 @@ def npbrs_row(summary: dict, name: str, seed: int, offset: float = 0.0) -> dict:
     held = summary.get("heldout", {})
     row = {"method": f"npbrs ar, {name}", "seed": seed, "wall_s": summary["wall_s"], "sweeps": summary["sweeps"],
            "hamming": summary["hamming"], "hamming_many_to_one": summary["hamming_many_to_one"],
-           "n_skills": summary["n_skills"], "true_skills": summary["true_skills"]}
+           "n_skills": summary["n_skills"], "true_skills": summary["true_skills"],
+           "switches": summary["switches_per_trajectory"], "true_switches": summary["true_switches_per_trajectory"]}
     if "state_log_density_per_step" in held:
         row.update(heldout_log_density=held["state_log_density_per_step"] + offset, heldout_hamming=held["hamming"],
                    heldout_hamming_many_to_one=held["hamming_many_to_one"], heldout_skills_used=held["skills_used"])
@@ -133,7 +134,8 @@ def npbrs_row(summary: dict, name: str, seed: int, offset: float = 0.0) -> dict:
     return row
 
 
-COLS = ["method", "seed", "sweeps", "wall_s", "hamming", "hamming_many_to_one", "n_skills", "true_skills",
+COLS = ["method", "seed", "sweeps", "wall_s", "hamming", "hamming_many_to_one", "n_skills", "true_skills", "switches",
+        "true_switches",
         "heldout_log_density", "heldout_hamming", "heldout_hamming_many_to_one", "heldout_skills_used", "chosen"]
 
 
