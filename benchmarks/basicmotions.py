@@ -78,7 +78,7 @@ def hmm_baseline(train, held, n_states: int, seed: int, restarts: int = 5, offse
         from hmmlearn.hmm import GaussianHMM
     except ImportError as err:  # pragma: no cover - the optional extra
         raise SystemExit("the HMM baseline needs hmmlearn: pip install 'npbrs[real]'") from err
-    from npbrs.analysis.metrics import count_skills, hamming_distance, hamming_many_to_one
+    from npbrs.analysis.metrics import count_skills, count_switches, hamming_distance, hamming_many_to_one
 
     def stacked(ds):
         lengths = ds["length"].values.astype(int)
@@ -96,7 +96,8 @@ def hmm_baseline(train, held, n_states: int, seed: int, restarts: int = 5, offse
         mask = (steps < lengths[:, None]) & (steps >= offset)
         truth = ds["true_skill"].values.astype(np.int64)
         return {"hamming": hamming_distance(z, truth, mask), "hamming_many_to_one": hamming_many_to_one(z, truth, mask),
-                "skills": count_skills(z, mask), "true_skills": count_skills(truth, mask)}
+                "skills": count_skills(z, mask), "true_skills": count_skills(truth, mask),
+                "switches": float(count_switches(z, mask).mean()), "true_switches": float(count_switches(truth, mask).mean())}
 
     X, lengths = stacked(train)
     best, best_ll = None, -np.inf
@@ -111,7 +112,7 @@ def hmm_baseline(train, held, n_states: int, seed: int, restarts: int = 5, offse
     row = {"method": f"Gaussian HMM, {n_states} states (told)", "seed": seed, "wall_s": time.perf_counter() - t0}
     own = decode(best, train)
     row.update(hamming=own["hamming"], hamming_many_to_one=own["hamming_many_to_one"], n_skills=own["skills"],
-               true_skills=own["true_skills"])
+               true_skills=own["true_skills"], switches=own["switches"], true_switches=own["true_switches"])
     if held is not None:
         Xh, lh = stacked(held)
         out = decode(best, held)
@@ -178,6 +179,8 @@ def main(argv=None) -> int:
                    help="with --grid, run these settings of GRID only (none: only rewrite the table from the runs)")
     p.add_argument("--hmm-only", action="store_true", help="only the HMM rows (seconds)")
     p.add_argument("--hmm-restarts", type=int, default=5)
+    p.add_argument("--from-grid", action="store_true",
+                   help="the npbrs rows from the default setting's --grid runs under --runs (no new npbrs run)")
     p.add_argument("--mocap6", default=None, help="mocap6 folder: add the HMM on mocap6 (12 states)")
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     p.add_argument("--runs", default="/tmp/npbrs-basicmotions-runs")
@@ -238,7 +241,12 @@ def main(argv=None) -> int:
     for seed in args.seeds:
         rows.append(hmm_baseline(train, held, 4, seed, args.hmm_restarts))
         print(json.dumps(rows[-1]), flush=True)
-    if not args.hmm_only:
+    if args.from_grid:
+        for seed in args.seeds:  # the default setting's runs of --grid, instead of running again
+            path = runs / f"grid_s{seed}" / "default" / "summary.json"
+            if path.exists():
+                rows.append(npbrs_row(json.loads(path.read_text()), "default", seed))
+    elif not args.hmm_only:
         for seed in args.seeds:
             cfg = RunConfig(demos=str(train_path), emission="ar", chains=1, sweeps=None, seed=seed,
                             time_limit=args.time_limit, holdout=str(held_path))
@@ -255,7 +263,8 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     write(out, f"basicmotions{tag}", "BasicMotions: npbrs ar against a Gaussian HMM told the number of behaviours",
-          data_text + f" npbrs: one chain, {args.time_limit:g} s (compile included), default settings.", rows)
+          data_text + (" npbrs: the default setting's --grid run (its sweeps and wall time in the row)." if args.from_grid
+                       else f" npbrs: one chain, {args.time_limit:g} s (compile included), default settings."), rows)
     return 0
 
 
