@@ -97,7 +97,8 @@ def hmm_baseline(train, held, n_states: int, seed: int, restarts: int = 5, offse
         truth = ds["true_skill"].values.astype(np.int64)
         return {"hamming": hamming_distance(z, truth, mask), "hamming_many_to_one": hamming_many_to_one(z, truth, mask),
                 "skills": count_skills(z, mask), "true_skills": count_skills(truth, mask),
-                "switches": float(count_switches(z, mask).mean()), "true_switches": float(count_switches(truth, mask).mean())}
+                "switches": float(count_switches(z, mask).mean()),
+                "true_switches": float(count_switches(truth, mask).mean())}
 
     X, lengths = stacked(train)
     best, best_ll = None, -np.inf
@@ -263,8 +264,8 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     write(out, f"basicmotions{tag}", "BasicMotions: npbrs ar against a Gaussian HMM told the number of behaviours",
-          data_text + (" npbrs: the default setting's --grid run (its sweeps and wall time in the row)." if args.from_grid
-                       else f" npbrs: one chain, {args.time_limit:g} s (compile included), default settings."), rows)
+          data_text + (" npbrs: the default setting's --grid run (its sweeps and wall time in the row)."
+                       if args.from_grid else f" npbrs: one chain, {args.time_limit:g} s (compile included), default settings."), rows)
     return 0
 
 

@@ -190,8 +190,8 @@ def heldout_folds(args) -> int:
     cols = [c for c in rows[0] if c != "load_average"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        lines.append("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, "")) for c in cols)
-                     + " |")  # rows collected from folds run before a column existed leave it blank
+        lines.append("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r.get(c), float) else str(r.get(c, ""))
+                                       for c in cols) + " |")  # rows collected from folds run before a column existed leave it blank
     table = "\n".join(lines)
 
     def mean(key):

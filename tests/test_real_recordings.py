@@ -138,8 +138,8 @@ def test_run_grid_scores_every_setting_and_marks_the_choice(tiny_ar_demos, tmp_p
 
     base = RunConfig(demos=tiny_ar_demos, **tiny.RUN, sweeps=4, seed=1, z_thin=1,
                      holdout=tiny_ar_demos)
-    rows = run_grid(base, {"fine": {"emission_options": {"scale": 0.1}}, "coarse": {"emission_options": {"scale": 50.0}}},
-                    tmp_path, offsets={"coarse": -100.0})
+    settings = {"fine": {"emission_options": {"scale": 0.1}}, "coarse": {"emission_options": {"scale": 50.0}}}
+    rows = run_grid(base, settings, tmp_path, offsets={"coarse": -100.0})
     assert [r["setting"] for r in rows] == ["fine", "coarse"]
     for row in rows:
         held = json.loads((tmp_path / row["setting"] / "summary.json").read_text())["heldout"]

@@ -228,6 +228,7 @@ def read_config(run_dir) -> RunConfig:
 def sampler_config(cfg: RunConfig) -> SamplerConfig:
     """The sampler's static configuration (truncation, moves, starting segmentation) of a run's options."""
     return SamplerConfig(
-        num_modes=cfg.num_modes, hyper=HyperPrior(**{k: float(v) for k, v in cfg.hyper.items()}), flips=cfg.flips, birth_death=cfg.birth_death,
+        num_modes=cfg.num_modes, hyper=HyperPrior(**{k: float(v) for k, v in cfg.hyper.items()}), flips=cfg.flips,
+        birth_death=cfg.birth_death,
         split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
     )
