@@ -116,7 +116,15 @@ def parse_args(argv) -> argparse.Namespace:
                         help="make no run: the tables and plots of the finished runs in --work")
     parser.add_argument("--deadline", type=float, default=None,
                         help="seconds after which no new run starts (the report covers the runs made)")
+    parser.add_argument("--variant", default=None,
+                        help="the name of a variant of the emission: its runs go to LABEL@NAME, on the points "
+                             "of --variant-labels only, with --variant-options merged onto the domain's options")
+    parser.add_argument("--variant-options", type=json.loads, default={},
+                        help='JSON {domain: {option: value}}, e.g. \'{"gridworld": {"tau_prior": [2, 0.4]}}\'')
+    parser.add_argument("--variant-labels", default="eps0.25_d8,eps0.2,eps0.3,clean",
+                        help="comma-separated point labels the variant runs on")
     args = parser.parse_args(argv)
+    args.variant_labels = [x.strip() for x in args.variant_labels.split(",") if x.strip()]
     args.domains = [d.strip() for d in args.domains.split(",") if d.strip()]
     args.axes = [a.strip() for a in args.axes.split(",") if a.strip()]
     for name, given, known in (("--domains", args.domains, DOMAINS), ("--axes", args.axes, AXES)):
@@ -207,6 +215,10 @@ def run_point(domain: str, point, seed: int, args) -> dict:
     from npbrs.io import save_demonstrations
 
     axis, value, label, sim, discount = point
+    options = dict(EMISSION_OPTIONS[domain])
+    if args.variant:
+        label = f"{label}@{args.variant}"
+        options.update(args.variant_options.get(domain, {}))
     n, t = getattr(args, f"{domain}_size")
     switch = 0.03 if domain == "gridworld" else args.switch_prob
     run_dir = args.work / domain / label / f"s{seed}"
@@ -224,7 +236,7 @@ def run_point(domain: str, point, seed: int, args) -> dict:
                                                held_sim, None)) if args.heldout_trajectories else None
     cfg = RunConfig(demos=str(demos_path), mdp=None if mdp_path is None else str(mdp_path), emission="irl",
                     chains=args.chains, sweeps=args.sweeps, seed=seed, num_modes=args.num_modes,
-                    emission_options=dict(EMISSION_OPTIONS[domain]), discount=discount,
+                    emission_options=options, discount=discount,
                     holdout=None if holdout is None else str(holdout))
     t0 = time.time()
     summary = run_or_reuse(cfg, run_dir, args.reuse)
@@ -261,6 +273,8 @@ def collect(args) -> dict[tuple[str, str], list[dict]]:
     """{(domain, label): [records of its seeds]} of the finished runs in ``--work``."""
     found: dict[tuple[str, str], list[dict]] = {}
     for path in sorted(args.work.glob("*/*/s*/record.json")):
+        if path.parent.parent.parent.name not in args.domains:
+            continue
         rec = json.loads(path.read_text())
         if rec["seed"] < args.seeds:
             found.setdefault((rec["domain"], rec["label"]), []).append(rec)
@@ -402,6 +416,18 @@ def report(args, found, command: str) -> str:
                  "distractors": "Distractor features", "discount": "Planner discount mismatch",
                  "combined": "Combined: gridworld, 25% random actions and 8 distractors"}[axis]
         lines += [f"## {title}", "", *axis_table(axis, args, found), ""]
+    variants = sorted({(d, lab) for d, lab in found if "@" in lab})
+    if variants:
+        header = ["Domain", "Point", "Variant", "Seeds", *(name for _, name in _METRICS)]
+        rows = []
+        for domain, lab in variants:
+            base, name = lab.split("@", 1)
+            for shown, key in ((("default", base)), (name, lab)):
+                recs = found.get((domain, key), [])
+                rows.append([domain, base, shown, str(len(recs)),
+                             *(stat([r.get(k) for r in recs], 1 if k == "n_skills" else 3) for k, _ in _METRICS)])
+        lines += ["## Variants of the emission", "", "Options of each variant: see its command line below "
+                  "(its runs' config.json in the work directory).", "", *table_lines(header, rows), ""]
     lines += ["## Plots", "", "![Hamming](robustness_hamming.png)", "", "![Held-out accuracy](robustness_accuracy.png)",
               "", "Temperature panels plot against the suboptimal-action fraction the temperature makes (the "
               "temperatures are per domain). Dashed line: the goal 0.15.", ""]
@@ -418,7 +444,7 @@ def main(argv=None) -> int:
         stop = False
         done = set()  # the clean point is on several axes: run once
         for domain, point in schedule(args):
-            if (domain, point[2]) in done:
+            if (domain, point[2]) in done or (args.variant and point[2] not in args.variant_labels):
                 continue
             done.add((domain, point[2]))
             for seed in range(args.seeds):
