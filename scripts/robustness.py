@@ -123,6 +123,9 @@ def parse_args(argv) -> argparse.Namespace:
                         help='JSON {domain: {option: value}}, e.g. \'{"gridworld": {"tau_prior": [2, 0.4]}}\'')
     parser.add_argument("--variant-labels", default="eps0.25_d8,eps0.2,eps0.3,clean",
                         help="comma-separated point labels the variant runs on")
+    parser.add_argument("--notes", type=Path, default=None,
+                        help="a Markdown file whose text the doc gives after its first paragraph (e.g. the "
+                             "command lines of the passes whose runs it collects)")
     args = parser.parse_args(argv)
     args.variant_labels = [x.strip() for x in args.variant_labels.split(",") if x.strip()]
     args.domains = [d.strip() for d in args.domains.split(",") if d.strip()]
@@ -404,6 +407,7 @@ def report(args, found, command: str) -> str:
         "with the noise). Suboptimal actions: the fraction of demonstrated actions whose true-skill Q is below "
         "the best (ties counted optimal).",
         "",
+        *([args.notes.read_text().rstrip(), ""] if args.notes is not None else []),
         "## The issue's goals (Hamming <= 0.15)",
         "",
         *goal_lines(args, found),
