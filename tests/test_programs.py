@@ -67,13 +67,13 @@ def test_the_cache_keeps_the_most_recent_programs_only():
 @pytest.mark.parametrize("devices", [1, 2])
 def test_the_chunk_compiled_ahead_is_the_one_its_first_call_uses(devices):
     """The run driver compiles its chunk on a thread while the chains' start is computed
-    (npbrs.inference.run._compile_ahead). The program it compiles must be the one the loop's first call then
+    (npbrs.inference.ahead.compile_ahead). The program it compiles must be the one the loop's first call then
     runs, for chains on one device and split over two (a mismatch of shapes, weak types or shardings would
     compile a second program, and the ahead compile would only cost time): after the ahead compile and the real
     call, the jitted function holds one executable."""
     import jax
 
-    from npbrs.inference import run as run_module
+    from npbrs.inference import ahead as ahead_module
     from npbrs.inference.shapes import CompileCounter
 
     CompileCounter.snapshot()  # its listeners registered before the ahead compile
@@ -97,7 +97,7 @@ def test_the_chunk_compiled_ahead_is_the_one_its_first_call_uses(devices):
     call.jitted, call.chain_sharding = chunk, sharding
     states = {"x": jnp.zeros((2, 3)), "k": jnp.zeros((2,), jnp.int32)}
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    ahead = run_module._compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3))
+    ahead = ahead_module.compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3))
     assert ahead is not None
     ahead.join()
     assert ahead.seconds is not None
@@ -110,4 +110,4 @@ def test_the_chunk_compiled_ahead_is_the_one_its_first_call_uses(devices):
     assert after["compiles"] == 0 and after["cache_hits"] == 0, after  # neither compiled nor fetched again
     assert chunk._cache_size() == 1
     # a chunk compiled already is not compiled again
-    assert run_module._compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3)) is None
+    assert ahead_module.compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3)) is None

@@ -103,18 +103,8 @@ def hamming_many_to_one(z_est: np.ndarray, z_true: np.ndarray, mask: np.ndarray,
     0 for any refinement of the truth (one estimated label per step would score 0): read it beside the
     one-to-one figure and the number of estimated labels. With ``threshold`` (e.g. 0.5, the thesis's
     "more than half", as :func:`majority_labels`), an estimated label whose largest share of its steps is
-    not above the threshold maps to nothing and all its steps count as errors.
-
-    Parameters
-    ----------
-    z_est, z_true : int arrays (N, T)
-    mask : bool array (N, T), at least one True
-    threshold : float in [0, 1), optional
-
-    Returns
-    -------
-    float
-        In [0, 1].
+    not above the threshold maps to nothing and all its steps count as errors. z_est, z_true: int arrays
+    (N, T); mask: bool (N, T), at least one True; threshold in [0, 1) or None. Returns a float in [0, 1].
     """
     if threshold is not None and not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold must be in [0, 1), got {threshold}")

@@ -14,7 +14,6 @@ uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -26,6 +25,7 @@ import xarray as xr
 
 from npbrs.errors import ConfigError, NumericalError
 from npbrs.inference import checkpoint, guards, programs, rundir
+from npbrs.inference.ahead import compile_ahead
 from npbrs.inference.checkpoint import Sampled
 from npbrs.inference.config import RunConfig, load_config, read_config, sampler_config
 from npbrs.inference.emissions import build_emission, demonstrations, prepare_data
@@ -97,7 +97,7 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, resume: boo
     sampler = BPHMMSampler(emission, sampler_config(cfg))
     from_checkpoint = resume and rundir.checkpoint_path(out).exists()
     chunk_fn = _make_chunk(sampler, data, cfg.chunk, cfg.anneal, cfg.chains)
-    ahead = None if from_checkpoint else _compile_ahead(chunk_fn, *_initial_states(sampler, data, cfg, True), data)
+    ahead = None if from_checkpoint else compile_ahead(chunk_fn, *_initial_states(sampler, data, cfg, True), data)
     chain_keys, states = _initial_states(sampler, data, cfg, shapes_only=from_checkpoint)
     if ahead is not None:
         ahead.join()
@@ -143,55 +143,6 @@ def _initial_states(sampler: BPHMMSampler, data, cfg: RunConfig, shapes_only: bo
     # every chain's start (C, N, K) and (C, N, T), arguments of the init program (never constants in it)
     F0, z0 = sampler.initial_segmentations(data, C, cfg.seed, cfg.init_spread)
     return chain_keys, init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
-
-
-class _CompileAhead(threading.Thread):
-    """Compiles the chunk of sweeps (:func:`_make_chunk`) for the run's shapes on a thread while the main thread
-    computes the chains' start (the agglomerative or fitted start: seconds of fits and their own compiles), so
-    that on two cores the two overlap. XLA compiles without the GIL. The chunk's first call then finds the
-    executable in JAX's caches (its first call took 0.01-2.7 s instead of 23-29 s, the persistent cache
-    untouched); ``seconds`` is the compile's wall time (None if it failed: the first call then compiles as it
-    always did). The draws are the same either way: one program, compiled earlier."""
-
-    def __init__(self, jitted, args, x64: bool):
-        super().__init__(name="npbrs-compile-ahead", daemon=True)
-        self.jitted, self.args, self.x64, self.seconds = jitted, args, x64, None
-
-    def run(self):
-        t0 = time.perf_counter()
-        try:
-            with jax.enable_x64(self.x64):  # the caller's precision (a context of its thread, not inherited)
-                self.jitted.lower(*self.args).compile()
-        except Exception:  # noqa: BLE001 (an optimisation only: the first call compiles instead)
-            return
-        self.seconds = time.perf_counter() - t0
-
-
-def _compile_ahead(chunk_fn, chain_keys, states, data):
-    """Start compiling the chunk for states and keys of these shapes (:class:`_CompileAhead`), or None: for a
-    chunk this process has compiled already (a second run of an equal sampler, :mod:`npbrs.inference.programs`),
-    a chunk function without its jitted program (tests replace it), and, to be conservative, in a process
-    without a persistent compilation cache (one that did not call :func:`npbrs._jaxsetup.configure_jax`: the
-    command line and the scripts always do)."""
-    jitted, sharding = getattr(chunk_fn, "jitted", None), getattr(chunk_fn, "chain_sharding", None)
-    if jitted is None or not jax.config.jax_compilation_cache_dir:
-        return None
-    try:
-        if jitted._cache_size():
-            return None
-    except AttributeError:
-        pass
-
-    def spec(x):
-        return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding, weak_type=getattr(x, "weak_type", False))
-
-    states_spec = jax.tree.map(spec, states) if sharding is not None else states
-    keys_spec = spec(chain_keys) if sharding is not None else jax.ShapeDtypeStruct(chain_keys.shape,
-                                                                                  chain_keys.dtype)
-    # start 0 and n 1 as Python ints, as the loop passes them (weak-typed scalars: one program for every chunk)
-    thread = _CompileAhead(jitted, (states_spec, keys_spec, 0, 1, data), bool(jax.config.jax_enable_x64))
-    thread.start()
-    return thread
 
 
 # --- the loop -------------------------------------------------------------------------------------------
