@@ -21,7 +21,8 @@ from numpyro.infer.util import log_density
 
 from npbrs.inference.moves import births, conditionals, flips, marginals, splitmerge
 from npbrs.inference.init import chain_segmentations, start_of
-from npbrs.inference.state import BirthDeathInfo, BPHMMState, FlipInfo, SamplerConfig, SplitMergeInfo, SweepInfo
+from npbrs.inference.state import (BirthDeathInfo, BPHMMState, EtaInfo, FlipInfo, SamplerConfig, SplitMergeInfo,
+                                   SweepInfo)
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
 
@@ -110,7 +111,9 @@ class BPHMMSampler:
                                                state, jax.random.split(k_sm, cfg.num_split_merge))
             sm = jax.tree.map(lambda c: c.sum().astype(jnp.int32), per_proposal)
         state, theta_info = conditionals.update_theta(k_theta, state, data, em)
-        state, eta_info = conditionals.update_eta(k_eta, state, mask)
+        eta_info = EtaInfo()
+        if not cfg.sample_hypers:  # else the (gamma, kappa) move below draws all of eta | z, F, gamma, kappa
+            state, eta_info = conditionals.update_eta(k_eta, state, mask)
         state, omega_info = conditionals.update_omega_alpha(k_omega, state, cfg)
         state, hyper = conditionals.update_gamma_kappa(k_hyp, state, mask, cfg)
         info = SweepInfo(flip=flip, birth_death=bd, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
