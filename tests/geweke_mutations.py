@@ -26,17 +26,18 @@ from npbrs.inference.state import SamplerConfig
 from npbrs.model.bp_hmm import HyperPrior
 from npbrs.model.emissions.ar_gaussian import ARGaussian
 
-__all__ = ["MOVES", "MUTANTS", "Mutant", "applied", "problem", "target"]
+__all__ = ["DEFAULT_MOVES", "MOVES", "MUTANTS", "Mutant", "applied", "problem", "target"]
 
 # the moves whose acceptance the Geweke configuration must exercise: every move the record counts
 MOVES = record.MOVES
 
 
-def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0)):
+def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), shared=False):
     """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K =
-    ``num_modes``, alpha ~ Ga(``alpha_prior``), every move on, one split-merge proposal and five (gamma, kappa)
-    steps a sweep. A new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that
-    already has unique features common, where the counting terms of birth/death matter most.)"""
+    ``num_modes``, alpha ~ Ga(``alpha_prior``), every move of the default sweep on (with ``shared`` the opt-in shared
+    birth/death too, one proposal a sweep), one split-merge proposal and five (gamma, kappa) steps a sweep. A
+    new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that already has unique
+    features common, where the counting terms of birth/death matter most.)"""
     rng = np.random.default_rng(0)
     ds = xr.Dataset({
         "state": (("trajectory", "time", "state_dim"), rng.normal(size=(3, 7, dim))),
@@ -45,23 +46,30 @@ def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0)):
     em = ARGaussian(dim=dim, order=1, S0=np.eye(dim), nu=dim + 3.0, col_precision=1.0)
     cfg = SamplerConfig(
         num_modes=num_modes, hyper=HyperPrior(*alpha_prior, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
-        hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
+        shared=shared, num_shared=1, hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
     )
     sampler = BPHMMSampler(em, cfg)
     assert cfg.flips and cfg.birth_death and cfg.split_merge and cfg.sample_hypers and em.conjugate
+    assert sampler.shared_moves == shared
     return sampler, em.prepare(ds)
+
+
+#: the moves the default sweep runs (the shared birth/death is opt-in: its own Geweke configuration)
+DEFAULT_MOVES = tuple(m for m in MOVES if not m.startswith("shared_"))
 
 
 class Mutant(NamedTuple):
     """name: a short label; what: the broken term in words; attr: the function it replaces, as
     ``module.function`` under :mod:`npbrs.inference.moves` (None: the mutant is ``hastings``); breaks: the
-    original function -> its broken wrapper; hastings: the Hastings scale it runs with."""
+    original function -> its broken wrapper; hastings: the Hastings scale it runs with; shared: whether it
+    runs on the problem with the opt-in shared birth/death on."""
 
     name: str
     what: str
     attr: str | None
     breaks: Callable | None
     hastings: float = 1.0
+    shared: bool = False
 
 
 def _unique_off_by_one(f):
@@ -140,6 +148,23 @@ def _eta_prior(f):
     return broken
 
 
+def _owner_set_dropped(f):
+    """The owner set's proposal probability P(S) missing from a shared birth's (and death's) ratio."""
+    def broken(birth, D, E, log_q_star, log_q_old, log_p_set, lp0_new, lp0_old):
+        return f(birth, D, E, log_q_star, log_q_old, 0.0 * log_p_set, lp0_new, lp0_old)
+
+    return broken
+
+
+def _shared_slot_dropped(f):
+    """The free-slot choice 1/E (a death's reverse 1/(E + 1)) missing from the shared move's ratio."""
+    def broken(birth, D, E, *rest):
+        Ef = E.astype(jnp.result_type(float))
+        return f(birth, D, E, *rest) + jnp.where(birth, jnp.log(jnp.maximum(Ef, 1.0)), -jnp.log(Ef + 1.0))
+
+    return broken
+
+
 MUTANTS = (
     Mutant("no_hastings", "births, deaths, splits and merges without their proposal ratios (hastings = 0)",
            None, None, 0.0),
@@ -149,6 +174,10 @@ MUTANTS = (
            _birth_slot_dropped),
     Mutant("birth_q", "birth/death: the proposal density q(theta*) missing", "births._birth_death_log_hastings",
            _birth_density_dropped),
+    Mutant("shared_set", "shared birth/death: the owner set's probability P(S) missing",
+           "shared._shared_log_hastings", _owner_set_dropped, shared=True),
+    Mutant("shared_log_E", "shared birth/death: the slot choice 1/E (1/(E + 1)) missing",
+           "shared._shared_log_hastings", _shared_slot_dropped, shared=True),
     Mutant("partner", "split-merge: the partner-choice ratio q_rev(k_j) / q_fwd(k_j) missing",
            "splitmerge._split_merge_log_hastings", _partner_dropped),
     Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing",

@@ -1,4 +1,4 @@
-"""Getting it right: the full sweep (flips, birth/death, split-merge, hyperparameters) leaves the model's joint
+"""Getting it right: the full sweep (flips, birth/death, shared birth/death, split-merge, hyperparameters) leaves the model's joint
 invariant on a tiny problem, with every move tried and accepted, on first and second moments of label-invariant
 statistics; and the same harness catches a sweep with one term of one move broken (tests/geweke_mutations.py,
 whose power table is docs/results/geweke_power.md)."""
@@ -18,8 +18,8 @@ def _zs(res):
     return dict(zip(res.names, np.round(res.z, 2)))
 
 
-def _assert_every_move_accepted(res):
-    for move in gm.MOVES:
+def _assert_every_move_accepted(res, moves=gm.DEFAULT_MOVES):
+    for move in moves:
         acc, tried = getattr(res.info, f"{move}_accepted"), getattr(res.info, f"{move}_tried")
         assert 0 < acc <= tried, (move, acc, tried)
 
@@ -27,6 +27,13 @@ def _assert_every_move_accepted(res):
 @pytest.fixture(scope="module")
 def setup():
     return gm.problem()
+
+
+@pytest.fixture(scope="module")
+def real_shared():
+    """The real sampler with the opt-in shared birth/death on, at the test's size, key 0."""
+    sampler, data = gm.problem(shared=True)
+    return geweke_test(sampler, data, jax.random.key(0), **SIZE)
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +64,17 @@ def test_sweep_without_hastings_corrections_fails(setup):
 
 
 @pytest.mark.slow
+def test_shared_birth_death_gets_it_right(real_shared):
+    """The opt-in shared birth/death of whole features (npbrs.inference.moves.shared) in the full sweep: the same
+    harness, every move (the shared ones included) tried and accepted. Its own compiled chain, so slow; its two
+    mutants below fail where it passes (max |z| 10.3 and 8.7 when measured, against 1.5)."""
+    res = real_shared
+    print(_zs(res))
+    assert np.all(np.isfinite(res.z)) and np.all(np.abs(res.z) < Z_MAX), _zs(res)
+    _assert_every_move_accepted(res, gm.MOVES)
+
+
+@pytest.mark.slow
 def test_two_dimensional_states_get_it_right():
     """D = 2: matrix-valued AR coefficients and a 2 x 2 inverse-Wishart covariance through every move."""
     sampler, data = gm.problem(dim=2)
@@ -69,17 +87,18 @@ def test_two_dimensional_states_get_it_right():
 # the mutants this test sees at its size on every key of docs/results/geweke_power.md; of the others, unique_U
 # and birth_q (max |z| 2.4 to 3.4: the terms matter only in rare births) are caught by the exact birth/death
 # frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants by nothing
-DETECTED = ("birth_log_E", "partner", "split_log_E", "jacobian", "alpha_jacobian")
+DETECTED = ("birth_log_E", "shared_set", "shared_log_E", "partner", "split_log_E", "jacobian", "alpha_jacobian")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mutant", [m for m in gm.MUTANTS if m.name in DETECTED], ids=lambda m: m.name)
-def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, real):
+def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, request):
     """Each mutant (one term of one move broken, a chain compiled of its own) fails the test that the real
     sampler passes, on the same forward draws and the same size (about a minute each: a compile and a run)."""
+    real = request.getfixturevalue("real_shared" if mutant.shared else "real")
     assert np.max(np.abs(real.z)) < Z_MAX, _zs(real)
     with gm.applied(mutant):
-        sampler, data = gm.problem()
+        sampler, data = gm.problem(shared=mutant.shared)
         res = geweke_test(sampler, data, jax.random.key(0), hastings=mutant.hastings, **SIZE)
     print(mutant.name, _zs(res))
     assert np.max(np.abs(res.z)) > Z_MAX, (mutant.what, _zs(res))
@@ -107,7 +126,7 @@ def test_every_mutant_breaks_a_function_the_sweep_calls():
         module, name = gm.target(mutant.attr)
         original = getattr(module, name)
         with gm.applied(mutant._replace(breaks=breaks)):
-            sampler, data = gm.problem()
+            sampler, data = gm.problem(shared=mutant.shared)
             F0, z0 = sampler.initial_segmentation(data)
             state = jax.eval_shape(lambda k: sampler.init(k, data, F0, z0), jax.random.key(0))
             jax.eval_shape(lambda k, s: sampler.sweep(k, s, data), jax.random.key(1), state)

@@ -43,6 +43,8 @@ class RunConfig:
     num_modes : K, the truncation of the beta process
     ar_order : r of the AR emission
     split_merge, num_split_merge : split-merge proposals (conjugate emissions) and how many per sweep
+    shared, num_shared : shared birth/death proposals of whole features (off by default; see
+        :mod:`npbrs.inference.moves.shared`) and how many per sweep
     birth_death, flips : the other feature moves
     anneal : [start, end] sweeps of linear annealing of the Hastings factors from 0 to 1, or [] for none
     z_thin : keep z (and the emission parameters) every z_thin sweeps
@@ -102,6 +104,8 @@ class RunConfig:
     ar_order: int = 1
     split_merge: bool = True
     num_split_merge: int = 2
+    shared: bool = False
+    num_shared: int = 2
     birth_death: bool = True
     flips: bool = True
     anneal: list = field(default_factory=list)
@@ -153,6 +157,10 @@ class RunConfig:
             raise ConfigError(f"init_spread must be one of {', '.join(SPREADS)}, got {self.init_spread!r}")
         if self.num_split_merge < 0:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
+        if self.num_shared < 0:
+            raise ConfigError(f"num_shared must be >= 0, got {self.num_shared}")
+        if not isinstance(self.shared, bool):
+            raise ConfigError(f"shared must be true or false, got {self.shared!r}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
         if self.discount is not None:
@@ -229,6 +237,6 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
     """The sampler's static configuration (truncation, moves, starting segmentation) of a run's options."""
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(**{k: float(v) for k, v in cfg.hyper.items()}), flips=cfg.flips,
-        birth_death=cfg.birth_death,
+        birth_death=cfg.birth_death, shared=cfg.shared, num_shared=cfg.num_shared,
         split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
     )

@@ -55,6 +55,10 @@ class SweepCounts(NamedTuple):
     birth_tried: Any
     death_accepted: Any
     death_tried: Any
+    shared_birth_accepted: Any
+    shared_birth_tried: Any
+    shared_death_accepted: Any
+    shared_death_tried: Any
     split_accepted: Any
     split_tried: Any
     merge_accepted: Any
@@ -71,6 +75,8 @@ def sweep_counts(info: SweepInfo) -> SweepCounts:
         flip_accepted=info.flip.accepted, flip_tried=info.flip.tried,
         birth_accepted=bd.birth_accepted, birth_tried=bd.birth_tried,
         death_accepted=bd.death_accepted, death_tried=bd.death_tried,
+        shared_birth_accepted=info.shared.birth_accepted, shared_birth_tried=info.shared.birth_tried,
+        shared_death_accepted=info.shared.death_accepted, shared_death_tried=info.shared.death_tried,
         split_accepted=sm.split_accepted, split_tried=sm.split_tried,
         merge_accepted=sm.merge_accepted, merge_tried=sm.merge_tried,
         hyper_accepted=info.hyper.accepted + info.omega_alpha.accepted,

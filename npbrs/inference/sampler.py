@@ -6,7 +6,8 @@ callers jit, vmap over chains and scan over sweeps.
 
 The sweep, in order (each step exact given the others, see :mod:`npbrs.inference.moves`):
 1. flips of every f_ik given omega, z summed out;
-2. reversible-jump birth/death of unique features (z, omega integrated out);
+2. reversible-jump birth/death of unique features (z, omega integrated out), then (opt-in) shared birth/death of
+   whole features;
 3. blocked FFBS of z;
 4. split-merge proposals (theta, eta, omega integrated out; conjugate emissions);
 5. theta | z (emission update), eta | z, F;
@@ -19,10 +20,10 @@ import jax
 import jax.numpy as jnp
 from numpyro.infer.util import log_density
 
-from npbrs.inference.moves import births, conditionals, flips, marginals, splitmerge
+from npbrs.inference.moves import births, conditionals, flips, marginals, shared, splitmerge
 from npbrs.inference.init import chain_segmentations, start_of
-from npbrs.inference.state import (BirthDeathInfo, BPHMMState, EtaInfo, FlipInfo, SamplerConfig, SplitMergeInfo,
-                                   SweepInfo)
+from npbrs.inference.state import (BirthDeathInfo, BPHMMState, EtaInfo, FlipInfo, SamplerConfig, SharedInfo,
+                                   SplitMergeInfo, SweepInfo)
 from npbrs.model.bp_hmm import bp_hmm_model
 from npbrs.model.emissions.base import Emission
 
@@ -45,6 +46,12 @@ class BPHMMSampler:
         # zeros of the abstract shapes, as drawing from the prior eagerly compiled its samplers in every process
         self._template = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype),
                                       jax.eval_shape(lambda k: emission.sample_prior(k, 1), jax.random.key(0)))
+
+    @property
+    def shared_moves(self) -> bool:
+        """Whether the sweep runs shared birth/death proposals (``config.shared``, with births on)."""
+        cfg = self.config
+        return bool(cfg.shared) and cfg.birth_death and cfg.num_shared > 0
 
     # --- state ------------------------------------------------------------------------------------
     def init(self, key, data, F=None, z=None) -> BPHMMState:
@@ -104,6 +111,11 @@ class BPHMMSampler:
                             saturated=zero)
         if cfg.birth_death:
             state, bd, log_lik = births.birth_death(k_bd, state, data, log_lik, em, cfg, hastings)
+        sh = SharedInfo(zero, zero, zero, zero)
+        if self.shared_moves:
+            # a key of its own (folded in, so the other moves' keys are those of a sweep without this move)
+            state, sh, log_lik = shared.shared_birth_death(jax.random.fold_in(key, 8), state, data, log_lik, em, cfg,
+                                                           hastings)
         state, z_info = conditionals.update_z(k_z, state, log_lik, mask)
         sm = SplitMergeInfo(zero, zero, zero, zero)
         if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0:
@@ -116,7 +128,7 @@ class BPHMMSampler:
             state, eta_info = conditionals.update_eta(k_eta, state, mask)
         state, omega_info = conditionals.update_omega_alpha(k_omega, state, cfg)
         state, hyper = conditionals.update_gamma_kappa(k_hyp, state, mask, cfg)
-        info = SweepInfo(flip=flip, birth_death=bd, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
+        info = SweepInfo(flip=flip, birth_death=bd, shared=sh, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
                          omega_alpha=omega_info, hyper=hyper)
         return state, info
 

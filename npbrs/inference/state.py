@@ -17,6 +17,7 @@ __all__ = [
     "FlipInfo",
     "BirthDeathInfo",
     "ZInfo",
+    "SharedInfo",
     "SplitMergeInfo",
     "HyperInfo",
     "ThetaInfo",
@@ -73,6 +74,20 @@ class BirthDeathInfo(NamedTuple):
     death_accepted: jnp.ndarray
     death_tried: jnp.ndarray
     saturated: jnp.ndarray
+
+
+class SharedInfo(NamedTuple):
+    """What the shared birth/death proposals (:func:`npbrs.inference.moves.shared_birth_death`) did: booleans
+    for one proposal, in a :class:`SweepInfo` counts over the sweep's proposals.
+
+    birth_accepted, birth_tried : shared births accepted, and proposed with a free slot to take
+    death_accepted, death_tried : shared deaths accepted, and proposed that leave every owner a feature
+    """
+
+    birth_accepted: jnp.ndarray
+    birth_tried: jnp.ndarray
+    death_accepted: jnp.ndarray
+    death_tried: jnp.ndarray
 
 
 class ZInfo(NamedTuple):
@@ -138,6 +153,7 @@ class SweepInfo(NamedTuple):
 
     flip : :class:`FlipInfo`, shared-feature flips (every (i, k) pair is tried once)
     birth_death : :class:`BirthDeathInfo`, reversible-jump births and deaths of unique features
+    shared : :class:`SharedInfo`, counts over the sweep's shared birth/death proposals
     z : :class:`ZInfo`, the FFBS of z
     split_merge : :class:`SplitMergeInfo`, counts over the sweep's split-merge proposals
     theta, eta : :class:`ThetaInfo`, :class:`EtaInfo` (empty)
@@ -150,6 +166,7 @@ class SweepInfo(NamedTuple):
 
     flip: FlipInfo
     birth_death: BirthDeathInfo
+    shared: SharedInfo
     z: ZInfo
     split_merge: SplitMergeInfo
     theta: ThetaInfo
@@ -166,6 +183,8 @@ class SamplerConfig:
     hyper : Gamma hyperpriors of alpha, gamma, kappa
     flips, birth_death, split_merge : which moves run
     num_split_merge : split-merge proposals per sweep
+    shared, num_shared : shared birth/death proposals of whole features (:mod:`npbrs.inference.moves.shared`,
+        off by default) and how many per sweep
     window : (min, max) length of the data window of data-driven births
     sample_hypers : sample alpha, gamma, kappa (else fixed at their initial values)
     hyper_steps, hyper_step_size : random-walk MH steps on (log gamma, log kappa) per sweep and their scale
@@ -183,6 +202,8 @@ class SamplerConfig:
     birth_death: bool = True
     split_merge: bool = True
     num_split_merge: int = 2
+    shared: bool = False
+    num_shared: int = 2
     window: tuple[int, int] = (15, 100)
     sample_hypers: bool = True
     hyper_steps: int = 20

@@ -7,6 +7,8 @@ Targets (X: data, everything else as in :mod:`npbrs.model.bp_hmm`), one module p
   flip, every (i, k), vectorised over sequences since the f_ik are independent given omega);
 - :func:`birth_death` (:mod:`.births`): reversible jump on the features unique to one sequence, omega and z
   integrated out, data-driven parameters for births;
+- :func:`shared_birth_death` (:mod:`.shared`): reversible jump on whole features shared by any set of
+  sequences, parameters held fixed (opt-in, ``SamplerConfig.shared``);
 - :func:`update_z` (:mod:`.conditionals`): z_i | F, eta, theta, X by blocked forward-filter backward-sample;
 - :func:`split_merge` (:mod:`.splitmerge`): (F, z) | X with theta, eta and omega integrated out (conjugate
   emissions only);
@@ -42,12 +44,14 @@ from npbrs.inference.moves.conditionals import (
 )
 from npbrs.inference.moves.flips import FlipInfo, flip_features
 from npbrs.inference.moves.marginals import collapsed_log_joint, sequence_log_marginals
+from npbrs.inference.moves.shared import SharedInfo, shared_birth_death
 from npbrs.inference.moves.splitmerge import SplitMergeInfo, split_merge
 
 __all__ = [
     "FlipInfo",
     "BirthDeathInfo",
     "ZInfo",
+    "SharedInfo",
     "SplitMergeInfo",
     "ThetaInfo",
     "EtaInfo",
@@ -57,6 +61,7 @@ __all__ = [
     "collapsed_log_joint",
     "flip_features",
     "birth_death",
+    "shared_birth_death",
     "sample_z",
     "update_z",
     "split_merge",
