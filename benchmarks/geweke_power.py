@@ -40,7 +40,7 @@ Z_MAX = 4.5  # tests/test_geweke.py
 
 def _run(mutant, key, args):
     with gm.applied(mutant):
-        sampler, data = gm.problem(args.dim, args.modes, tuple(args.alpha), shared=mutant.shared)
+        sampler, data = gm.problem(args.dim, args.modes, tuple(args.alpha), optin=mutant.optin)
         res = geweke_test(sampler, data, jax.random.key(key), num_forward=args.forward, num_chain=args.chain,
                           hastings=mutant.hastings, chains=8)
     j = int(np.argmax(np.abs(res.z)))

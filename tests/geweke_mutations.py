@@ -32,11 +32,11 @@ __all__ = ["DEFAULT_MOVES", "MOVES", "MUTANTS", "Mutant", "applied", "problem", 
 MOVES = record.MOVES
 
 
-def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), shared=False):
+def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), optin=""):
     """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K =
-    ``num_modes``, alpha ~ Ga(``alpha_prior``), every move of the default sweep on (with ``shared`` the opt-in shared
-    birth/death too, one proposal a sweep), one split-merge proposal and five (gamma, kappa) steps a sweep. A
-    new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that already has unique
+    ``num_modes``, alpha ~ Ga(``alpha_prior``), every move of the default sweep on, one split-merge proposal and five
+    (gamma, kappa) steps a sweep; ``optin`` "shared" adds the opt-in shared birth/death, "window_splits" puts the
+    opt-in window split-merge in place of split-merge (one proposal a sweep). A new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that already has unique
     features common, where the counting terms of birth/death matter most.)"""
     rng = np.random.default_rng(0)
     ds = xr.Dataset({
@@ -46,30 +46,30 @@ def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), shared=False):
     em = ARGaussian(dim=dim, order=1, S0=np.eye(dim), nu=dim + 3.0, col_precision=1.0)
     cfg = SamplerConfig(
         num_modes=num_modes, hyper=HyperPrior(*alpha_prior, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
-        shared=shared, num_shared=1, hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
+        shared=optin == "shared", window_splits=optin == "window_splits", num_shared=1, hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
     )
     sampler = BPHMMSampler(em, cfg)
     assert cfg.flips and cfg.birth_death and cfg.split_merge and cfg.sample_hypers and em.conjugate
-    assert sampler.shared_moves == shared
+    assert sampler.shared_moves == (optin == "shared") and cfg.window_splits == (optin == "window_splits")
     return sampler, em.prepare(ds)
 
 
-#: the moves the default sweep runs (the shared birth/death is opt-in: its own Geweke configuration)
+#: the moves the default sweep runs (the shared birth/death is opt-in: a Geweke configuration of its own)
 DEFAULT_MOVES = tuple(m for m in MOVES if not m.startswith("shared_"))
 
 
 class Mutant(NamedTuple):
     """name: a short label; what: the broken term in words; attr: the function it replaces, as
     ``module.function`` under :mod:`npbrs.inference.moves` (None: the mutant is ``hastings``); breaks: the
-    original function -> its broken wrapper; hastings: the Hastings scale it runs with; shared: whether it
-    runs on the problem with the opt-in shared birth/death on."""
+    original function -> its broken wrapper; hastings: the Hastings scale it runs with; optin: the opt-in move
+    of its problem (:func:`problem`), "" for the default sweep."""
 
     name: str
     what: str
     attr: str | None
     breaks: Callable | None
     hastings: float = 1.0
-    shared: bool = False
+    optin: str = ""
 
 
 def _unique_off_by_one(f):
@@ -165,6 +165,24 @@ def _shared_slot_dropped(f):
     return broken
 
 
+def _window_alloc_dropped(f):
+    """The owners' option probabilities missing from the window split-merge's ratio."""
+    def broken(split, D, E, log_q_fwd, log_q_rev, log_alloc):
+        return f(split, D, E, log_q_fwd, log_q_rev, 0.0 * log_alloc)
+
+    return broken
+
+
+def _window_pair_dropped(f):
+    """The ordered pair's choice 1/(D (D - 1)) (a split's reverse 1/((D + 1) D)) missing."""
+    def broken(split, D, E, *rest):
+        Df = D.astype(jnp.result_type(float))
+        pair = jnp.where(split, -jnp.log(jnp.maximum((Df + 1.0) * Df, 1.0)), jnp.log(jnp.maximum(Df * (Df - 1.0), 1.0)))
+        return f(split, D, E, *rest) + pair
+
+    return broken
+
+
 MUTANTS = (
     Mutant("no_hastings", "births, deaths, splits and merges without their proposal ratios (hastings = 0)",
            None, None, 0.0),
@@ -175,9 +193,13 @@ MUTANTS = (
     Mutant("birth_q", "birth/death: the proposal density q(theta*) missing", "births._birth_death_log_hastings",
            _birth_density_dropped),
     Mutant("shared_set", "shared birth/death: the owner set's probability P(S) missing",
-           "shared._shared_log_hastings", _owner_set_dropped, shared=True),
+           "shared._shared_log_hastings", _owner_set_dropped, optin="shared"),
     Mutant("shared_log_E", "shared birth/death: the slot choice 1/E (1/(E + 1)) missing",
-           "shared._shared_log_hastings", _shared_slot_dropped, shared=True),
+           "shared._shared_log_hastings", _shared_slot_dropped, optin="shared"),
+    Mutant("window_alloc", "window split-merge: the owners' option probabilities missing",
+           "windowsplit._window_split_log_hastings", _window_alloc_dropped, optin="window_splits"),
+    Mutant("window_pair", "window split-merge: the ordered pair's choice 1/(D (D - 1)) missing",
+           "windowsplit._window_split_log_hastings", _window_pair_dropped, optin="window_splits"),
     Mutant("partner", "split-merge: the partner-choice ratio q_rev(k_j) / q_fwd(k_j) missing",
            "splitmerge._split_merge_log_hastings", _partner_dropped),
     Mutant("split_log_E", "split-merge: the free-slot choice 1/E (1/(E + 1)) missing",

@@ -32,7 +32,14 @@ def setup():
 @pytest.fixture(scope="module")
 def real_shared():
     """The real sampler with the opt-in shared birth/death on, at the test's size, key 0."""
-    sampler, data = gm.problem(shared=True)
+    sampler, data = gm.problem(optin="shared")
+    return geweke_test(sampler, data, jax.random.key(0), **SIZE)
+
+
+@pytest.fixture(scope="module")
+def real_window_splits():
+    """The real sampler with the opt-in window split-merge in place of split-merge, the test's size, key 0."""
+    sampler, data = gm.problem(optin="window_splits")
     return geweke_test(sampler, data, jax.random.key(0), **SIZE)
 
 
@@ -75,6 +82,17 @@ def test_shared_birth_death_gets_it_right(real_shared):
 
 
 @pytest.mark.slow
+def test_window_split_merge_gets_it_right(real_window_splits):
+    """The opt-in split-merge with window-fitted parameters (npbrs.inference.moves.windowsplit), for every
+    emission, in place of the conjugate split-merge: the same harness, splits and merges tried and accepted (max
+    |z| 1.9 when measured; its two mutants below 15.9 and 9.4)."""
+    res = real_window_splits
+    print(_zs(res))
+    assert np.all(np.isfinite(res.z)) and np.all(np.abs(res.z) < Z_MAX), _zs(res)
+    _assert_every_move_accepted(res)
+
+
+@pytest.mark.slow
 def test_two_dimensional_states_get_it_right():
     """D = 2: matrix-valued AR coefficients and a 2 x 2 inverse-Wishart covariance through every move."""
     sampler, data = gm.problem(dim=2)
@@ -87,7 +105,8 @@ def test_two_dimensional_states_get_it_right():
 # the mutants this test sees at its size on every key of docs/results/geweke_power.md; of the others, unique_U
 # and birth_q (max |z| 2.4 to 3.4: the terms matter only in rare births) are caught by the exact birth/death
 # frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants by nothing
-DETECTED = ("birth_log_E", "shared_set", "shared_log_E", "partner", "split_log_E", "jacobian", "alpha_jacobian")
+DETECTED = ("birth_log_E", "shared_set", "shared_log_E", "window_alloc", "window_pair", "partner", "split_log_E",
+            "jacobian", "alpha_jacobian")
 
 
 @pytest.mark.slow
@@ -95,10 +114,10 @@ DETECTED = ("birth_log_E", "shared_set", "shared_log_E", "partner", "split_log_E
 def test_a_broken_term_fails_where_the_real_sampler_passes(mutant, request):
     """Each mutant (one term of one move broken, a chain compiled of its own) fails the test that the real
     sampler passes, on the same forward draws and the same size (about a minute each: a compile and a run)."""
-    real = request.getfixturevalue("real_shared" if mutant.shared else "real")
+    real = request.getfixturevalue(f"real_{mutant.optin}" if mutant.optin else "real")
     assert np.max(np.abs(real.z)) < Z_MAX, _zs(real)
     with gm.applied(mutant):
-        sampler, data = gm.problem(shared=mutant.shared)
+        sampler, data = gm.problem(optin=mutant.optin)
         res = geweke_test(sampler, data, jax.random.key(0), hastings=mutant.hastings, **SIZE)
     print(mutant.name, _zs(res))
     assert np.max(np.abs(res.z)) > Z_MAX, (mutant.what, _zs(res))
@@ -126,7 +145,7 @@ def test_every_mutant_breaks_a_function_the_sweep_calls():
         module, name = gm.target(mutant.attr)
         original = getattr(module, name)
         with gm.applied(mutant._replace(breaks=breaks)):
-            sampler, data = gm.problem(shared=mutant.shared)
+            sampler, data = gm.problem(optin=mutant.optin)
             F0, z0 = sampler.initial_segmentation(data)
             state = jax.eval_shape(lambda k: sampler.init(k, data, F0, z0), jax.random.key(0))
             jax.eval_shape(lambda k, s: sampler.sweep(k, s, data), jax.random.key(1), state)

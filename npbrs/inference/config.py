@@ -45,6 +45,8 @@ class RunConfig:
     split_merge, num_split_merge : split-merge proposals (conjugate emissions) and how many per sweep
     shared, num_shared : shared birth/death proposals of whole features (off by default; see
         :mod:`npbrs.inference.moves.shared`) and how many per sweep
+    window_splits : split-merge with window-fitted parameters, for every emission (off by default, ``num_shared``
+        proposals a sweep, in place of the conjugate split-merge; :mod:`npbrs.inference.moves.windowsplit`)
     birth_death, flips : the other feature moves
     anneal : [start, end] sweeps of linear annealing of the Hastings factors from 0 to 1, or [] for none
     z_thin : keep z (and the emission parameters) every z_thin sweeps
@@ -105,6 +107,7 @@ class RunConfig:
     split_merge: bool = True
     num_split_merge: int = 2
     shared: bool = False
+    window_splits: bool = False
     num_shared: int = 2
     birth_death: bool = True
     flips: bool = True
@@ -159,8 +162,9 @@ class RunConfig:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.num_shared < 0:
             raise ConfigError(f"num_shared must be >= 0, got {self.num_shared}")
-        if not isinstance(self.shared, bool):
-            raise ConfigError(f"shared must be true or false, got {self.shared!r}")
+        for name in ("shared", "window_splits"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
         if self.discount is not None:
@@ -237,6 +241,7 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
     """The sampler's static configuration (truncation, moves, starting segmentation) of a run's options."""
     return SamplerConfig(
         num_modes=cfg.num_modes, hyper=HyperPrior(**{k: float(v) for k, v in cfg.hyper.items()}), flips=cfg.flips,
-        birth_death=cfg.birth_death, shared=cfg.shared, num_shared=cfg.num_shared,
+        birth_death=cfg.birth_death, shared=cfg.shared, window_splits=cfg.window_splits,
+        num_shared=cfg.num_shared,
         split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
     )

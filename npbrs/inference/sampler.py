@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 from numpyro.infer.util import log_density
 
-from npbrs.inference.moves import births, conditionals, flips, marginals, shared, splitmerge
+from npbrs.inference.moves import births, conditionals, flips, marginals, shared, splitmerge, windowsplit
 from npbrs.inference.init import chain_segmentations, start_of
 from npbrs.inference.state import (BirthDeathInfo, BPHMMState, EtaInfo, FlipInfo, SamplerConfig, SharedInfo,
                                    SplitMergeInfo, SweepInfo)
@@ -116,9 +116,13 @@ class BPHMMSampler:
             # a key of its own (folded in, so the other moves' keys are those of a sweep without this move)
             state, sh, log_lik = shared.shared_birth_death(jax.random.fold_in(key, 8), state, data, log_lik, em, cfg,
                                                            hastings)
-        state, z_info = conditionals.update_z(k_z, state, log_lik, mask)
         sm = SplitMergeInfo(zero, zero, zero, zero)
-        if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0:
+        if cfg.window_splits and cfg.num_shared > 0:
+            # on (F, theta) with z summed out, so before z's draw; a key of its own, as for the shared births
+            state, sm, log_lik = windowsplit.window_split_merge(jax.random.fold_in(key, 9), state, data, log_lik, em,
+                                                                cfg, hastings)
+        state, z_info = conditionals.update_z(k_z, state, log_lik, mask)
+        if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0 and not cfg.window_splits:
             state, per_proposal = jax.lax.scan(lambda st, kk: splitmerge.split_merge(kk, st, data, em, hastings),
                                                state, jax.random.split(k_sm, cfg.num_split_merge))
             sm = jax.tree.map(lambda c: c.sum().astype(jnp.int32), per_proposal)

@@ -184,7 +184,9 @@ class SamplerConfig:
     flips, birth_death, split_merge : which moves run
     num_split_merge : split-merge proposals per sweep
     shared, num_shared : shared birth/death proposals of whole features (:mod:`npbrs.inference.moves.shared`,
-        off by default) and how many per sweep
+        off by default) and how many per sweep; window_splits: split-merge with window-fitted parameters
+        (:mod:`npbrs.inference.moves.windowsplit`, off by default, ``num_shared`` proposals a sweep, counted as the
+        sweep's splits and merges)
     window : (min, max) length of the data window of data-driven births
     sample_hypers : sample alpha, gamma, kappa (else fixed at their initial values)
     hyper_steps, hyper_step_size : random-walk MH steps on (log gamma, log kappa) per sweep and their scale
@@ -203,6 +205,7 @@ class SamplerConfig:
     split_merge: bool = True
     num_split_merge: int = 2
     shared: bool = False
+    window_splits: bool = False
     num_shared: int = 2
     window: tuple[int, int] = (15, 100)
     sample_hypers: bool = True
