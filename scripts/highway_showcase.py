@@ -2,10 +2,11 @@
 driving simulator), recorded with :func:`npbrs.domains.gym.record` and segmented by NPBRS.
 
 The environment is ``highway-fast-v0`` with its own ``Kinematics`` observation (the ego vehicle and the
-V - 1 nearest others, each ``presence, x, y, vx, vy``, normalised by highway-env: x by 200 m, y by the
-road's 12 m, speeds by 80 m/s; the others relative to the ego) and its ``DiscreteMetaAction`` actions
-(LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER; target speeds 15, 20, 25, 30 m/s). One step is one second
-of driving. Three scripted skills drive the ego vehicle, each a function of the observation alone:
+V - 1 nearest others, each ``presence, x, y, vx, vy``, normalised by highway-env: x by 100 m, y by the
+road's 12 m, speeds by 40 m/s; the others relative to the ego, in order of distance) and its
+``DiscreteMetaAction`` actions (LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER; target speeds 15, 20, 25,
+30 m/s). One step is one second of driving. Three scripted skills drive the ego vehicle, each a function of
+the observation alone:
 
 - ``cruise_right``: keep to the right lane at the cruising speed 25 m/s;
 - ``overtake_left``: move to the left lane and drive at 30 m/s;
@@ -52,7 +53,7 @@ import numpy as np  # noqa: E402
 # The scripts' helper (_common) is imported inside the functions that run the script: npbrs record
 # (--policies highway_showcase:SKILLS) and the tests import this module's skills from any folder.
 
-__all__ = ["COLUMNS", "CONFIG", "ENV_ID", "LANES", "METHODS", "SKILLS", "cruise_right", "driving_features", "ego",
+__all__ = ["COLUMNS", "CONFIG", "ENV_ID", "HEADWAY_KNOTS", "LANES", "METHODS", "SKILLS", "cruise_right", "driving_features", "ego",
            "follow_slow", "main", "make_env", "overtake_left"]
 
 ENV_ID = "highway-fast-v0"
@@ -60,8 +61,8 @@ LANES = 3
 LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER = range(5)
 #: highway-env's configuration of the showcase (its own Kinematics observation and discrete meta-actions)
 CONFIG = {
-    "observation": {"type": "Kinematics", "vehicles_count": 5, "features": ["presence", "x", "y", "vx"],
-                    "features_range": {"x": [-100, 100], "y": [-12, 12], "vx": [-40, 40]},
+    "observation": {"type": "Kinematics", "vehicles_count": 5, "features": ["presence", "x", "y", "vx", "vy"],
+                    "features_range": {"x": [-100, 100], "y": [-12, 12], "vx": [-40, 40], "vy": [-40, 40]},
                     "absolute": False, "normalize": True, "see_behind": True},
     "action": {"type": "DiscreteMetaAction", "target_speeds": [15, 20, 25, 30]},
     "lanes_count": LANES,
@@ -70,7 +71,7 @@ CONFIG = {
 }
 #: the Kinematics columns of a vehicle (CONFIG's features)
 COLUMNS = len(CONFIG["observation"]["features"])
-# the Kinematics normalisation of CONFIG: x / 100 m, y / 12 m (3 lanes of 4 m), v / 40 m/s
+# the Kinematics normalisation of CONFIG: x / 100 m, y / 12 m (3 lanes of 4 m), vx and vy / 40 m/s
 _X, _Y, _V, _LANE_WIDTH = 100.0, 4.0 * LANES, 40.0, 4.0
 
 
@@ -97,7 +98,7 @@ def _gap(obs, lane_offset: int = 0, behind: float = 0.0) -> float:
     """Metres to the nearest vehicle in the lane ``lane_offset`` lanes to the right (negative: left) that is
     ahead of the ego or less than ``behind`` metres behind it (inf when there is none)."""
     best = np.inf
-    for present, x, y, _ in obs[1:]:
+    for present, x, y, *_ in obs[1:]:
         if present > 0.5 and abs(y * _Y - _LANE_WIDTH * lane_offset) < _LANE_WIDTH / 2 and x * _X > -behind:
             best = min(best, float(x) * _X)
     return best
@@ -147,23 +148,35 @@ def follow_slow(obs) -> int:
 SKILLS = {"cruise_right": cruise_right, "overtake_left": overtake_left, "follow_slow": follow_slow}
 
 
+#: the time headways (s) of the hinges of :func:`driving_features`
+HEADWAY_KNOTS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+
+
 def driving_features(states):
-    """Reward features a driver would name, from flattened Kinematics states (..., V * COLUMNS) -> (..., 8).
+    """Reward features a driver would name, from flattened Kinematics states (..., V * COLUMNS) -> (..., 13).
 
     phi = (exp(-(l - j)^2 / (2 * 0.35^2)) for the lanes j = 0, 1, 2, where l = y / 4 m is the ego's lateral
-    position in lanes; exp(-(v - c)^2 / (2 * 2.5^2)) for the speeds c = 15, 20, 25, 30 m/s; and
-    exp(-g / 20 m), g the gap to the nearest vehicle ahead in the ego's lane). For ``npbrs run --features
+    position in lanes; exp(-(v - c)^2 / (2 * 2.5^2)) for the speeds c = 15, 20, 25, 30 m/s; the lateral speed
+    1 - exp(-vy^2 / (2 * (1 m/s)^2)) (how much the ego is changing lane); and max(0, c - h) / c for the time
+    headways c = 1, 1.5, 2, 2.5, 3 s (:data:`HEADWAY_KNOTS`), h = g / v the seconds to the nearest vehicle
+    ahead in the ego's lane at its speed (g metres; no vehicle: no headway cost)). The hinges are a
+    piecewise-linear basis of the headway cost, so that a reward can say how much closing in costs at each
+    headway (a driver's "two-second rule" is one such cost). For ``npbrs run --features
     highway_showcase:driving_features``."""
     states = np.asarray(states, dtype=np.float64)
     obs = states.reshape(states.shape[:-1] + (-1, COLUMNS))
     lane = obs[..., 0, 2] * _Y / _LANE_WIDTH
     speed = obs[..., 0, 3] * _V
+    lateral = obs[..., 0, 4] * _V
     others = obs[..., 1:, :]
     ahead = (others[..., 0] > 0.5) & (np.abs(others[..., 2] * _Y) < _LANE_WIDTH / 2) & (others[..., 1] > 0)
     gap = np.min(np.where(ahead, others[..., 1] * _X, np.inf), axis=-1)
+    headway = gap / np.maximum(speed, 1.0)
     lanes = np.exp(-((lane[..., None] - np.arange(LANES)) ** 2) / (2 * 0.35**2))
     speeds = np.exp(-((speed[..., None] - np.array([15.0, 20.0, 25.0, 30.0])) ** 2) / (2 * 2.5**2))
-    return np.concatenate([lanes, speeds, np.exp(-gap / 20.0)[..., None]], axis=-1)
+    knots = np.array(HEADWAY_KNOTS)
+    hinges = np.maximum(0.0, knots - np.where(np.isfinite(headway), headway, knots[-1])[..., None]) / knots
+    return np.concatenate([lanes, speeds, (1.0 - np.exp(-lateral**2 / 2.0))[..., None], hinges], axis=-1)
 
 
 #: run name -> (bar label, RunConfig options)
@@ -256,6 +269,67 @@ def segment(args, demos) -> dict:
     return result
 
 
+#: Adam steps of the refits of :func:`refit` (the sampler's fits are warm-started, 15 steps per sweep)
+REFIT_STEPS = 2000
+
+
+def refit(args, method: str, segmentations: dict) -> dict:
+    """How well one reward per segment label explains the actions: for each segmentation (name -> z (N, T),
+    labels any integers, padded steps ignored) the rhirl emission of ``method`` refits one reward per label
+    (MAP, :data:`REFIT_STEPS` Adam steps from w = 0, the emission's :meth:`fit`) and scores the actions
+    under it; {name: (log-likelihood per scored step, fraction of steps whose action is the most probable)}.
+
+    Under the true segmentation this is the best the reward family does with a reward per true skill; a
+    segmentation that splits the skills scores higher, and by how much says what the split buys."""
+    from npbrs import RunConfig
+    from npbrs.inference.emissions import build_emission, demonstrations
+
+    options = dict(METHODS[method][1])
+    options["emission_options"] = {**options.get("emission_options", {}), "propose_steps": REFIT_STEPS}
+    cfg = RunConfig(demos=str(args.work / "demos.nc"), seed=args.seed, **options)
+    ds, _ = demonstrations(cfg)
+    emission, planned = build_emission(cfg, ds)
+    data = emission.prepare(planned)
+    mask = np.asarray(data.mask)
+    out = {}
+    for name, z in segmentations.items():
+        labels, index = np.unique(np.where(mask, z, z[mask][0]), return_inverse=True)
+        index = index.reshape(z.shape)
+        theta = emission.fit(data, index, len(labels))
+        log_pi = np.asarray(emission.log_policy(theta, data))  # (A, N, T, K)
+        own = np.take_along_axis(log_pi, index[None, :, :, None], axis=3)[..., 0]
+        chosen = np.take_along_axis(own, np.asarray(data.action)[None], axis=0)[0]
+        correct = own.argmax(axis=0) == np.asarray(data.action)
+        out[name] = (float(chosen[mask].mean()), float(correct[mask].mean()))
+    return out
+
+
+def census(demos, z, labels) -> str:
+    """What each inferred skill holds: its steps by true skill (A, B, C in the order of :data:`SKILLS`), the
+    ego's median speed, its steps by lane (left/middle/right) and its most frequent action; one line per
+    skill of at least 1% of the steps, largest first."""
+    from _common import mode_names
+
+    mask = np.arange(demos.sizes["time"])[None, :] < demos["length"].values[:, None]
+    truth, action = demos["true_skill"].values, demos["action"].values
+    obs = demos["state"].values.reshape(demos["state"].shape[:2] + (-1, COLUMNS))
+    lane = np.clip(np.round(obs[..., 0, 2] * _Y / _LANE_WIDTH), 0, LANES - 1).astype(int)
+    speed = obs[..., 0, 3] * _V
+    names = mode_names(labels, np.where(mask, z, -1))
+    action_names = str(demos.attrs.get("action_names", "")).split(",")
+    parts = []
+    for mode in sorted(labels, key=lambda m: -int((mask & (z == m)).sum())):
+        steps = mask & (z == mode)
+        if steps.sum() < 0.01 * mask.sum():
+            continue
+        held = ", ".join(f"{chr(ord('A') + k)} {int((truth[steps] == k).sum())}" for k in range(len(SKILLS)))
+        top = int(np.bincount(action[steps], minlength=len(action_names)).argmax())
+        lanes = "/".join(str(int((lane[steps] == j).sum())) for j in range(LANES))
+        parts.append(f"{names[mode][0]}: {int(steps.sum())} steps ({held}), {np.median(speed[steps]):.0f} m/s, "
+                     f"lanes {lanes}, {100 * np.mean(action[steps] == top):.0f}% {action_names[top]}")
+    return "; ".join(parts)
+
+
 def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
     """The table (Markdown and CSV) and the figure."""
     import datetime
@@ -273,14 +347,18 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         # many-to-one: every inferred skill read as the true skill holding more than half of its steps (none:
         # an error), npbrs.analysis.metrics.hamming_many_to_one with the thesis's threshold
         error = hamming_many_to_one(z, truth, mask, threshold=0.5)
+        fits = refit(args, method, {"truth": truth, "inferred": z}) if METHODS[method][1]["emission"] == "rhirl" \
+            else {}
         rows.append({"method": METHODS[method][0], "hamming": round(float(summary["hamming"]), 4),
                      "many_to_one_error": round(float(error), 4),
                      "skills_found": int(summary["n_skills"]), "true_skills": int(summary["true_skills"]),
                      "sweeps": int(summary["sweeps"]), "chains": int(summary.get("chains", args.chains)),
-                     "wall_s": round(float(summary["wall_s"]), 1)})
+                     "wall_s": round(float(summary["wall_s"]), 1),
+                     **{f"refit_{name}_{what}": round(fit[i], 4) for name, fit in fits.items()
+                        for i, what in enumerate(("log_lik", "accuracy"))}})
     csv_path = args.out / "highway_env.csv"
     with open(csv_path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(fh, fieldnames=list(max(rows, key=len)))
         writer.writeheader()
         writer.writerows(rows)
     lengths = demos["length"].values
@@ -300,18 +378,34 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         f"({int(lengths.sum())} in all; {int(demos['terminated'].sum())} ended by a crash), recorded in "
         f"{record_wall:.0f} s.",
         "",
-        "| method | Hamming | many-to-one error | skills found | true skills | sweeps x chains | wall s |",
-        "|---|---|---|---|---|---|---|",
+        "| method | Hamming | many-to-one error | skills found | true skills | sweeps x chains | wall s | "
+        "refit: true segmentation | refit: inferred |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def fit_cell(row, name):
+        if f"refit_{name}_log_lik" not in row:
+            return "—"
+        return f"{row[f'refit_{name}_log_lik']:.3f} ({100 * row[f'refit_{name}_accuracy']:.0f}%)"
+
     for row in rows:
         lines.append(f"| {row['method']} | {row['hamming']:.3f} | {row['many_to_one_error']:.3f} | "
                      f"{row['skills_found']} | {row['true_skills']} | {row['sweeps']} x {row['chains']} | "
-                     f"{row['wall_s']:.0f} |")
+                     f"{row['wall_s']:.0f} | {fit_cell(row, 'truth')} | {fit_cell(row, 'inferred')} |")
     lines += ["", "Hamming: one-to-one Hungarian alignment of the inferred skills to the true ones, unmatched skills' "
               "steps counting as errors (summary.json's `hamming`). Many-to-one error: every inferred skill read "
               "as the true skill holding more than half of its steps (none: an error), so a true skill split "
-              "into several inferred ones costs nothing. Wall time includes compilation.", "",
-              "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", ""]
+              "into several inferred ones costs nothing. Wall time includes compilation. Refit: the action "
+              "log-likelihood per step (and the share of steps whose action is the most probable) of one reward per "
+              "segment, refitted to the true segmentation and to the inferred one by the method's emission "
+              f"(`refit` of scripts/highway_showcase.py, {REFIT_STEPS} Adam steps): what a reward per true skill can explain, and what the "
+              "inferred segmentation's extra skills buy.", "",
+              "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", "",
+              "What the inferred skills hold (true skills "
+              + ", ".join(f"{chr(ord('A') + k)} = {name}" for k, name in enumerate(SKILLS)) + "; the figure's names):",
+              ""]
+    lines += [f"- {METHODS[method][0]}: {census(demos, z, labels)}" for method, (z, labels, _) in result.items()]
+    lines.append("")
     md_path = args.out / "highway_env.md"
     md_path.write_text("\n".join(lines))
     png_path = args.out / "highway_env.png"

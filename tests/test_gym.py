@@ -226,10 +226,18 @@ def test_highway_env_records_kinematics_and_meta_actions():
     first = ds["state"].values[:, 0]
     lane, speed = showcase.ego(first[0].reshape(vehicles, showcase.COLUMNS))
     assert lane in range(showcase.LANES) and speed == pytest.approx(25.0, abs=5.0)
-    # the driving features: one lane and one speed bump near 1 at the start, the gap feature in (0, 1]
+    # the driving features: one lane bump near 1 at the start, the lateral speed and headway hinges in [0, 1]
     phi = showcase.driving_features(first)
-    assert phi.shape == (2, 8) and np.isclose(phi[:, :3].max(axis=1), 1.0, atol=0.1).all()
-    assert ((phi[:, 7] >= 0) & (phi[:, 7] <= 1)).all()
+    assert phi.shape == (2, 8 + len(showcase.HEADWAY_KNOTS)) and np.isclose(phi[:, :3].max(axis=1), 1.0, atol=0.1).all()
+    assert ((phi[:, 7:] >= 0) & (phi[:, 7:] <= 1)).all()
+    # the hinges fall with the headway: a car 5 m ahead at 20 m/s (0.25 s) costs at every knot, none beyond 3 s
+    close = np.zeros((showcase.CONFIG["observation"]["vehicles_count"], showcase.COLUMNS))
+    close[0, :4] = 1.0, 0.0, 0.0, 20.0 / 40.0
+    close[1, :3] = 1.0, 5.0 / 100.0, 0.0
+    far = close.copy()
+    far[1, 1] = 80.0 / 100.0
+    hinges = showcase.driving_features(np.stack([close.ravel(), far.ravel()]))[:, 8:]
+    assert (hinges[0] > 0).all() and (hinges[1] == 0).all()
 
 
 @pytest.mark.slow
