@@ -21,10 +21,13 @@ reused while the recording options are unchanged.
 The demonstrations (no ``domain`` attribute, as any user's) are then segmented with the reward emission
 on a model learned from them (``--emission rhirl --dynamics learned``), once with the automatic features
 (radial basis functions of the standardised states, :mod:`npbrs.domains.demonstrations`) and once with
-:func:`driving_features` (``--features highway_showcase:driving_features``: the ego's lane, its speed and the
-gap ahead), and with the AR-Gaussian emission (``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
+:func:`driving_features` (``--features highway_showcase:driving_features``: the ego's lane, speed and lateral
+speed and a piecewise-linear cost of the time headway to the car ahead), and with the AR-Gaussian emission
+(``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
 ``.csv`` (the one-to-one Hamming distance, the many-to-one error, skills found against the true 3, wall
-time of each run) and ``OUT/highway_env.png`` (the segmentations against the truth,
+time of each run; for the rhirl runs the action log-likelihood of one reward per segment refitted to the true
+and to the inferred segmentation, :func:`refit`; for every run what each inferred skill holds, :func:`census`) and
+``OUT/highway_env.png`` (the segmentations against the truth,
 :func:`_common.plot_segmentations`). ``--collect`` tabulates the runs already in ``WORK``.
 
 Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 20 --sweeps 2 --chains 1 --out /tmp/h
@@ -53,8 +56,8 @@ import numpy as np  # noqa: E402
 # The scripts' helper (_common) is imported inside the functions that run the script: npbrs record
 # (--policies highway_showcase:SKILLS) and the tests import this module's skills from any folder.
 
-__all__ = ["COLUMNS", "CONFIG", "ENV_ID", "HEADWAY_KNOTS", "LANES", "METHODS", "SKILLS", "cruise_right", "driving_features", "ego",
-           "follow_slow", "main", "make_env", "overtake_left"]
+__all__ = ["COLUMNS", "CONFIG", "ENV_ID", "HEADWAY_KNOTS", "LANES", "METHODS", "REFIT_STEPS", "SKILLS", "census",
+           "cruise_right", "driving_features", "ego", "follow_slow", "main", "make_env", "overtake_left", "refit"]
 
 ENV_ID = "highway-fast-v0"
 LANES = 3
@@ -347,8 +350,11 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         # many-to-one: every inferred skill read as the true skill holding more than half of its steps (none:
         # an error), npbrs.analysis.metrics.hamming_many_to_one with the thesis's threshold
         error = hamming_many_to_one(z, truth, mask, threshold=0.5)
-        fits = refit(args, method, {"truth": truth, "inferred": z}) if METHODS[method][1]["emission"] == "rhirl" \
-            else {}
+        merged = np.where(mask, z, -1)  # every inferred skill replaced by its majority true skill (none: kept)
+        for mode, label in labels.items():
+            merged[mask & (z == mode)] = mode if label is None else int(z.max()) + 1 + label
+        fits = refit(args, method, {"truth": truth, "inferred": z, "merged": merged}) \
+            if METHODS[method][1]["emission"] == "rhirl" else {}
         rows.append({"method": METHODS[method][0], "hamming": round(float(summary["hamming"]), 4),
                      "many_to_one_error": round(float(error), 4),
                      "skills_found": int(summary["n_skills"]), "true_skills": int(summary["true_skills"]),
@@ -379,8 +385,8 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         f"{record_wall:.0f} s.",
         "",
         "| method | Hamming | many-to-one error | skills found | true skills | sweeps x chains | wall s | "
-        "refit: true segmentation | refit: inferred |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "refit: true segmentation | refit: inferred | refit: inferred, merged by majority |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def fit_cell(row, name):
@@ -391,15 +397,17 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
     for row in rows:
         lines.append(f"| {row['method']} | {row['hamming']:.3f} | {row['many_to_one_error']:.3f} | "
                      f"{row['skills_found']} | {row['true_skills']} | {row['sweeps']} x {row['chains']} | "
-                     f"{row['wall_s']:.0f} | {fit_cell(row, 'truth')} | {fit_cell(row, 'inferred')} |")
+                     f"{row['wall_s']:.0f} | {fit_cell(row, 'truth')} | {fit_cell(row, 'inferred')} | "
+                     f"{fit_cell(row, 'merged')} |")
     lines += ["", "Hamming: one-to-one Hungarian alignment of the inferred skills to the true ones, unmatched skills' "
               "steps counting as errors (summary.json's `hamming`). Many-to-one error: every inferred skill read "
               "as the true skill holding more than half of its steps (none: an error), so a true skill split "
               "into several inferred ones costs nothing. Wall time includes compilation. Refit: the action "
               "log-likelihood per step (and the share of steps whose action is the most probable) of one reward per "
               "segment, refitted to the true segmentation and to the inferred one by the method's emission "
-              f"(`refit` of scripts/highway_showcase.py, {REFIT_STEPS} Adam steps): what a reward per true skill can explain, and what the "
-              "inferred segmentation's extra skills buy.", "",
+              f"(`refit` of scripts/highway_showcase.py, {REFIT_STEPS} Adam steps): what a reward per true skill "
+              "can explain, and what the inferred segmentation's extra skills buy; merged by majority: the inferred "
+              "segmentation with the skills that share a majority true skill made one (its many-to-one reading).", "",
               "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", "",
               "What the inferred skills hold (true skills "
               + ", ".join(f"{chr(ord('A') + k)} = {name}" for k, name in enumerate(SKILLS)) + "; the figure's names):",

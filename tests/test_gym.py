@@ -228,7 +228,8 @@ def test_highway_env_records_kinematics_and_meta_actions():
     assert lane in range(showcase.LANES) and speed == pytest.approx(25.0, abs=5.0)
     # the driving features: one lane bump near 1 at the start, the lateral speed and headway hinges in [0, 1]
     phi = showcase.driving_features(first)
-    assert phi.shape == (2, 8 + len(showcase.HEADWAY_KNOTS)) and np.isclose(phi[:, :3].max(axis=1), 1.0, atol=0.1).all()
+    assert phi.shape == (2, 8 + len(showcase.HEADWAY_KNOTS))
+    assert np.isclose(phi[:, :3].max(axis=1), 1.0, atol=0.1).all()
     assert ((phi[:, 7:] >= 0) & (phi[:, 7:] <= 1)).all()
     # the hinges fall with the headway: a car 5 m ahead at 20 m/s (0.25 s) costs at every knot, none beyond 3 s
     close = np.zeros((showcase.CONFIG["observation"]["vehicles_count"], showcase.COLUMNS))
