@@ -20,10 +20,11 @@ reused while the recording options are unchanged.
 
 The demonstrations (no ``domain`` attribute, as any user's) are then segmented with the reward emission
 on a model learned from them (``--emission rhirl --dynamics learned``), once with the automatic features
-(radial basis functions of the standardised states, :mod:`npbrs.domains.demonstrations`) and once with
-:func:`driving_features` (``--features highway_showcase:driving_features``: the ego's lane, speed and lateral
-speed and a piecewise-linear cost of the time headway to the car ahead), and with the AR-Gaussian emission
-(``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
+(radial basis functions of the standardised states, :mod:`npbrs.domains.demonstrations`), once with
+:func:`gap_features` (``--features highway_showcase:gap_features``: the ego's lane and speed and the gap
+ahead, the first hand-made features) and once with :func:`driving_features` (the ego's lane, speed and
+lateral speed and a piecewise-linear cost of the time headway to the car ahead), and with the AR-Gaussian
+emission (``ar``) as the baseline. Outputs: ``OUT/highway_env.md`` and
 ``.csv`` (the one-to-one Hamming distance, the many-to-one error, skills found against the true 3, wall
 time of each run; for the rhirl runs the action log-likelihood of one reward per segment refitted to the true
 and to the inferred segmentation, :func:`refit`; for every run what each inferred skill holds, :func:`census`) and
@@ -57,7 +58,8 @@ import numpy as np  # noqa: E402
 # (--policies highway_showcase:SKILLS) and the tests import this module's skills from any folder.
 
 __all__ = ["COLUMNS", "CONFIG", "ENV_ID", "HEADWAY_KNOTS", "LANES", "METHODS", "REFIT_STEPS", "SKILLS", "census",
-           "cruise_right", "driving_features", "ego", "follow_slow", "main", "make_env", "overtake_left", "refit"]
+           "cruise_right", "driving_features", "ego", "follow_slow", "gap_features", "main", "make_env",
+           "overtake_left", "refit"]
 
 ENV_ID = "highway-fast-v0"
 LANES = 3
@@ -151,6 +153,19 @@ def follow_slow(obs) -> int:
 SKILLS = {"cruise_right": cruise_right, "overtake_left": overtake_left, "follow_slow": follow_slow}
 
 
+def gap_features(states):
+    """The first driving features, from flattened Kinematics states (..., V * COLUMNS) -> (..., 8): the lane and
+    speed bumps of :func:`driving_features` and exp(-g / 20 m), g the gap to the nearest vehicle ahead in the
+    ego's lane (``--features highway_showcase:gap_features``; kept as the table's reference row)."""
+    states = np.asarray(states, dtype=np.float64)
+    obs = states.reshape(states.shape[:-1] + (-1, COLUMNS))
+    phi = driving_features(states)[..., :7]
+    others = obs[..., 1:, :]
+    ahead = (others[..., 0] > 0.5) & (np.abs(others[..., 2] * _Y) < _LANE_WIDTH / 2) & (others[..., 1] > 0)
+    gap = np.min(np.where(ahead, others[..., 1] * _X, np.inf), axis=-1)
+    return np.concatenate([phi, np.exp(-gap / 20.0)[..., None]], axis=-1)
+
+
 #: the time headways (s) of the hinges of :func:`driving_features`
 HEADWAY_KNOTS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -184,6 +199,8 @@ def driving_features(states):
 
 #: run name -> (bar label, RunConfig options)
 METHODS = {"rhirl": ("rhirl + learned dynamics (automatic features)", {"emission": "rhirl", "dynamics": "learned"}),
+           "rhirl_gap": ("rhirl + learned dynamics (lane, speed and gap features)",
+                         {"emission": "rhirl", "dynamics": "learned", "features": "highway_showcase:gap_features"}),
            "rhirl_driving": ("rhirl + learned dynamics (driving features)",
                              {"emission": "rhirl", "dynamics": "learned",
                               "features": "highway_showcase:driving_features"}),
@@ -200,7 +217,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--switch-prob", type=float, default=0.04, help="skill switch chance per step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recording and the runs")
     add_run_arguments(parser, sweeps=300, chains=2, num_modes=12, time_limit=400.0)
-    parser.add_argument("--methods", default="rhirl,rhirl_driving,ar", help=f"comma-separated among {', '.join(METHODS)}")
+    parser.add_argument("--methods", default="rhirl,rhirl_gap,rhirl_driving,ar",
+                        help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
     parser.add_argument("--collect", action="store_true",
                         help="run nothing: tabulate and draw the methods' runs already in WORK")

@@ -243,8 +243,8 @@ def test_highway_env_records_kinematics_and_meta_actions():
 
 @pytest.mark.slow
 def test_the_highway_showcase_script(tmp_path):
-    """The showcase end to end with tiny arguments: record, segment with rhirl + learned dynamics and ar, write
-    the table and the figure (two sweep compilations: minutes on 2 loaded cores)."""
+    """The showcase end to end with tiny arguments: record, segment with rhirl + learned dynamics (three feature
+    sets) and ar, write the table and the figure (four sweep compilations: minutes on 2 loaded cores)."""
     import subprocess
     import sys
     from pathlib import Path
@@ -257,7 +257,8 @@ def test_the_highway_showcase_script(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "recorded" in proc.stdout
     rows = (tmp_path / "out" / "highway_env.csv").read_text().splitlines()
-    assert rows[0].startswith("method,hamming,many_to_one_error,skills_found,true_skills") and len(rows) == 4
+    assert rows[0].startswith("method,hamming,many_to_one_error,skills_found,true_skills") and len(rows) == 5
+    assert "refit_truth_log_lik" in rows[0]
     assert (tmp_path / "out" / "highway_env.png").stat().st_size > 0
     proc = subprocess.run(args + ["--methods", "ar"], capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0 and "reusing the recording" in proc.stdout, proc.stderr[-3000:]
