@@ -31,6 +31,13 @@ and to the inferred segmentation, :func:`refit`; for every run what each inferre
 ``OUT/highway_env.png`` (the segmentations against the truth,
 :func:`_common.plot_segmentations`). ``--collect`` tabulates the runs already in ``WORK``.
 
+The hand-made features plan one step ahead (``emission_options = {horizon = 1}``; the automatic row keeps the
+learned model's depth 2): the learned forests predict the next state well and the one after it badly, and a
+depth-1 planner's Q is linear in w, so its fit is a concave problem. Every run's chains start from windows of
+``--init-window`` steps, by default one expected skill duration (1 / ``--switch-prob`` = 25 steps) instead of
+npbrs's 10. Both were chosen by the held-out action log-likelihood of demonstrations the runs never saw, over
+three seeds (docs/results/highway_env_notes.md, which also says why the skills are over-split).
+
 Smoke test: ``python scripts/highway_showcase.py --trajectories 2 --length 20 --sweeps 2 --chains 1 --out /tmp/h
 --work /tmp/h/work`` (a model is learned from at least 25 transitions).
 The same recording from the command line: ``cd scripts && npbrs record highway-fast-v0 --policies
@@ -199,11 +206,12 @@ def driving_features(states):
 
 #: run name -> (bar label, RunConfig options)
 METHODS = {"rhirl": ("rhirl + learned dynamics (automatic features)", {"emission": "rhirl", "dynamics": "learned"}),
-           "rhirl_gap": ("rhirl + learned dynamics (lane, speed and gap features)",
-                         {"emission": "rhirl", "dynamics": "learned", "features": "highway_showcase:gap_features"}),
-           "rhirl_driving": ("rhirl + learned dynamics (driving features)",
+           "rhirl_gap": ("rhirl + learned dynamics (lane, speed and gap features, depth 1)",
+                         {"emission": "rhirl", "dynamics": "learned", "features": "highway_showcase:gap_features",
+                          "emission_options": {"horizon": 1}}),
+           "rhirl_driving": ("rhirl + learned dynamics (driving features, depth 1)",
                              {"emission": "rhirl", "dynamics": "learned",
-                              "features": "highway_showcase:driving_features"}),
+                              "features": "highway_showcase:driving_features", "emission_options": {"horizon": 1}}),
            "ar": ("ar (baseline)", {"emission": "ar"})}
 
 
@@ -220,12 +228,18 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--methods", default="rhirl,rhirl_gap,rhirl_driving,ar",
                         help=f"comma-separated among {', '.join(METHODS)}")
     parser.add_argument("--show", type=int, default=4, help="trajectories drawn")
+    parser.add_argument("--init-window", type=int, default=None,
+                        help="window of the chains' start in steps (RunConfig.init_window); default: the expected "
+                             "skill duration 1 / --switch-prob (at most --length), 0 for npbrs's own 10")
     parser.add_argument("--collect", action="store_true",
                         help="run nothing: tabulate and draw the methods' runs already in WORK")
     parser.add_argument("--out", type=Path, default=RESULTS, help="directory of the results")
     parser.add_argument("--work", type=Path, default=Path("runs") / "highway_env",
                         help="directory of the cached recording and the run directories")
     args = parser.parse_args(argv)
+    if args.init_window is None:  # one window per expected skill (module docstring)
+        window = min(round(1.0 / args.switch_prob), args.length) if args.switch_prob > 0 else 0
+        args.init_window = window if window >= 2 else 0
     args.methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = sorted(set(args.methods) - set(METHODS))
     if unknown or not args.methods:
@@ -279,7 +293,7 @@ def segment(args, demos) -> dict:
         if not args.collect:
             cfg = RunConfig(demos=str(args.work / "demos.nc"), chains=args.chains, sweeps=args.sweeps,
                             time_limit=args.time_limit, seed=args.seed, num_modes=args.num_modes,
-                            **METHODS[method][1])
+                            init_window=args.init_window, **METHODS[method][1])
             run(cfg, args.work / method, overwrite=True, progress=False)
         summary = json.loads((args.work / method / "summary.json").read_text())
         with xr.open_dataset(args.work / method / "segmentation.nc", engine="h5netcdf") as seg:
@@ -392,7 +406,8 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         "",
         f"`python scripts/highway_showcase.py --trajectories {args.trajectories} --length {args.length} "
         f"--switch-prob {args.switch_prob} --seed {args.seed} --sweeps {args.sweeps} --chains {args.chains} "
-        f"--num-modes {args.num_modes}" + ("" if args.time_limit is None else f" --time-limit {args.time_limit:g}")
+        f"--num-modes {args.num_modes} --init-window {args.init_window}"
+        + ("" if args.time_limit is None else f" --time-limit {args.time_limit:g}")
         + f"` ({datetime.date.today().isoformat()}, {platform.machine()}, "
         f"{os.cpu_count()} cores, load {load:.1f} at the end).",
         "",
@@ -426,7 +441,8 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
               f"(`refit` of scripts/highway_showcase.py, {REFIT_STEPS} Adam steps): what a reward per true skill "
               "can explain, and what the inferred segmentation's extra skills buy; merged by majority: the inferred "
               "segmentation with the skills that share a majority true skill made one (its many-to-one reading).", "",
-              "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth.", "",
+              "Target (issue 16): Hamming <= 0.2 with the number of skills within one of the truth. Why the skills "
+              "are over-split, and the experiments behind the features and the settings: highway_env_notes.md.", "",
               "What the inferred skills hold (true skills "
               + ", ".join(f"{chr(ord('A') + k)} = {name}" for k, name in enumerate(SKILLS)) + "; the figure's names):",
               ""]
