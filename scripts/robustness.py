@@ -320,6 +320,8 @@ def plot(args, found, key: str, ylabel: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     axes_shown = [a for a in ("epsilon", "temperature", "distractors", "discount") if a in args.axes]
+    if not axes_shown:  # --axes combined: no panel to draw
+        return
     fig, axs = plt.subplots(1, len(axes_shown), figsize=(4 * len(axes_shown), 3.4), squeeze=False)
     for ax, axis in zip(axs[0], axes_shown):
         for domain in args.domains:

@@ -28,6 +28,7 @@ The backups of lookahead trees (:func:`finite_horizon_q`, receding-horizon plann
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -45,6 +46,7 @@ __all__ = [
     "soft_value_iteration",
     "value_iteration",
     "boltzmann_log_policy",
+    "epsilon_mixture_log_policy",
     "policy_transition_matrix",
     "occupancy",
     "expected_feature_counts",
@@ -111,7 +113,7 @@ class DemoLikelihood(NamedTuple):
     Attributes
     ----------
     log_lik : float (K,)
-        sum_{s, a} C_k(s, a) log pi_k(a | s).
+        sum_{s, a} C_k(s, a) log pi_k(a | s) (log mix_k with epsilon > 0).
     grad : float (K, S)
         d log_lik / d r_k = tau (n_k - d_k): empirical minus expected discounted state counts.
     values : float (K, S)
@@ -119,7 +121,7 @@ class DemoLikelihood(NamedTuple):
     visits : float (K, S)
         d_k, the expected discounted visits (a warm start for the next call).
     log_pi : float (K, S, A)
-        The Boltzmann log-policies.
+        The Boltzmann log-policies (their epsilon-mixtures when epsilon > 0).
     """
 
     log_lik: jnp.ndarray
@@ -305,6 +307,11 @@ def boltzmann_log_policy(q, tau):
     return jax.nn.log_softmax(tau * q, axis=-1)
 
 
+def epsilon_mixture_log_policy(log_pi, epsilon: float):
+    """log((1 - epsilon) pi(a | s) + epsilon / A): a uniformly random action with probability epsilon in (0, 1)."""
+    return jnp.logaddexp(math.log1p(-epsilon) + log_pi, math.log(epsilon / log_pi.shape[-1]))
+
+
 def policy_transition_matrix(log_pi, next_state, prob):
     """Dense state-to-state transition matrix of a policy.
 
@@ -374,7 +381,7 @@ def expected_feature_counts(log_pi, next_state, prob, discount, p0, features):
 
 
 def demonstration_log_likelihood(
-    rewards, counts, layout, discount, tau, num_iters, v_init=None, d_init=None
+    rewards, counts, layout, discount, tau, num_iters, v_init=None, d_init=None, epsilon: float = 0.0
 ) -> DemoLikelihood:
     """Log-likelihood of weighted state-action counts under each reward's Boltzmann policy, and its gradient.
 
@@ -389,7 +396,10 @@ def demonstration_log_likelihood(
     point. V comes from ``num_iters`` soft sweeps from ``v_init`` (0 when None) and d from ``num_iters``
     sweeps of d <- n - discount m + discount P_pi^T d from ``d_init`` (n - discount m when None); warm
     starts from a nearby reward's V and d need few sweeps. With both starts None the result is a fixed
-    function of the rewards.
+    function of the rewards. With ``epsilon`` > 0 the policy is the mixture
+    mix = (1 - epsilon) pi + epsilon / A (:func:`epsilon_mixture_log_policy`): L_k = sum C_k log mix_k, whose
+    gradient is the one above for the counts C_k (1 - epsilon) pi_k / mix_k (the responsibilities of the
+    Boltzmann component at these rewards; the formula holds for any non-negative counts).
 
     Parameters
     ----------
@@ -401,6 +411,7 @@ def demonstration_log_likelihood(
     tau : float or float (K, 1)
     num_iters : int
     v_init, d_init : float (K, S), optional
+    epsilon : float in [0, 1), static
 
     Returns
     -------
@@ -411,6 +422,10 @@ def demonstration_log_likelihood(
     q, v = soft_value_iteration(rewards, None, None, discount, tau_k[:, 0], num_iters, v_init, layout=layout)
     log_pi = boltzmann_log_policy(q, tau_k)
     pi_sak = jnp.transpose(jnp.exp(log_pi), (1, 2, 0))
+    if epsilon:  # static: epsilon = 0 keeps the plain Boltzmann computation
+        log_mix = epsilon_mixture_log_policy(log_pi, epsilon)
+        log_lik = jnp.sum(counts * log_mix, axis=(1, 2))
+        counts, log_pi = counts * jnp.exp(math.log1p(-epsilon) + log_pi - log_mix), log_mix
     n_k = counts.sum(-1)
     m_k = _apply(layout.backward, jnp.transpose(counts, (1, 2, 0)).reshape(-1, num_rewards)).T
     source = (n_k - discount * m_k).T
@@ -422,5 +437,6 @@ def demonstration_log_likelihood(
 
     d_sk, _ = lax.scan(sweep, d0, None, length=num_iters)
     grad = tau_k[:, :, 0] * (n_k - d_sk.T)
-    log_lik = jnp.sum(counts * log_pi, axis=(1, 2))
+    if not epsilon:
+        log_lik = jnp.sum(counts * log_pi, axis=(1, 2))
     return DemoLikelihood(log_lik, grad, v, d_sk.T, log_pi)

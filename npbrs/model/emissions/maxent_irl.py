@@ -7,6 +7,15 @@ k emits its action with
 
     p(a_t | s_t, z_t = k) = pi_k(a_t | s_t) = exp(tau_k Q_k(s_t, a_t)) / sum_a exp(tau_k Q_k(s_t, a)).
 
+With ``epsilon`` > 0 (a noisy demonstrator: a uniformly random action with probability epsilon, fixed and
+shared by all modes) the action likelihood is the mixture
+
+    p(a_t | s_t, z_t = k) = mix_k(a_t | s_t) = (1 - epsilon) pi_k(a_t | s_t) + epsilon / A,
+
+and every use of pi below (the cached ``log_pi``, the fits, MALA, the temperature step) is of mix_k; the
+gradient of sum C log mix_k is the closed form below applied to the counts C (1 - epsilon) pi_k / mix_k
+(:func:`~npbrs.model.planning.demonstration_log_likelihood`). epsilon = 0 (the default) is the plain policy.
+
 The states are conditioned on, not modelled: the transition T(s' | s, a) does not depend on the skill, so
 it cancels from every comparison the sampler makes and the likelihood is the action likelihood only.
 
@@ -57,6 +66,7 @@ from npbrs.model.emissions.base import Emission, tree_take
 from npbrs.model.planning import (
     boltzmann_log_policy,
     demonstration_log_likelihood,
+    epsilon_mixture_log_policy,
     soft_value_iteration,
     transitions,
 )
@@ -76,7 +86,7 @@ class IRLParams(NamedTuple):
     values : float (K, S)
         Soft values V_k.
     log_pi : float (K, S, A)
-        Boltzmann log-policies log pi_k(a | s).
+        Boltzmann log-policies log pi_k(a | s) (the mixtures log mix_k(a | s) with epsilon > 0).
     """
 
     w: jnp.ndarray
@@ -130,6 +140,8 @@ class MaxEntIRL(Emission):
     mode : "map" or "sample"
     tau_prior : (shape, rate), optional
         Gamma prior of per-mode temperatures; None keeps tau fixed.
+    epsilon : float in [0, 1)
+        Probability of a uniformly random action (the epsilon-mixture likelihood); 0 is the plain policy.
     fit_steps, fit_sweeps, learning_rate :
         Adam steps of the map fit, value/visit sweeps per step, initial learning rate.
     mala_steps, mala_step_size :
@@ -170,7 +182,9 @@ class MaxEntIRL(Emission):
         propose_steps: int = 30,
         proposal_scale: float = 0.5,
         tau_step: float = 0.2,
+        epsilon: float = 0.0,
     ):
+        eps_ok = isinstance(epsilon, (int, float)) and not isinstance(epsilon, bool) and 0.0 <= epsilon < 1.0
         bad_tau_prior = tau_prior is not None and (len(tau_prior) != 2 or not min(tau_prior) > 0)
         optim.check_options(
             self.name, mode,
@@ -178,7 +192,8 @@ class MaxEntIRL(Emission):
                           mala_step_size=mala_step_size, proposal_scale=proposal_scale, tau_step=tau_step),
             counts=dict(fit_steps=fit_steps, fit_sweeps=fit_sweeps, mala_steps=mala_steps,
                         propose_steps=propose_steps, num_iters=1 if num_iters is None else num_iters),
-            conditions=[(0.0 <= discount < 1.0, f"discount must be in [0, 1), got {discount}")],
+            conditions=[(0.0 <= discount < 1.0, f"discount must be in [0, 1), got {discount}"),
+                        (eps_ok, f"epsilon must be a number in [0, 1), got {epsilon!r}")],
             extra_bad=[f"tau_prior={tau_prior}"] if bad_tau_prior else [])
         mdp = validate_mdp(mdp, source="mdp")
         self.mdp = mdp
@@ -195,6 +210,7 @@ class MaxEntIRL(Emission):
         self.mala_steps, self.mala_step_size = int(mala_steps), float(mala_step_size)
         self.propose_steps, self.proposal_scale = int(propose_steps), float(proposal_scale)
         self.tau_step = float(tau_step)
+        self.epsilon = float(epsilon)
         self._layout = transitions(mdp.next_state, mdp.prob)
         self._features = None if self.one_hot else jnp.asarray(mdp.features)
         # mean phi^2 per weight, for the Langevin preconditioner (one-hot: each weight sees ~1/S of the steps)
@@ -226,7 +242,10 @@ class MaxEntIRL(Emission):
         """Parameters of modes with weights w (K, F) and temperatures tau (K,), with their policies."""
         q, v = soft_value_iteration(self.rewards(w), None, None, self.discount, tau[:, None], self.num_iters,
                                     layout=self._layout)
-        return IRLParams(w, tau, v, boltzmann_log_policy(q, tau[:, None, None]))
+        log_pi = boltzmann_log_policy(q, tau[:, None, None])
+        if self.epsilon:  # static: epsilon = 0 keeps the plain policy's computation
+            log_pi = epsilon_mixture_log_policy(log_pi, self.epsilon)
+        return IRLParams(w, tau, v, log_pi)
 
     def _counts(self, data, onehot_weights):
         """C_k(s, a) = sum_{n,t} weights[n, t, k] [s_nt = s, a_nt = a] over scored steps: (K, S, A)."""
@@ -241,7 +260,7 @@ class MaxEntIRL(Emission):
 
     def _demo(self, w, tau, counts, num_iters, v_init=None, d_init=None):
         return demonstration_log_likelihood(self.rewards(w), counts, self._layout, self.discount,
-                                            tau[:, None], num_iters, v_init, d_init)
+                                            tau[:, None], num_iters, v_init, d_init, self.epsilon)
 
     def _log_prior_w(self, w):
         return optim.log_normal(w, 0.0, self.prior_scale)
