@@ -434,9 +434,11 @@ def report(args, found, command: str) -> str:
                              *(stat([r.get(k) for r in recs], 1 if k == "n_skills" else 3) for k, _ in _METRICS)])
         lines += ["## Variants of the emission", "", "Options of each variant: see its command line below "
                   "(its runs' config.json in the work directory).", "", *table_lines(header, rows), ""]
-    lines += ["## Plots", "", "![Hamming](robustness_hamming.png)", "", "![Held-out accuracy](robustness_accuracy.png)",
-              "", "Temperature panels plot against the suboptimal-action fraction the temperature makes (the "
-              "temperatures are per domain). Dashed line: the goal 0.15.", ""]
+    if set(args.axes) - {"combined"}:  # the plots have a panel per axis but the combined one
+        lines += ["## Plots", "", "![Hamming](robustness_hamming.png)", "",
+                  "![Held-out accuracy](robustness_accuracy.png)", "", "Temperature panels plot against the "
+                  "suboptimal-action fraction the temperature makes (the temperatures are per domain). Dashed "
+                  "line: the goal 0.15.", ""]
     return "\n".join(lines)
 
 

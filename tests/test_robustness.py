@@ -67,6 +67,18 @@ def test_points_and_schedule():
     assert order[-1][0] == "quadcopter"
 
 
+def test_combined_axis_alone_has_no_plots(tmp_path):
+    sys.path.insert(0, str(SCRIPTS))
+    try:
+        import robustness
+    finally:
+        sys.path.remove(str(SCRIPTS))
+    args = robustness.parse_args(["--domains", "gridworld", "--axes", "combined", "--work", str(tmp_path)])
+    robustness.plot(args, {}, "hamming", "Hamming", tmp_path / "h.png")
+    assert not (tmp_path / "h.png").exists()
+    assert "## Plots" not in robustness.report(args, {}, "cmd")
+
+
 @pytest.mark.slow
 def test_robustness_script_smoke(tmp_path):
     """One gridworld point and the clean one, one seed, tiny sizes: the doc, CSV and plots are written."""
