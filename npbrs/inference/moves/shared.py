@@ -39,10 +39,24 @@ from npbrs.inference.state import BPHMMState, SamplerConfig, SharedInfo
 from npbrs.model.bp_hmm import log_feature_prior_collapsed
 from npbrs.model.emissions.base import Emission, tree_set, tree_take
 
-__all__ = ["SharedInfo", "shared_birth_death", "CLIP"]
+__all__ = ["SharedInfo", "shared_birth_death", "CLIP", "proposals_in_turn"]
 
 #: the inclusion probabilities p_j are kept in [CLIP, 1 - CLIP], so that every owner set can be proposed
 CLIP = 0.02
+
+
+def proposals_in_turn(proposal, key, state: BPHMMState, log_lik, data, emission: Emission, config: SamplerConfig,
+                      hastings):
+    """``config.num_shared`` calls of ``proposal(key, state, log_lik, data, emission, config, hastings) -> (state,
+    info, log_lik)`` in turn (one key each): the last state and log-likelihoods, and each info field summed."""
+
+    def body(carry, kk):
+        st, ll = carry
+        st, info, ll = proposal(kk, st, ll, data, emission, config, hastings)
+        return (st, ll), info
+
+    (state, log_lik), per = jax.lax.scan(body, (state, log_lik), jax.random.split(key, config.num_shared))
+    return state, jax.tree.map(lambda c: c.sum().astype(jnp.int32), per), log_lik
 
 
 def _shared_log_hastings(birth, D, E, log_q_star, log_q_old, log_p_set, lp0_new, lp0_old):
@@ -125,11 +139,4 @@ def shared_birth_death(key, state: BPHMMState, data, log_lik, emission: Emission
     -------
     (state, :class:`SharedInfo` counts over the proposals, log_lik under the new theta)
     """
-
-    def body(carry, kk):
-        st, ll = carry
-        st, info, ll = _one_proposal(kk, st, ll, data, emission, config, hastings)
-        return (st, ll), info
-
-    (state, log_lik), per = jax.lax.scan(body, (state, log_lik), jax.random.split(key, config.num_shared))
-    return state, jax.tree.map(lambda c: c.sum().astype(jnp.int32), per), log_lik
+    return proposals_in_turn(_one_proposal, key, state, log_lik, data, emission, config, hastings)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 
 from npbrs.inference.moves.births import _window_weights
 from npbrs.inference.moves.marginals import _NEG_INF, sequence_log_marginals
+from npbrs.inference.moves.shared import proposals_in_turn
 from npbrs.inference.state import BPHMMState, SamplerConfig, SplitMergeInfo
 from npbrs.model.bp_hmm import log_feature_prior_collapsed
 from npbrs.model.emissions.base import Emission, tree_set, tree_take
@@ -131,11 +132,4 @@ def window_split_merge(key, state: BPHMMState, data, log_lik, emission: Emission
                        hastings) -> tuple[BPHMMState, SplitMergeInfo, jnp.ndarray]:
     """``config.num_shared`` window split-merge proposals in turn (module docstring): the state, the counts
     (reported as the sweep's splits and merges) and the log-likelihoods under the new theta."""
-
-    def body(carry, kk):
-        st, ll = carry
-        st, info, ll = _one_proposal(kk, st, ll, data, emission, config, hastings)
-        return (st, ll), info
-
-    (state, log_lik), per = jax.lax.scan(body, (state, log_lik), jax.random.split(key, config.num_shared))
-    return state, jax.tree.map(lambda c: c.sum().astype(jnp.int32), per), log_lik
+    return proposals_in_turn(_one_proposal, key, state, log_lik, data, emission, config, hastings)
