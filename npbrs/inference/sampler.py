@@ -6,10 +6,10 @@ callers jit, vmap over chains and scan over sweeps.
 
 The sweep, in order (each step exact given the others, see :mod:`npbrs.inference.moves`):
 1. flips of every f_ik given omega, z summed out;
-2. reversible-jump birth/death of unique features (z, omega integrated out), then (opt-in) shared birth/death of
-   whole features;
+2. reversible-jump birth/death of unique features (z, omega integrated out), then, opt-in, shared birth/death of
+   whole features and the window split-merge (:mod:`npbrs.inference.moves.shared`, ``.windowsplit``);
 3. blocked FFBS of z;
-4. split-merge proposals (theta, eta, omega integrated out; conjugate emissions);
+4. split-merge proposals (theta, eta, omega integrated out; conjugate emissions; not with the window split-merge);
 5. theta | z (emission update), eta | z, F;
 6. omega | F and alpha | omega; (gamma, kappa) | eta with unowned eta refreshed.
 """
