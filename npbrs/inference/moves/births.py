@@ -94,7 +94,7 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
     weights = jax.vmap(lambda kw, i: _window_weights(kw, mask, i, config.window))(k_win, jnp.arange(N))
     context = emission.proposal_context(data, weights)
     theta_star, log_q_star = emission.propose_batch(k_prop, data, context)
-    theta_p0 = emission.sample_prior_batch(k_prior)
+    theta_p0 = emission.sample_prior_unowned(k_prior)  # a death's slot
 
     def body(carry, inputs):
         F, theta, ll_all, ll = carry

@@ -33,7 +33,8 @@ window (N, T), for tests and callers outside the sampler; emissions do not overr
 Optional, with defaults:
 
 - ``proposal_context``, ``propose_batch`` and ``sample_prior_batch`` (one p0 draw per key): override to batch
-  an expensive computation (the irl emission solves the M policies in one call);
+  an expensive computation (the irl emission solves the M policies in one call); ``sample_prior_unowned``, the
+  same draws for a dead slot, whose cached policy may be left unsolved;
 - ``suff_stats(data, weights)``, ``log_marginal(stats)``, ``point_estimate(stats)``: conjugate emissions
   (``conjugate = True``) integrate theta out for the collapsed split-merge move and the agglomerative start;
 - ``fit(data, z, num_modes) -> theta``: deterministic point estimates of every mode given assignments z (a
@@ -149,6 +150,13 @@ class Emission(abc.ABC):
     def sample_prior_batch(self, keys) -> PyTree:
         """One independent draw from p0 per key (M keys): leaves with leading axis M."""
         return jax.vmap(lambda key: tree_take(self.sample_prior(key, 1), 0))(keys)
+
+    def sample_prior_unowned(self, keys) -> PyTree:
+        """:meth:`sample_prior_batch` for the slots a move leaves owned by no sequence (a death's). Nothing reads
+        such a slot's likelihood before the sweep's update of theta redraws it (every empty mode is redrawn
+        from p0 there), so an emission whose parameters carry a costly cache (a planner's policy) may leave the
+        cache unfilled, as long as the drawn parameters themselves are :meth:`sample_prior_batch`'s."""
+        return self.sample_prior_batch(keys)
 
     def propose(self, key, data: PyTree, weights: jnp.ndarray) -> tuple[PyTree, jnp.ndarray]:
         """:meth:`propose_from` for the single window ``weights`` (N, T)."""

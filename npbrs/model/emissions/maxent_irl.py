@@ -391,6 +391,14 @@ class MaxEntIRL(Emission):
         w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
         return self.params(w[:, 0], tau[:, 0])
 
+    def sample_prior_unowned(self, keys) -> IRLParams:
+        """The draws of :meth:`sample_prior_batch` without their policies (values and log_pi 0): a dead slot's
+        policy is never read before the update of theta solves it again, and the solve is a sweep's cost."""
+        w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
+        w, tau = w[:, 0], tau[:, 0]
+        S, A = self.mdp.num_states, self.mdp.num_actions
+        return IRLParams(w, tau, jnp.zeros((w.shape[0], S), w.dtype), jnp.zeros((w.shape[0], S, A), w.dtype))
+
     def log_proposal_from(self, theta_k: IRLParams, data: IRLData, w_fit) -> jnp.ndarray:
         """log q(w_k, tau_k | window) of :meth:`propose_from`, given the window's fit."""
         return self._log_q(theta_k.w, theta_k.tau, w_fit)
