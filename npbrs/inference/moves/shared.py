@@ -84,7 +84,7 @@ def _one_proposal(key, state: BPHMMState, log_lik, data, emission: Emission, con
     context = emission.proposal_context(data, weights)
     theta_star, log_q_star = emission.propose_batch(k_prop[None], data, context)
     theta_star, log_q_star, context = tree_take(theta_star, 0), log_q_star[0], tree_take(context, 0)
-    theta_p0 = tree_take(emission.sample_prior_batch(k_prior[None]), 0)
+    theta_p0 = tree_take(emission.sample_prior_unowned(k_prior[None]), 0)  # a dead slot's
 
     F, theta = state.F, state.theta
     used = F.any(0)

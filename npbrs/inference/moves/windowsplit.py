@@ -65,7 +65,7 @@ def _one_proposal(key, state: BPHMMState, log_lik, data, emission: Emission, con
     weights = jnp.stack([_window_weights(keys[1 + j], mask, seqs[j], config.window) for j in range(2)])
     context = emission.proposal_context(data, weights)  # window fits of w1 and w2
     theta_q, log_q = emission.propose_batch(jnp.stack([keys[3], keys[4]]), data, context)
-    theta_p0 = tree_take(emission.sample_prior_batch(keys[5][None]), 0)
+    theta_p0 = tree_take(emission.sample_prior_unowned(keys[5][None]), 0)  # a merged-away slot's
     ctx1, ctx2 = tree_take(context, 0), tree_take(context, 1)
 
     F, theta = state.F, state.theta
