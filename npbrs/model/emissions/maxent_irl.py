@@ -386,16 +386,18 @@ class MaxEntIRL(Emission):
         w, tau, log_q = jax.vmap(self._propose_weights)(keys, w_fit)
         return self.params(w, tau), log_q
 
+    def _prior_draws(self, keys):
+        w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
+        return w[:, 0], tau[:, 0]
+
     def sample_prior_batch(self, keys) -> IRLParams:
         """One independent p0 draw per key, with one batched solve for the policies."""
-        w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
-        return self.params(w[:, 0], tau[:, 0])
+        return self.params(*self._prior_draws(keys))
 
     def sample_prior_unowned(self, keys) -> IRLParams:
         """The draws of :meth:`sample_prior_batch` without their policies (values and log_pi 0): a dead slot's
         policy is never read before the update of theta solves it again, and the solve is a sweep's cost."""
-        w, tau = jax.vmap(lambda key: self._prior_draw(key, 1))(keys)
-        w, tau = w[:, 0], tau[:, 0]
+        w, tau = self._prior_draws(keys)
         S, A = self.mdp.num_states, self.mdp.num_actions
         return IRLParams(w, tau, jnp.zeros((w.shape[0], S), w.dtype), jnp.zeros((w.shape[0], S, A), w.dtype))
 
