@@ -33,8 +33,8 @@ def test_off_by_default_and_on_from_the_run_options():
 
 
 @pytest.mark.parametrize("options, message", [
-    (dict(shared="yes"), "shared"),
-    (dict(window_splits=1), "window_splits"),
+    (dict(shared="yes"), "option 'shared' must be true or false, got 'yes'"),
+    (dict(window_splits=1), "option 'window_splits' must be true or false, got 1"),
     (dict(num_shared=-1), "num_shared must be >= 0, got -1"),
 ])
 def test_bad_options_are_named(options, message):

@@ -162,9 +162,6 @@ class RunConfig:
             raise ConfigError(f"num_split_merge must be >= 0, got {self.num_split_merge}")
         if self.num_shared < 0:
             raise ConfigError(f"num_shared must be >= 0, got {self.num_shared}")
-        for name in ("shared", "window_splits"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.time_limit is not None and self.time_limit <= 0:
             raise ConfigError(f"time_limit must be positive, got {self.time_limit}")
         if self.discount is not None:
