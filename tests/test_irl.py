@@ -249,6 +249,51 @@ def test_sampled_updates_target_the_exact_posterior(tau_prior):
         assert abs(second.mean() - sd**2) < 4.0 * second.std() / np.sqrt(num_chains)
 
 
+def test_by_blocks_computes_the_active_modes_only():
+    from npbrs.model.emissions.optim import by_blocks
+
+    calls = []
+    fn = lambda x, y: (calls.append(x.shape), (2.0 * x + y, x * y))[1]
+    x, y = jnp.arange(10.0), jnp.arange(10.0) ** 2
+    out = (jnp.full(10, -1.0), jnp.full(10, -2.0))
+    blocked = jax.jit(lambda a: by_blocks(fn, a, out, x, y, block=3))
+    for active in ([1, 0, 0, 1, 1, 0, 1, 1, 0, 0], [0] * 10, [1] * 10, [0] * 9 + [1]):
+        active = np.asarray(active, bool)
+        got = blocked(jnp.asarray(active))
+        assert set(calls) == {(3,)}  # traced once, on blocks of 3
+        for g, want, fill in zip(got, (2.0 * x + y, x * y), out):
+            np.testing.assert_array_equal(np.asarray(g)[active], np.asarray(want)[active])
+            # blocks are whole: an inactive mode is either left alone or computed like an active one
+            rest = np.asarray(g)[~active]
+            assert np.all((rest == np.asarray(fill)[~active]) | (rest == np.asarray(want)[~active]))
+        if not active.any():  # no block runs: out unchanged
+            np.testing.assert_array_equal(got[0], out[0])
+
+
+def test_the_map_update_fits_the_modes_with_steps_as_a_fit_of_all_modes_would():
+    # the update fits FIT blocks of the used modes only; each used mode's w must be, bit for bit, the fit of
+    # all K modes at once (the unused ones take p0 draws either way), also vmapped over chains that use
+    # different numbers of modes
+    mdp = gridworld(4, slip=0.1)
+    emission = MaxEntIRL(mdp, fit_steps=4, fit_sweeps=2, num_iters=30)
+    data = emission.prepare(demos_dataset(GOOD_STATES, GOOD_ACTIONS, [3, 4]))
+    num_modes = 7
+    thetas = jax.vmap(lambda k: emission.sample_prior(k, num_modes))(jax.random.split(jax.random.key(3), 2))
+    zs = jnp.asarray(np.array([[[0, 0, 1, 3], [1, 1, 1, 1]], [[6, 5, 4, 3], [2, 1, 0, 0]]]))
+    keys = jax.random.split(jax.random.key(5), 2)
+    new = jax.jit(jax.vmap(emission.update))(keys, thetas, jax.tree.map(lambda a: jnp.stack([a, a]), data), zs)
+
+    def all_modes(theta, z):
+        counts = emission._mode_counts(data, z, num_modes)
+        return emission._fit(theta.w, theta.tau, counts, theta.values, emission.fit_steps)
+
+    full = jax.jit(jax.vmap(all_modes))(thetas, zs)
+    for c in range(2):
+        used = np.isin(np.arange(num_modes), np.asarray(zs[c])[np.asarray(data.mask)])
+        assert used.sum() == (2, 6)[c]
+        np.testing.assert_array_equal(np.asarray(new.w[c])[used], np.asarray(full[c])[used])
+
+
 def test_empty_modes_are_redrawn_from_the_prior_in_map_mode_too():
     emission, data = two_state_problem(None)
     emission = MaxEntIRL(emission.mdp, discount=0.8, prior_scale=1.5, num_iters=60, fit_steps=5)
@@ -355,3 +400,26 @@ def test_single_reward_ties_every_mode():
     np.testing.assert_array_equal(ll[..., 0], ll[..., 1])
     greedy = np.asarray(theta.log_pi[0]).argmax(1)
     assert best[np.arange(64), greedy].mean() >= 0.95
+
+
+def test_start_steps_and_the_proposals_learning_rate_are_their_own_options():
+    mdp = gridworld(4, slip=0.1)
+    data = MaxEntIRL(mdp).prepare(demos_dataset(GOOD_STATES, GOOD_ACTIONS, [3, 4]))
+    z = jnp.asarray(np.array([[0, 0, 1, 1], [1, 1, 1, 1]]))
+    base = dict(fit_sweeps=2, num_iters=30)
+    # the fitted start's fit (fit) takes start_steps; the proposals' window fit keeps propose_steps
+    a = MaxEntIRL(mdp, propose_steps=7, **base)
+    b = MaxEntIRL(mdp, propose_steps=3, start_steps=7, **base)
+    np.testing.assert_array_equal(a.fit(data, z, 2).w, b.fit(data, z, 2).w)
+    weights = jnp.ones((1,) + z.shape)
+    assert not np.allclose(a.proposal_context(data, weights), b.proposal_context(data, weights))
+    np.testing.assert_array_equal(b.proposal_context(data, weights),
+                                  MaxEntIRL(mdp, propose_steps=3, **base).proposal_context(data, weights))
+    # a sharper proposal: its own learning rate moves the window fit further, the start's fit stays
+    c = MaxEntIRL(mdp, propose_steps=3, propose_learning_rate=0.5, **base)
+    assert np.abs(c.proposal_context(data, weights)).max() > np.abs(b.proposal_context(data, weights)).max()
+    np.testing.assert_array_equal(c.fit(data, z, 2).w, MaxEntIRL(mdp, propose_steps=3, **base).fit(data, z, 2).w)
+    for bad, match in ((dict(start_steps=0), "start_steps=0"), (dict(propose_learning_rate=-0.1),
+                                                                 "propose_learning_rate=-0.1")):
+        with pytest.raises(ConfigError, match=match):
+            MaxEntIRL(mdp, **bad)

@@ -148,6 +148,10 @@ class MaxEntIRL(Emission):
         Langevin steps per update in sample mode and their relative step size.
     propose_steps, proposal_scale :
         Adam steps of the proposal's window fit and the spread of its Gaussian component.
+    start_steps : int, optional
+        Adam steps of :meth:`fit` (the fitted start's rewards); None: ``propose_steps``.
+    propose_learning_rate : float, optional
+        Initial learning rate of the proposal's window fit; None: ``learning_rate``.
     tau_step : float
         Standard deviation of the log-normal random walk on tau_k.
     """
@@ -183,15 +187,20 @@ class MaxEntIRL(Emission):
         proposal_scale: float = 0.5,
         tau_step: float = 0.2,
         epsilon: float = 0.0,
+        start_steps: int | None = None,
+        propose_learning_rate: float | None = None,
     ):
         eps_ok = isinstance(epsilon, (int, float)) and not isinstance(epsilon, bool) and 0.0 <= epsilon < 1.0
         bad_tau_prior = tau_prior is not None and (len(tau_prior) != 2 or not min(tau_prior) > 0)
         optim.check_options(
             self.name, mode,
             positive=dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
-                          mala_step_size=mala_step_size, proposal_scale=proposal_scale, tau_step=tau_step),
+                          mala_step_size=mala_step_size, proposal_scale=proposal_scale, tau_step=tau_step,
+                          propose_learning_rate=(learning_rate if propose_learning_rate is None
+                                                 else propose_learning_rate)),
             counts=dict(fit_steps=fit_steps, fit_sweeps=fit_sweeps, mala_steps=mala_steps,
-                        propose_steps=propose_steps, num_iters=1 if num_iters is None else num_iters),
+                        propose_steps=propose_steps, num_iters=1 if num_iters is None else num_iters,
+                        start_steps=propose_steps if start_steps is None else start_steps),
             conditions=[(0.0 <= discount < 1.0, f"discount must be in [0, 1), got {discount}"),
                         (eps_ok, f"epsilon must be a number in [0, 1), got {epsilon!r}")],
             extra_bad=[f"tau_prior={tau_prior}"] if bad_tau_prior else [])
@@ -209,6 +218,9 @@ class MaxEntIRL(Emission):
         self.learning_rate = float(learning_rate)
         self.mala_steps, self.mala_step_size = int(mala_steps), float(mala_step_size)
         self.propose_steps, self.proposal_scale = int(propose_steps), float(proposal_scale)
+        self.start_steps = self.propose_steps if start_steps is None else int(start_steps)
+        self.propose_learning_rate = (self.learning_rate if propose_learning_rate is None
+                                      else float(propose_learning_rate))
         self.tau_step = float(tau_step)
         self.epsilon = float(epsilon)
         self._layout = transitions(mdp.next_state, mdp.prob)
@@ -271,7 +283,7 @@ class MaxEntIRL(Emission):
         return demo.log_lik + self._log_prior_w(w), self._grad_w(demo.grad) - w / self.prior_scale**2
 
     # --- point fit and Langevin moves -----------------------------------------------------------
-    def _fit(self, w0, tau, counts, v0, num_steps):
+    def _fit(self, w0, tau, counts, v0, num_steps, learning_rate=None):
         """``num_steps`` Adam steps towards the MAP of every mode from w0 (warm V from v0): (K, F). Each
         step advances the values V and visits d ``fit_sweeps`` sweeps from the previous step's."""
 
@@ -279,7 +291,8 @@ class MaxEntIRL(Emission):
             demo = self._demo(w, tau, counts, self.fit_sweeps, *carry)
             return self._grad_w(demo.grad) - w / self.prior_scale**2, (demo.values, demo.visits)
 
-        return optim.adam_fit(grad_fn, w0, (v0, counts.sum(-1)), self.learning_rate, num_steps)
+        rate = self.learning_rate if learning_rate is None else learning_rate
+        return optim.adam_fit(grad_fn, w0, (v0, counts.sum(-1)), rate, num_steps)
 
     def _mala(self, key, w, tau, counts):
         """``mala_steps`` MALA steps on log p0(w) + sum C log pi_w, independently per mode: (K, F)."""
@@ -330,34 +343,40 @@ class MaxEntIRL(Emission):
         return jnp.where(data.mask[..., None], ll, 0.0)
 
     def update(self, key, theta: IRLParams, data: IRLData, z) -> IRLParams:
-        """New w (and tau) of every mode given z (N, T): MAP fit or MALA steps; empty modes from p0."""
+        """New w (and tau) of every mode given z (N, T): MAP fit or MALA steps; empty modes from p0. The map
+        fits run for the modes with steps only (:func:`optim.by_blocks`): the others take p0 draws."""
         key_w, key_tau, key_prior = jax.random.split(key, 3)
         num_modes = theta.w.shape[0]
         counts = self._mode_counts(data, z, num_modes)
+        empty = counts.sum((1, 2)) == 0
         if self.mode == "map":
-            w = self._fit(theta.w, theta.tau, counts, theta.values, self.fit_steps)
+            fit = lambda w, tau, c, v: self._fit(w, tau, c, v, self.fit_steps)
+            w = optim.by_blocks(fit, ~empty, theta.w, theta.w, theta.tau, counts, theta.values)
         else:
             w = self._mala(key_w, theta.w, theta.tau, counts)
         tau = theta.tau if self.tau_prior is None else self._tau_step(key_tau, w, theta.tau, counts)
         w_prior, tau_prior = self._prior_draw(key_prior, num_modes)
-        empty = counts.sum((1, 2)) == 0
         return self.params(jnp.where(empty[:, None], w_prior, w), jnp.where(empty, tau_prior, tau))
 
     def _window_fits(self, data, weights):
         """The deterministic Adam fits to M windows (M, N, T) at once, from w = 0 and V = 0: (M, F)."""
         return self._fits_from_zero(self._counts(data, jnp.moveaxis(weights, 0, -1)))
 
-    def _fits_from_zero(self, counts):
-        """``propose_steps`` Adam steps from w = 0 and V = 0 for the counts (M, S, A) of M modes: (M, F)."""
+    def _fits_from_zero(self, counts, steps=None):
+        """Adam steps from w = 0 and V = 0 for the counts (M, S, A) of M modes: (M, F). ``steps`` None: the
+        proposals' fit (``propose_steps`` at ``propose_learning_rate``); else ``steps`` at ``learning_rate``."""
         num = counts.shape[0]
         w0 = jnp.zeros((num, self.num_weights), counts.dtype)
         v0 = jnp.zeros((num, self.mdp.num_states), counts.dtype)
-        return self._fit(w0, jnp.full((num,), self.tau), counts, v0, self.propose_steps)
+        tau = jnp.full((num,), self.tau)
+        if steps is None:
+            return self._fit(w0, tau, counts, v0, self.propose_steps, self.propose_learning_rate)
+        return self._fit(w0, tau, counts, v0, steps)
 
     def fit(self, data: IRLData, z, num_modes: int) -> IRLParams:
-        """The proposals' window fit (from w = 0, ``propose_steps`` Adam steps) of every mode given z (N, T), with
-        tau_k = ``tau``: the MAP rewards of the fitted start."""
-        w = self._fits_from_zero(self._mode_counts(data, z, num_modes))
+        """The fit from w = 0 (``start_steps`` Adam steps) of every mode given z (N, T), with tau_k = ``tau``:
+        the MAP rewards of the fitted start."""
+        w = self._fits_from_zero(self._mode_counts(data, z, num_modes), self.start_steps)
         return self.params(w, jnp.full((num_modes,), self.tau, w.dtype))
 
     def _log_q(self, w, tau, w_fit):

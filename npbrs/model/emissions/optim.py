@@ -25,6 +25,8 @@ emission's log posterior (K,) and gradient (K, F) per step for all modes togethe
   the likelihood's curvature scale for n_k assigned steps).
 - :func:`mixture_proposal` / :func:`mixture_log_density`: the proposal
   w* ~ 0.5 N(w_fit, s_q^2 I) + 0.5 p0 around a window's fit and its density.
+- :func:`by_blocks`: a per-mode computation for the modes in use only, a few at a time, so that a sweep's cost
+  follows the modes a run uses rather than the truncation K.
 
 Why not BlackJAX's ``mala``: it is not a dependency of npbrs, and it would not keep the draws: it
 parametrises the step as ``step_size * grad + sqrt(2 step_size) noise``, accepts by its own uniform draw and
@@ -48,8 +50,11 @@ from npbrs.errors import ConfigError
 
 __all__ = [
     "check_options", "log_normal", "adam_fit", "MALAState", "MALAInfo", "mala_init", "mala_kernel", "mala",
-    "langevin_step_size", "mixture_proposal", "mixture_log_density",
+    "langevin_step_size", "mixture_proposal", "mixture_log_density", "by_blocks", "BLOCK",
 ]
+
+#: modes computed together by :func:`by_blocks`
+BLOCK = 4
 
 
 def check_options(name: str, mode: str, positive: dict, counts: dict, conditions=(), extra_bad=()) -> None:
@@ -189,3 +194,36 @@ def mixture_proposal(key_mix, key_noise, w_fit, w_prior, proposal_scale: float):
 def mixture_log_density(w, w_fit, proposal_scale: float, prior_scale: float):
     """log (0.5 N(w; w_fit, proposal_scale^2 I) + 0.5 N(w; 0, prior_scale^2 I)) of :func:`mixture_proposal`."""
     return jnp.logaddexp(log_normal(w, w_fit, proposal_scale), log_normal(w, 0.0, prior_scale)) + math.log(0.5)
+
+
+def by_blocks(fn: Callable, active, out, *args, block: int = BLOCK):
+    """``out`` with ``fn(*args)`` written at the ``active`` modes, computed ``block`` modes at a time.
+
+    ``fn`` maps arrays with a leading mode axis to a pytree of ``out``'s structure, mode by mode (row k of its
+    result depends on row k of its arguments only, as the reward emissions' fits and solves do). The active
+    modes are gathered first and the blocks run in a ``while_loop`` whose trip count is the number of active
+    blocks, so the work follows the modes in use; under ``vmap`` (chains) it runs the most any chain needs.
+    The last block is filled with inactive modes (or repeats when K is not a multiple of ``block``), whose
+    results are written too: callers overwrite or never read the inactive modes' entries.
+
+    Parameters
+    ----------
+    fn : callable
+    active : bool (K,)
+    out : pytree of arrays with leading axis K
+    args : pytrees of arrays with leading axis K
+    """
+    num = active.shape[0]
+    block = min(block, num)
+    order = jnp.argsort(~active, stable=True)  # the active modes first, in their order
+    order = jnp.concatenate([order, order[: (-num) % block]])
+    take = lambda tree, idx: jax.tree.map(lambda a: a[idx], tree)
+
+    def body(carry):
+        i, acc = carry
+        idx = lax.dynamic_slice(order, (i * block,), (block,))
+        res = fn(*(take(a, idx) for a in args))
+        return i + 1, jax.tree.map(lambda o, r: o.at[idx].set(r), acc, res)
+
+    blocks = (active.sum() + block - 1) // block
+    return lax.while_loop(lambda c: c[0] < blocks, body, (jnp.int32(0), out))[1]

@@ -119,6 +119,8 @@ class RecedingHorizonIRL(Emission):
     fit_steps, learning_rate : Adam steps and initial learning rate of the map fit per update.
     mala_steps, mala_step_size : Langevin steps per update in sample mode and their relative step size.
     propose_steps, proposal_scale : the proposal's window fit and the spread of its Gaussian component.
+    start_steps : int, optional
+        Adam steps of :meth:`fit` (the fitted start's rewards); None: ``propose_steps``.
     propose_window : int
         The most steps a proposal's window fit reads (the sampler's windows are at most 100 long).
     tree_seed : int
@@ -146,13 +148,15 @@ class RecedingHorizonIRL(Emission):
         proposal_scale: float = 0.5,
         propose_window: int = 100,
         tree_seed: int = 0,
+        start_steps: int | None = None,
     ):
         optim.check_options(
             self.name, mode,
             positive=dict(tau=tau, prior_scale=prior_scale, learning_rate=learning_rate,
                           mala_step_size=mala_step_size, proposal_scale=proposal_scale),
             counts=dict(horizon=horizon, fit_steps=fit_steps, mala_steps=mala_steps, propose_steps=propose_steps,
-                        propose_window=propose_window),
+                        propose_window=propose_window,
+                        start_steps=propose_steps if start_steps is None else start_steps),
             conditions=[(backup in LOOKAHEAD_BACKUPS and backup != "max",
                          f"backup must be 'soft' or 'boltzmann', got {backup!r}"),
                         (0.0 < discount <= 1.0, f"discount must be in (0, 1], got {discount}")])
@@ -171,6 +175,7 @@ class RecedingHorizonIRL(Emission):
         self.fit_steps, self.learning_rate = int(fit_steps), float(learning_rate)
         self.mala_steps, self.mala_step_size = int(mala_steps), float(mala_step_size)
         self.propose_steps, self.proposal_scale = int(propose_steps), float(proposal_scale)
+        self.start_steps = self.propose_steps if start_steps is None else int(start_steps)
         self.propose_window = int(propose_window)
         self.tree_seed = int(tree_seed)
         self.num_actions = int(model.num_actions)
@@ -333,11 +338,11 @@ class RecedingHorizonIRL(Emission):
         return RHIRLParams(jnp.where(empty[:, None], self._prior_w(key_prior, num_modes), w), theta.tau)
 
     def fit(self, data: RHIRLData, z, num_modes: int) -> RHIRLParams:
-        """``propose_steps`` Adam steps from w = 0 towards the MAP of every mode given z (N, T), tau_k = ``tau``."""
+        """``start_steps`` Adam steps from w = 0 towards the MAP of every mode given z (N, T), tau_k = ``tau``."""
         flat = self._flat(data)
         dtype = jnp.result_type(float)
         w0 = jnp.zeros((num_modes, self.num_weights), dtype)
-        w = self._fit(w0, flat, jnp.clip(z.reshape(-1), 0, num_modes - 1), flat[3].astype(dtype), self.propose_steps)
+        w = self._fit(w0, flat, jnp.clip(z.reshape(-1), 0, num_modes - 1), flat[3].astype(dtype), self.start_steps)
         return RHIRLParams(w, jnp.full((num_modes,), self.tau, dtype))
 
     def _window_fit(self, data, weights):
