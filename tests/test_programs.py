@@ -111,3 +111,25 @@ def test_the_chunk_compiled_ahead_is_the_one_its_first_call_uses(devices):
     assert chunk._cache_size() == 1
     # a chunk compiled already is not compiled again
     assert ahead_module.compile_ahead(call, keys, jax.eval_shape(lambda: states), jnp.ones(3)) is None
+
+
+def test_a_run_compiles_at_most_five_programs(tiny_ar_demos, tmp_path):
+    # a fresh process (the command line), so that nothing is compiled already: the run's programs (its keys,
+    # the start's window statistics and merge gains, the chains' initial states and the chunk of sweeps) come
+    # from the persistent cache or are compiled; an eager jnp operation on the data would add a program of
+    # its own, and every chain's start used to compile its own pair (two overdispersed starts: seven in all)
+    import json
+    import subprocess
+    import sys
+
+    import tiny
+
+    config = tmp_path / "run.toml"
+    config.write_text(tiny.toml(tiny_ar_demos, sweeps=3, seed=1, checkpoint_every=0.0))
+    proc = subprocess.run([sys.executable, "-m", "npbrs.cli", "run", "--config", str(config), "--out",
+                           str(tmp_path / "run"), "--quiet"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    compile_info = json.loads((tmp_path / "run" / "summary.json").read_text())["compile"]
+    # compiles: XLA backend compilations (summary.json's count, from JAX's monitoring events)
+    assert 3 <= compile_info["compiles"] <= 5, compile_info
+    assert compile_info["cache_hits"] + compile_info["cache_misses"] <= 5, compile_info

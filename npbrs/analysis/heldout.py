@@ -230,6 +230,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
 
     from npbrs.analysis.metrics import change_point_scores, count_switches, hamming_distance, hamming_many_to_one
     from npbrs.inference import guards
+    from npbrs.inference.programs import restore
     from npbrs.model.messages import forward_backward
     from npbrs.io import load_demonstrations
 
@@ -268,8 +269,8 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
 
     prefix, step_ll, action_probs, decoded = [], [], [], []
     for c, m in pairs:
-        theta = emission.restore({n: jnp.asarray(np.asarray(zds[f"theta_{n}"].values)[c, min(m, zds[f"theta_{n}"].shape[1] - 1)])
-                                  for n in names})
+        theta = restore(emission, {n: np.asarray(zds[f"theta_{n}"].values)[c, min(m, zds[f"theta_{n}"].shape[1] - 1)]
+                                   for n in names})
         z_train = z_all[c, m]
         active = np.unique(z_train[train_mask])
         sweep = min((m + 1) * z_thin - 1, num_sweeps - 1)

@@ -135,16 +135,16 @@ def _evaluate_segmentation(run_dir: Path, summary: dict, cfg: RunConfig, ds, emi
 
 def _extend_summary(cfg: RunConfig, ds, emission, seg, z_best, mask) -> dict:
     """Figures of simulated domains (reward of the replayed inferred skills, see npbrs.analysis.evaluate)."""
-    import jax.numpy as jnp
-
     from npbrs.domains.demonstrations import has_simulated_domain
 
     if not has_simulated_domain(ds) or ("state_index" not in ds and emission.policy != "planner"):
         return {}
     from npbrs.analysis.evaluate import evaluate_segmentation
 
+    from npbrs.inference.programs import restore
+
     names = sorted(v[len("theta_"):] for v in seg.data_vars if v.startswith("theta_"))
-    theta = emission.restore({name: jnp.asarray(np.asarray(seg[f"theta_{name}"].values)) for name in names})
+    theta = restore(emission, {name: np.asarray(seg[f"theta_{name}"].values) for name in names})
     return evaluate_segmentation(ds, emission, z_best, theta, mask)
 
 

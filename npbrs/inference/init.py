@@ -47,10 +47,12 @@ the chains' segmentations, :mod:`npbrs.analysis.diagnostics`) can see chains tha
 
 from __future__ import annotations
 
+import functools
+
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from npbrs.inference import programs
 from npbrs.inference.init_fitted import DEFAULT_WINDOW, fitted_labels, fitted_window, window_labels, window_slots
 from npbrs.model.emissions.base import Emission
 
@@ -74,32 +76,41 @@ def unique_segmentation(mask: np.ndarray, num_modes: int):
     return F, np.broadcast_to(slot[:, None], (N, T)).astype(np.int32).copy()
 
 
+def _gains_to(emission, st, a):
+    """Gain of merging window/cluster a with every other one: (M,)."""
+    lm = emission.log_marginal(st)
+    pair = jax.tree.map(lambda x: x + x[a], st)
+    return emission.log_marginal(pair) - lm - lm[a]
+
+
 def agglomerative_segmentation(emission: Emission, data, num_modes: int, window: int = DEFAULT_WINDOW,
-                               max_fraction: float = 0.6, phase=None):
+                               max_fraction: float = 0.6, phase=None, slots: int | None = None):
     """F (N, K) and z (N, T) from greedy Bayesian agglomeration of windows (see the module docstring).
 
     ``phase`` (N,) ints in [0, window), optional: sequence i's first window is ``window - phase[i]`` steps
-    long (default 0: windows start at step 0)."""
+    long (default 0: windows start at step 0). ``slots``: the windows' statistics and merge gains are computed
+    in programs of this many windows (at least their number; default :func:`window_slots` of ``window``), so
+    that starts with other windows share them; the unused slots never merge."""
     mask = np.asarray(data.mask)
     N, T = mask.shape
     labels, M = window_labels(mask, window, phase)
-    onehot = np.zeros((N, T, M))
+    slots = window_slots(mask, window) if slots is None else int(slots)
+    if slots < M:
+        raise ValueError(f"{M} windows do not fit programs of {slots} windows")
+    onehot = np.zeros((N, T, slots))
     valid = labels >= 0
     onehot[valid, labels[valid]] = 1.0
-    stats = emission.suff_stats(data, jnp.asarray(onehot))
-    stats = jax.tree.map(np.asarray, stats)
+    # both programs shared by the process's starts of an equal emission (a program per call compiled again)
+    suff_stats = programs.shared("window-stats", (emission,), lambda: jax.jit(emission.suff_stats))
+    stats = jax.tree.map(np.asarray, suff_stats(data, onehot))
+    gains = programs.shared("merge-gains", (emission,), lambda: jax.jit(functools.partial(_gains_to, emission)))
+    gains_to = lambda st, a: gains(st, int(a))  # a Python int: an np.int64 would compile another program
 
-    @jax.jit
-    def gains_to(st, a):
-        """Gain of merging window/cluster a with every other one: (M,)."""
-        lm = emission.log_marginal(st)
-        pair = jax.tree.map(lambda x: x + x[a], st)
-        return emission.log_marginal(pair) - lm - lm[a]
-
-    G = np.stack([np.asarray(gains_to(stats, a)) for a in range(M)])
+    G = np.full((slots, slots), -np.inf)
+    G[:M, :M] = np.stack([np.asarray(gains_to(stats, a))[:M] for a in range(M)])
     G[np.arange(M), np.arange(M)] = -np.inf
-    alive = np.ones(M, bool)
-    cluster = np.arange(M)
+    alive = np.arange(slots) < M
+    cluster = np.arange(slots)
     limit = max(1, int(max_fraction * num_modes))
     while alive.sum() > 1:
         a, b = np.unravel_index(np.argmax(G), G.shape)
@@ -112,9 +123,9 @@ def agglomerative_segmentation(emission: Emission, data, num_modes: int, window:
         row = np.where(alive, np.asarray(gains_to(stats, a)), -np.inf)
         row[a] = -np.inf
         G[a, :] = G[:, a] = row
-    slots = {c: k for k, c in enumerate(np.flatnonzero(alive))}
+    slot_of = {c: k for k, c in enumerate(np.flatnonzero(alive))}
     z = np.zeros((N, T), np.int32)
-    z[valid] = [slots[cluster[l]] for l in labels[valid]]
+    z[valid] = [slot_of[cluster[l]] for l in labels[valid]]
     return features_of(z, mask, num_modes), z
 
 
@@ -195,7 +206,9 @@ def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, s
     start = start_of(base, emission)
     window = window or DEFAULT_WINDOW
     if start == "agglomerative":
-        F0, z0 = agglomerative_segmentation(emission, data, num_modes, window=window)
+        # programs of the most windows any chain's start has (windows of half the length, other phases)
+        slots = window_slots(mask, max(2, window // 2))
+        F0, z0 = agglomerative_segmentation(emission, data, num_modes, window=window, slots=slots)
     elif start == "fitted":
         window = fitted_window(mask, window)
         slots = window_slots(mask, window)  # one program for every chain's windows (as long or longer)
@@ -209,7 +222,7 @@ def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, s
             w = max(2, int(round(window * 2.0 ** rng.uniform(-1.0, 1.0))))
             _, zb = agglomerative_segmentation(emission, data, num_modes, window=w,
                                                max_fraction=float(rng.uniform(0.3, 0.8)),
-                                               phase=rng.integers(0, w, mask.shape[0]))
+                                               phase=rng.integers(0, w, mask.shape[0]), slots=slots)
         elif start == "fitted":
             w = int(round(window * 2.0 ** rng.uniform(0.0, 1.0)))
             _, zb = fitted_segmentation(emission, data, num_modes, window=w, max_fraction=float(rng.uniform(0.3, 0.8)),

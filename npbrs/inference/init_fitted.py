@@ -184,7 +184,7 @@ def fitted_labels(emission: Emission, data, num_modes: int, window: int = DEFAUL
     slots = window_slots(mask, window) if slots is None else int(slots)
     if slots < M:
         raise ValueError(f"{M} windows do not fit a program of {slots} modes")
-    X = np.asarray(_scorer(emission)(data, jnp.asarray(labels, jnp.int32), jnp.asarray(_first_halves(labels)),
+    X = np.asarray(_scorer(emission)(data, np.asarray(labels, np.int32), np.asarray(_first_halves(labels)),
                                      slots))[:M, :M]
     size = np.bincount(labels[labels >= 0], minlength=M)
     cluster = _greedy(X, size, max(1, int(max_fraction * num_modes)), tolerance)

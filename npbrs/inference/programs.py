@@ -27,7 +27,7 @@ import threading
 
 import numpy as np
 
-__all__ = ["MAX_PROGRAMS", "fingerprint", "shared", "clear"]
+__all__ = ["MAX_PROGRAMS", "fingerprint", "shared", "restore", "clear"]
 
 #: how many jitted functions (each with its compiled programs) the process keeps between runs (a run uses
 #: two, its chunk of sweeps and its initialisation)
@@ -132,6 +132,14 @@ def shared(name: str, parts: tuple, build):
         while len(_programs) > MAX_PROGRAMS:
             _programs.popitem(last=False)
     return program
+
+
+def restore(emission, description: dict):
+    """``emission.restore(description)`` by one jitted program shared per emission (eagerly, an irl restore
+    compiled about 50 tiny programs, one per operation of its policy solve)."""
+    import jax
+
+    return shared("restore", (emission,), lambda: jax.jit(emission.restore))(description)
 
 
 def clear() -> None:

@@ -130,8 +130,8 @@ def _initial_states(sampler: BPHMMSampler, data, cfg: RunConfig, shapes_only: bo
     only (a run resumed from its checkpoint, whose states come from there: its start, which the fitted start
     spends seconds of fits on, is neither computed nor compiled)."""
     C = cfg.chains
-    chain_keys = jax.random.split(jax.random.PRNGKey(cfg.seed), C)
-    init_keys = jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
+    chain_keys, init_keys = programs.shared("keys", (C,), lambda: jax.jit(lambda seed: _chain_keys(seed, C)))(
+        cfg.seed)
     # one compiled program, shared with the process's later runs of an equal sampler (eagerly, the emission's
     # fits would leave a compiled scan in JAX's caches for every run of a process)
     init_all = programs.shared("init", (sampler,), lambda: jax.jit(
@@ -142,7 +142,14 @@ def _initial_states(sampler: BPHMMSampler, data, cfg: RunConfig, shapes_only: bo
                                           jax.ShapeDtypeStruct((C, N, T), jnp.int32))
     # every chain's start (C, N, K) and (C, N, T), arguments of the init program (never constants in it)
     F0, z0 = sampler.initial_segmentations(data, C, cfg.seed, cfg.init_spread)
-    return chain_keys, init_all(init_keys, data, jnp.asarray(F0, bool), jnp.asarray(z0, jnp.int32))
+    return chain_keys, init_all(init_keys, data, np.asarray(F0, bool), np.asarray(z0, np.int32))
+
+
+def _chain_keys(seed, chains: int):
+    """Every chain's key (C, 2) from the run's seed, and the key of its start (one program, where eagerly each
+    random function compiled one of its own)."""
+    chain_keys = jax.random.split(jax.random.PRNGKey(seed), chains)
+    return chain_keys, jax.vmap(lambda k: jax.random.fold_in(k, 2**31 - 1))(chain_keys)
 
 
 # --- the loop -------------------------------------------------------------------------------------------
@@ -300,6 +307,10 @@ def _make_chunk(sampler: BPHMMSampler, data, chunk: int, anneal, chains: int):
             # the chains' states and keys enter every call split over the devices as the calls return them:
             # jit compiles once per placement of its arguments, and the first call's (from the initialisation,
             # or a checkpoint) sat on one device, so the second call compiled the whole chunk again
+            leaves = jax.tree.leaves((states, keys))
+            if not all(getattr(x, "sharding", None) == chain_sharding for x in leaves):
+                # from the host: splitting arrays held by one device compiles a slicing program per shape
+                states, keys = jax.tree.map(np.asarray, (states, keys))
             states, keys = jax.device_put((states, keys), chain_sharding)
             return jitted(states, keys, start, n, data)
 

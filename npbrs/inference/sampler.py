@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from numpyro.infer.util import log_density
 
 from npbrs.inference.moves import births, conditionals, flips, marginals, shared, splitmerge, windowsplit
@@ -44,8 +45,8 @@ class BPHMMSampler:
         self.config = config
         # the structure of one mode's parameters, for the model's flattening (the values are never read):
         # zeros of the abstract shapes, as drawing from the prior eagerly compiled its samplers in every process
-        self._template = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype),
-                                      jax.eval_shape(lambda k: emission.sample_prior(k, 1), jax.random.key(0)))
+        self._template = jax.tree.map(lambda s: jax.device_put(np.zeros(s.shape, s.dtype)),
+                                      jax.eval_shape(lambda: emission.sample_prior(jax.random.key(0), 1)))
 
     @property
     def shared_moves(self) -> bool:

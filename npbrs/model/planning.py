@@ -178,8 +178,9 @@ def _sparse_rows(target, source, weight, num_targets, num_sources, width) -> Spa
     slots_source[row, rank % width] = source
     slots_weight[row, rank % width] = weight
     row_target = np.repeat(np.arange(num_targets, dtype=np.int32), rows_per_target)
-    return SparseRows(jnp.asarray(slots_source), jnp.asarray(slots_weight), jnp.asarray(row_target),
-                      int(num_targets), bool(np.all(rows_per_target == 1)))
+    # device_put rather than jnp.asarray, which compiles a tiny program per shape
+    return SparseRows(*jax.device_put((slots_source, slots_weight, row_target)), int(num_targets),
+                      bool(np.all(rows_per_target == 1)))
 
 
 def _apply(rows: SparseRows, x):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import logsumexp
 
 from npbrs.model.messages import feature_transitions, ffbs, log_marginal, path_log_joint
@@ -35,7 +36,7 @@ def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
     return logw - logsumexp(logw)
 
 
-_OPTIONS = jnp.array([[True, False], [False, True], [True, True]])
+_OPTIONS = np.array([[True, False], [False, True], [True, True]])  # NumPy: no program compiled at import
 
 
 def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, data, emission, gamma, kappa):

@@ -128,7 +128,7 @@ class ARGaussian(Emission):
         mask = np.arange(T - r)[None, :] < (lengths[:, None] - r)
         Y = np.where(mask[..., None], Y, 0.0)
         X = np.where(mask[..., None], X, 0.0)
-        return ARData(jnp.asarray(Y), jnp.asarray(X), jnp.asarray(mask))
+        return ARData(*jax.device_put((Y, X, mask)))  # device_put: jnp.asarray compiles a program per shape
 
     # --- prior ------------------------------------------------------------------------------------
     def _prior_natural(self, dtype):

@@ -224,7 +224,7 @@ class MaxEntIRL(Emission):
         self.tau_step = float(tau_step)
         self.epsilon = float(epsilon)
         self._layout = transitions(mdp.next_state, mdp.prob)
-        self._features = None if self.one_hot else jnp.asarray(mdp.features)
+        self._features = None if self.one_hot else jax.device_put(np.asarray(mdp.features))
         # mean phi^2 per weight, for the Langevin preconditioner (one-hot: each weight sees ~1/S of the steps)
         self._phi_sq = 1.0 / mdp.num_states if self.one_hot else float(np.mean(mdp.features**2))
 
@@ -240,7 +240,7 @@ class MaxEntIRL(Emission):
         Raises InputError naming the variable when a state or an action is outside the MDP.
         """
         state, action, mask = validate_demonstrations_fit(dataset, self.mdp, source="demonstrations")
-        return IRLData(jnp.asarray(state), jnp.asarray(action), jnp.asarray(mask))
+        return IRLData(*jax.device_put((np.asarray(state), np.asarray(action), np.asarray(mask))))
 
     # --- rewards and planning -------------------------------------------------------------------
     def rewards(self, w):
