@@ -77,3 +77,14 @@ def test_simulate_command_writes_the_drinks_demonstrations(tmp_path, capsys):
     assert "2 demonstrations of drinks" in capsys.readouterr().out
     assert main(["simulate", "teapot", "--out", str(tmp_path / "x.nc")]) == 2
     assert "unknown domain 'teapot'" in capsys.readouterr().err
+
+
+def test_rhirl_plans_two_steps_deep_on_drinks_unless_told(demos):
+    """The drinks domain sets the rhirl emission's default depth (16 actions: depth 3 has 16 times the nodes),
+    the options still override it, and the run records the depth it planned at for the skill export."""
+    from npbrs.inference.config import RunConfig
+    from npbrs.inference.emissions import build_emission
+
+    two = demos.isel(trajectory=slice(0, 1))
+    assert build_emission(RunConfig(emission="rhirl"), two)[0].horizon == DrinksDomain.planning_horizon == 2
+    assert build_emission(RunConfig(emission="rhirl", emission_options={"horizon": 3}), two)[0].horizon == 3

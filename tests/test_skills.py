@@ -61,6 +61,21 @@ def test_export_writes_the_used_skills_with_labels_and_reads_back(tmp_path):
     assert load_library(tmp_path / "cli" / "skills.json")["skills"] == library["skills"]
 
 
+def test_export_plans_at_the_depth_the_run_recorded(tmp_path, drinks):
+    """A run without a horizon option planned at its model's depth (the drinks domain's 2), which its summary
+    records; runs written before that fall back to the options and then to the emission's default 3."""
+    demos = drinks.simulate(1, seed=0)
+    z = np.maximum(demos["true_skill"].values, 0)
+    run = _fake_run(tmp_path, drinks, demos, z, drinks.true_weights)
+    (run / "config.json").write_text(json.dumps({"demos": str(tmp_path / "demos.nc"), "emission": "rhirl"}))
+    assert export_skills(run, tmp_path / "old")
+    assert load_library(tmp_path / "old")["planner"]["depth"] == 3
+    (run / "summary.json").write_text(json.dumps({"planner": {"horizon": 2, "discount": 0.95}}))
+    export_skills(run, tmp_path / "new")
+    assert load_library(tmp_path / "new")["planner"]["depth"] == 2
+    assert load_library(tmp_path / "new")["planner"]["discount"] == 0.95
+
+
 def test_bad_libraries_are_input_errors(tmp_path, drinks):
     library = library_from_weights(drinks, drinks.true_weights, drinks.skill_names)
     good = dict(library)

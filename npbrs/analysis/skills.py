@@ -262,9 +262,13 @@ def export_skills(run_dir, out) -> Path:
     order, steps, found = _used_modes(seg, ds, z, mask)
     labels = [None if found.get(k) is None else domain.skill_names[found[k]] for k in order]
     options = config.get("emission_options", {}) or {}
+    # the depth the run planned at: its summary's (runs written before it was recorded: the options', else the
+    # emission's default 3)
+    planned = (rundir.read_summary(run_dir) or {}).get("planner", {})
     library = library_from_weights(
         domain, w[order], [f"s{n}" for n in range(len(order))],
-        depth=options.get("horizon", 3), discount=options.get("discount", 0.95), tau=options.get("tau", 1.0),
+        depth=planned.get("horizon", options.get("horizon", 3)),
+        discount=planned.get("discount", options.get("discount", 0.95)), tau=options.get("tau", 1.0),
         steps=steps, labels=labels,
         source={"run": str(run_dir.resolve()), "emission": config.get("emission"), "demos": str(demos_path)})
     for entry, k in zip(library["skills"], order):

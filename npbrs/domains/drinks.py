@@ -181,6 +181,11 @@ class DrinksDomain(LatticeArm):
     name = "drinks"
     params_type = DrinksParams
     with_tilt = True
+    #: the rhirl emission's lookahead depth on this domain unless its options set ``horizon`` (the teleoperator's
+    #: intents plan 2 steps deep too): 16 + 256 nodes per observed state, where the emission's default depth 3
+    #: has 4,368, 16 times the cost of a sweep, and the fitted start's held-out scores of 128 windows under
+    #: every window's fit did not fit in 23 GB (docs/results/drinks_speed.md)
+    planning_horizon = 2
 
     def __init__(self, params: DrinksParams | None = None):
         params = DrinksParams() if params is None else params

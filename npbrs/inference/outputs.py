@@ -103,6 +103,8 @@ def write_outputs(out: Path, cfg, emission, results: RunResults) -> dict:
         summary["compile"] = results.compile_info
     if getattr(emission, "demonstrations_model", None) is not None:
         summary["demonstrations_model"] = emission.demonstrations_model
+    if getattr(emission, "policy", None) == "planner":  # the depth the skills planned at (a model may choose it)
+        summary["planner"] = {"horizon": int(emission.horizon), "discount": float(emission.discount)}
     theta_best = [arr[chain_best, min(M // 2 + draw_best, arr.shape[1] - 1)] for arr in s.theta_draws]
     rundir.write_segmentation(out, rundir.segmentation_dataset(z_best, mask, chain_best, int(M // 2 + draw_best),
                                                                emission.time_offset, names, theta_best))
