@@ -231,3 +231,20 @@ def test_planner_experts_follow_their_rewards():
     left = planner_actions(boat, states, boat.true_weights[1], 3, 0.95)
     right = planner_actions(boat, states, boat.true_weights[2], 3, 0.95)
     assert np.all(left == 1) and np.all(right == 2)  # turn towards the preferred bank
+
+
+def test_log_likelihood_in_blocks_of_modes_is_the_same(monkeypatch):
+    """Past BLOCK_ELEMENTS node rewards the modes go in blocks (a deep tree of many actions under the fitted
+    start's 128 fits); every mode's column is the one the single block gives, the last block padded."""
+    from npbrs.model.emissions import receding_horizon_irl
+
+    model = ToyModel(num_actions=3, num_successors=2)
+    em = RecedingHorizonIRL(model, horizon=2, discount=0.9, tau=0.8)
+    data = em.prepare(toy_dataset(model))
+    theta = RHIRLParams(jnp.asarray(np.random.default_rng(0).normal(size=(7, 3))), jnp.full(7, 0.8))
+    whole = em.log_likelihood(theta, data)
+    nodes = sum(f.shape[0] for f in data.features) * data.mask.size
+    monkeypatch.setattr(receding_horizon_irl, "BLOCK_ELEMENTS", 3 * nodes)  # blocks of 3 modes: 3 + 3 + 1
+    blocked = jax.jit(em.log_likelihood)(theta, data)
+    assert blocked.shape == whole.shape == data.mask.shape + (7,)
+    np.testing.assert_allclose(blocked, whole, rtol=1e-12, atol=1e-12)
