@@ -234,8 +234,9 @@ def test_planner_experts_follow_their_rewards():
 
 
 def test_log_likelihood_in_blocks_of_modes_is_the_same(monkeypatch):
-    """Past BLOCK_ELEMENTS node rewards the modes go in blocks (a deep tree of many actions under the fitted
-    start's 128 fits); every mode's column is the one the single block gives, the last block padded."""
+    """Past SPLIT_ELEMENTS node rewards the modes go in blocks of BLOCK_ELEMENTS (a deep tree of many actions
+    under the fitted start's 128 fits); every mode's column is the one the single block gives, the last block
+    padded."""
     from npbrs.model.emissions import receding_horizon_irl
 
     model = ToyModel(num_actions=3, num_successors=2)
@@ -244,6 +245,9 @@ def test_log_likelihood_in_blocks_of_modes_is_the_same(monkeypatch):
     theta = RHIRLParams(jnp.asarray(np.random.default_rng(0).normal(size=(7, 3))), jnp.full(7, 0.8))
     whole = em.log_likelihood(theta, data)
     nodes = sum(f.shape[0] for f in data.features) * data.mask.size
+    monkeypatch.setattr(receding_horizon_irl, "SPLIT_ELEMENTS", 7 * nodes)
+    assert jnp.array_equal(jax.jit(em.log_likelihood)(theta, data), whole)  # not split: the one program
+    monkeypatch.setattr(receding_horizon_irl, "SPLIT_ELEMENTS", 6 * nodes)
     monkeypatch.setattr(receding_horizon_irl, "BLOCK_ELEMENTS", 3 * nodes)  # blocks of 3 modes: 3 + 3 + 1
     blocked = jax.jit(em.log_likelihood)(theta, data)
     assert blocked.shape == whole.shape == data.mask.shape + (7,)

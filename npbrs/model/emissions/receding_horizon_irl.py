@@ -56,11 +56,11 @@ from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission
 from npbrs.model.planning import LOOKAHEAD_BACKUPS, finite_horizon_q
 
-__all__ = ["BLOCK_ELEMENTS", "RecedingHorizonIRL", "RHIRLData", "RHIRLParams"]
+__all__ = ["BLOCK_ELEMENTS", "SPLIT_ELEMENTS", "RecedingHorizonIRL", "RHIRLData", "RHIRLParams"]
 
-#: the most node rewards (tree nodes x steps x modes) :meth:`RecedingHorizonIRL.log_likelihood` holds at once
-#: (2^27 float64: 1 GiB)
-BLOCK_ELEMENTS = 2**27
+#: :meth:`RecedingHorizonIRL.log_likelihood` goes in blocks of modes past this many node rewards (tree nodes x
+#: steps x modes; 2^29 float64: 4 GiB an array), blocks of at most :data:`BLOCK_ELEMENTS` (2^27: 1 GiB)
+SPLIT_ELEMENTS, BLOCK_ELEMENTS = 2**29, 2**27
 
 
 class RHIRLParams(NamedTuple):
@@ -320,19 +320,24 @@ class RecedingHorizonIRL(Emission):
     def log_likelihood(self, theta: RHIRLParams, data: RHIRLData) -> jnp.ndarray:
         """log pi_k(a_t | s_t) for every step and mode: (N, T, K), 0 at padded steps.
 
-        The rewards of every tree node under every mode are held at once while
-        ``nodes x steps x K`` <= :data:`BLOCK_ELEMENTS`; past that the modes go in blocks of as many (a
-        sequential ``lax.map``), so that a deep tree of many actions under many modes (the fitted start's 128
-        window fits of 16-action drinks at depth 3: 50 GB at once) keeps to about a GB per block."""
+        The rewards of every tree node under every mode are held at once while ``nodes x steps x K`` <=
+        :data:`SPLIT_ELEMENTS` (every documented run); past that the modes go in blocks of at most
+        :data:`BLOCK_ELEMENTS` node rewards (a sequential ``lax.map``), so that a deep tree of many actions
+        under many modes (the fitted start's 128 window fits of 16-action drinks at depth 3: 50 GB at once)
+        keeps to about a GB per block. A mode's column agrees with the single block's to rounding (1e-15)."""
         K = theta.w.shape[0]
-        block = max(1, BLOCK_ELEMENTS // (sum(f.shape[0] for f in data.features) * data.mask.size))
-        if K <= block:
-            chosen = self._chosen(self.log_policy(theta, data), data.action)
-            return jnp.where(data.mask[..., None], chosen, 0.0)
+        per_mode = sum(f.shape[0] for f in data.features) * data.mask.size
+        block = max(1, BLOCK_ELEMENTS // per_mode)
+
+        def whole(th):
+            return jnp.where(data.mask[..., None], self._chosen(self.log_policy(th, data), data.action), 0.0)
+
+        if per_mode * K <= SPLIT_ELEMENTS:
+            return whole(theta)
         blocks = -(-K // block)
         pad = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], blocks * block - K, 0)]).reshape(
             (blocks, block) + x.shape[1:])
-        per_block = lax.map(lambda th: self.log_likelihood(RHIRLParams(*th), data), (pad(theta.w), pad(theta.tau)))
+        per_block = lax.map(lambda th: whole(RHIRLParams(*th)), (pad(theta.w), pad(theta.tau)))
         return jnp.moveaxis(per_block, 0, -2).reshape(data.mask.shape + (blocks * block,))[..., :K]
 
     def update(self, key, theta: RHIRLParams, data: RHIRLData, z) -> RHIRLParams:
