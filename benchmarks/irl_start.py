@@ -98,6 +98,8 @@ def main(argv=None) -> int:
                     help="data seeds of the highway comparison (none: skip it)")
     ap.add_argument("--chains", type=int, default=1)
     ap.add_argument("--inits", nargs="+", default=["unique", "fitted"])
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an irl emission option over the defaults (both problems), e.g. propose_learning_rate=0.3")
     ap.add_argument("--work", type=Path, default=None,
                     help="folder of the demonstrations and runs (default: a temporary one)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "irl_start.md")
@@ -113,8 +115,10 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     load_before = os.getloadavg()
     sections = []
-    problems = [("gridworld", args.seeds, lambda seed: _problem(work, seed, args.trajectories, args.length), OPTIONS),
-                ("highway", args.highway_seeds, lambda seed: _highway(work, seed), {})]
+    extra = {k: float(v) for k, v in (o.split("=", 1) for o in args.option)}
+    problems = [("gridworld", args.seeds, lambda seed: _problem(work, seed, args.trajectories, args.length),
+                 {**OPTIONS, **extra}),
+                ("highway", args.highway_seeds, lambda seed: _highway(work, seed), extra)]
     for name, seeds, make, options in problems:
         if not seeds:
             continue

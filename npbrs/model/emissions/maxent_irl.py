@@ -151,7 +151,9 @@ class MaxEntIRL(Emission):
     start_steps : int, optional
         Adam steps of :meth:`fit` (the fitted start's rewards); None: ``propose_steps``.
     propose_learning_rate : float, optional
-        Initial learning rate of the proposal's window fit; None: ``learning_rate``.
+        Initial learning rate of the proposal's window fit (None: ``learning_rate``). 0.3: a fit from w = 0 in
+        ``propose_steps`` steps at the map update's 0.1 stopped far short of the window's MAP, and births of a
+        skill that a merged one explained almost as well were refused (docs/results/shared_births.md).
     tau_step : float
         Standard deviation of the log-normal random walk on tau_k.
     """
@@ -188,7 +190,7 @@ class MaxEntIRL(Emission):
         tau_step: float = 0.2,
         epsilon: float = 0.0,
         start_steps: int | None = None,
-        propose_learning_rate: float | None = None,
+        propose_learning_rate: float | None = 0.3,
     ):
         eps_ok = isinstance(epsilon, (int, float)) and not isinstance(epsilon, bool) and 0.0 <= epsilon < 1.0
         bad_tau_prior = tau_prior is not None and (len(tau_prior) != 2 or not min(tau_prior) > 0)
