@@ -147,6 +147,7 @@ def main(argv=None):
     p.add_argument("--discount", type=float, default=0.95)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--draws", type=int, default=2000)
+    p.add_argument("--no-vi", action="store_true", help="run the HMM cases only (no imitation peer needed)")
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     args = p.parse_args(argv)
 
@@ -170,7 +171,7 @@ def main(argv=None):
         S = args.states
         random_mdp = TabularMDP(rng.integers(0, S, (S, 4, 6)).astype(np.int32), rng.dirichlet(np.ones(6), (S, 4)),
                                 rng.normal(size=(S, 8)))
-        for name, mdp in (("highway", get_domain("highway").mdp), ("random MDP", random_mdp)):
+        for name, mdp in () if args.no_vi else (("highway", get_domain("highway").mdp), ("random MDP", random_mdp)):
             rows.append(vi_case(name, mdp, args, work))
             print(json.dumps(rows[-1]), flush=True)
     write(rows, args, load_before)

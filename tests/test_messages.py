@@ -265,3 +265,29 @@ def test_backward_sample_uses_given_filter():
     z1 = backward_sample(key, args[1], filtered, args[3])
     z2, _ = ffbs(key, *args)
     np.testing.assert_array_equal(np.asarray(z1), np.asarray(z2))
+
+
+@pytest.mark.parametrize("num_states", [1, 2, 5, 15, 16, 17, 20, 31, 32, 33, 64, 100, 255, 256, 257, 300])
+def test_inverse_cdf_equals_the_cumsum_draw_bit_for_bit(num_states):
+    """The backward sampler's inverse CDF sums the cumulative weights as scalars in XLA's order: the same
+    draws as ``jnp.cumsum``'s, including ties with u * total and zero weights, alone and under vmap."""
+    from npbrs.model.messages import _inverse_cdf
+
+    def reference(p, u):
+        c = jnp.cumsum(p)
+        ok = (c[-1] > 0) & jnp.isfinite(c[-1])
+        return jnp.where(ok, jnp.sum(c < u * c[-1]), p.shape[0]).astype(jnp.int32)
+
+    rng = np.random.default_rng(num_states)
+    p = rng.random((400, num_states)) ** 3 * 10.0 ** rng.integers(-200, 200, (400, 1))
+    p[rng.random(p.shape) < 0.3] = 0.0
+    p[:5] = 0.0  # nothing to draw from: index K
+    p[5, -1] = np.nan
+    u = 1.0 - rng.random(400)
+    cum = np.cumsum(p[10:20], axis=1)  # u on a cumulative weight exactly (a tie)
+    u[10:20] = np.where(cum[:, -1] > 0, cum[:, (num_states - 1) // 2] / np.maximum(cum[:, -1], 1e-300), u[10:20])
+    p, u = jnp.asarray(p), jnp.asarray(u)
+    got = jax.jit(jax.vmap(_inverse_cdf))(p, u)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(jax.jit(jax.vmap(reference))(p, u)))
+    for i in (0, 5, 10, 30):
+        assert int(jax.jit(_inverse_cdf)(p[i], u[i])) == int(jax.jit(reference)(p[i], u[i]))

@@ -98,7 +98,7 @@ def forward_filter(init, trans, log_lik, step_mask):
 
     def again(carry):
         # reading the flag keeps XLA from hoisting the pass out of the loop (it would then always run)
-        lz, log_filtered = _log_space_filter(init, trans, jnp.where(carry[2], log_lik, 0.0), step_mask)
+        lz, log_filtered = _log_space_filter(init, trans, log_lik, step_mask & carry[2])
         return lz, jnp.exp(log_filtered), jnp.array(False)
 
     log_z, filtered, _ = lax.while_loop(lambda carry: carry[2], again, (log_z, filtered, under))
@@ -111,7 +111,7 @@ def log_marginal(init, trans, log_lik, step_mask):
     log_z, _, under = _scaled_filter(init, trans, log_lik, step_mask)
 
     def again(carry):
-        return jnp.array(False), _log_space_filter(init, trans, jnp.where(carry[0], log_lik, 0.0), step_mask)[0]
+        return jnp.array(False), _log_space_filter(init, trans, log_lik, step_mask & carry[0])[0]
 
     return lax.while_loop(lambda carry: carry[0], again, (under, log_z))[1]
 
@@ -119,31 +119,58 @@ def log_marginal(init, trans, log_lik, step_mask):
 def _scaled_filter(init, trans, log_lik, step_mask):
     """The scaled recursion of :func:`forward_filter`: (log_marginal, filtered, underflowed), the last True
     when a scored step's normaliser was 0 although none of the scored steps forbids every state."""
-    # the per-step scaling exp(ll - max ll) for all steps at once, outside the sequential scan
+    # each step's scale, the best log-likelihood, for all steps at once; the scan exponentiates
+    # ll - scale step by step, which keeps a (T, K) array of likelihoods out of memory
     top = jnp.max(log_lik, axis=-1)
+    forbidden = top == _NEG_INF  # every state forbidden (all -inf)
     top = jnp.where(jnp.isfinite(top), top, 0.0)
-    lik = jnp.exp(log_lik - top[:, None])
+
+    # the steps that start the recursion from init: those before which no step is scored
+    first = jnp.cumsum(step_mask) == step_mask
 
     def step(carry, inputs):
-        alpha_prev, log_z, first = carry
-        lik_t, top, m = inputs
+        alpha_prev, log_z = carry
+        ll_t, top, m, first = inputs
         pred = jnp.where(first, init, alpha_prev @ trans)
-        a = pred * lik_t
+        a = pred * jnp.exp(ll_t - top)
         c = a.sum()
         alpha = a / jnp.where(c > 0, c, 1.0)
         log_c = jnp.where(c > 0, jnp.log(jnp.where(c > 0, c, 1.0)) + top, _NEG_INF)
         alpha = jnp.where(m, alpha, alpha_prev)
         log_z = jnp.where(m, log_z + log_c, log_z)
-        first = jnp.where(m, False, first)
-        return (alpha, log_z, first), alpha
+        return (alpha, log_z), alpha
 
     K = init.shape[0]
-    carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype), jnp.array(True))
-    (_, log_z, _), filtered = lax.scan(step, carry0, (lik, top, step_mask))
+    carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype))
+    (_, log_z), filtered = _indexed_scan(step, carry0, (log_lik, top, step_mask, first))
     # a marginal of -inf is an underflow unless some scored step forbids every state (then it is exact);
     # other impossible sequences (mass only on forbidden states) take the log-space pass and stay at -inf
-    forbidden_step = jnp.any(step_mask & jnp.all(log_lik == _NEG_INF, axis=-1))
+    forbidden_step = jnp.any(step_mask & forbidden)
     return log_z, filtered, (log_z == _NEG_INF) & ~forbidden_step
+
+
+def _indexed_scan(step, carry, xs, reverse=False):
+    """``lax.scan(step, carry, xs, reverse=reverse)`` that reads step t's inputs as ``x[t]`` and writes its
+    outputs into preallocated (T, ...) arrays, instead of scanning over and stacking along the leading axis.
+
+    Same results, bit for bit. Under ``vmap`` over sequences the difference is the memory layout: a scan's
+    stacked inputs and outputs become time-major (T, N, ...) arrays, transposed from and to the callers'
+    (N, T, ...) at the cost of several full copies, where here each step reads and writes a (N, ...) slice
+    of the (N, T, ...) arrays in place; on CPU this makes the vmapped filter and sampler about twice as fast.
+    """
+    T = jax.tree.leaves(xs)[0].shape[0]
+    x0 = jax.tree.map(lambda x: x[0], xs)
+    ys = jax.tree.map(lambda y: jnp.zeros((T,) + y.shape, y.dtype), jax.eval_shape(step, carry, x0)[1])
+
+    def body(i, state):
+        t = T - 1 - i if reverse else i
+        c, ys = state
+        x_t = jax.tree.map(lambda x: lax.dynamic_index_in_dim(x, t, 0, False, allow_negative_indices=False), xs)
+        c, y = step(c, x_t)
+        put = lambda b, v: lax.dynamic_update_index_in_dim(b, v, t, 0, allow_negative_indices=False)  # noqa: E731
+        return c, jax.tree.map(put, ys, y)
+
+    return lax.fori_loop(0, T, body, (carry, ys))
 
 
 def _log_space_filter(init, trans, log_lik, step_mask):
@@ -167,7 +194,7 @@ def _log_space_filter(init, trans, log_lik, step_mask):
 
     K = init.shape[0]
     carry0 = (jnp.full((K,), _NEG_INF, init.dtype), jnp.zeros((), init.dtype), jnp.array(True))
-    (_, log_z, _), log_filtered = lax.scan(step, carry0, (log_lik, step_mask))
+    (_, log_z, _), log_filtered = _indexed_scan(step, carry0, (log_lik, step_mask))
     return log_z, log_filtered
 
 
@@ -220,10 +247,40 @@ def _inverse_cdf(p, u):
     index returned is K = len(p), which names no state: the model's log joint of a path holding it is NaN,
     so the run's guards (:mod:`npbrs.inference.guards`) stop the chain, where returning state 0 would have
     put a step in a state the sequence may not own without a trace."""
-    c = jnp.cumsum(p)
+    K = p.shape[0]
+    if K > _CHAIN_MAX:
+        c = jnp.cumsum(p)
+        total = c[-1]
+        ok = (total > 0) & jnp.isfinite(total)
+        return jnp.where(ok, jnp.sum(c < u * total), K).astype(jnp.int32)
+    c = _cumulative_weights(p)
     total = c[-1]
     ok = (total > 0) & jnp.isfinite(total)
-    return jnp.where(ok, jnp.sum(c < u * total), p.shape[0]).astype(jnp.int32)
+    below = sum((c_k < u * total).astype(jnp.int32) for c_k in c)
+    return jnp.where(ok, below, K).astype(jnp.int32)
+
+
+#: the largest K whose cumulative weights :func:`_cumulative_weights` sums as XLA's cumsum does (two levels)
+_CHAIN_MAX = 256
+
+
+def _cumulative_weights(p):
+    """``jnp.cumsum(p)`` for K <= 256, as K scalars summed in the order of XLA's CPU cumsum (running sums
+    over blocks of 16 states, each block's total added to the next block's running sums), hence the same
+    values (tests/test_messages.py checks this; only subnormal weights, below 2.2e-308, which XLA's
+    reduce-window may flush to zero, can differ). As scalars, each sequence of a vmapped backward sampler
+    keeps them in registers, where the cumsum's reduce-window makes four passes over (N, K) arrays per step
+    and took most of the sampler's time (the backward pass is about 4 times faster at 256 sequences)."""
+    K = p.shape[0]
+    c, offset = [], None
+    for start in range(0, K, 16):
+        run = p[start]
+        c.append(run if offset is None else offset + run)
+        for k in range(start + 1, min(start + 16, K)):
+            run = run + p[k]
+            c.append(run if offset is None else offset + run)
+        offset = run if offset is None else offset + run
+    return c
 
 
 def backward_sample(key, trans, filtered, step_mask):
@@ -246,7 +303,7 @@ def backward_sample(key, trans, filtered, step_mask):
         return z, z
 
     z_last = _inverse_cdf(jnp.maximum(filtered[-1], 0.0), u[-1])
-    _, zs = lax.scan(step, z_last, (u, filtered, step_mask, next_mask), reverse=True)
+    _, zs = _indexed_scan(step, z_last, (u, filtered, step_mask, next_mask), reverse=True)
     return zs.astype(jnp.int32)
 
 
@@ -270,7 +327,7 @@ def _log_backward_sample(key, trans, log_filtered, step_mask):
         return z, z
 
     z_last = _inverse_cdf(weights(log_filtered[-1]), u[-1])
-    _, zs = lax.scan(step, z_last, (u, log_filtered, step_mask, next_mask), reverse=True)
+    _, zs = _indexed_scan(step, z_last, (u, log_filtered, step_mask, next_mask), reverse=True)
     return zs.astype(jnp.int32)
 
 
@@ -284,7 +341,7 @@ def ffbs(key, init, trans, log_lik, step_mask):
     z = backward_sample(key, trans, filtered, step_mask)
 
     def again(carry):
-        lz, log_filtered = _log_space_filter(init, trans, jnp.where(carry[0], log_lik, 0.0), step_mask)
+        lz, log_filtered = _log_space_filter(init, trans, log_lik, step_mask & carry[0])
         return jnp.array(False), _log_backward_sample(key, trans, log_filtered, step_mask), lz
 
     _, z, log_z = lax.while_loop(lambda carry: carry[0], again, (under, z, log_z))
