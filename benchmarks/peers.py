@@ -13,10 +13,11 @@ Inputs: HMMs with K states and dense random transition rows (the npbrs sampler's
 sequence's features reachable), random log-likelihoods for N sequences of T steps, float64; the highway
 domain's MDP (1,080 states, 3 actions) and a random MDP of ``--states`` states, with R random state rewards.
 npbrs's times are of its jitted functions vmapped over sequences (HMM) or vectorised over rewards (VI).
-Times are the least CPU time (process time, all threads) of ``--repeats`` calls, on both sides.
+Times are the median (``--statistic min``: least) CPU time (process time, all threads) of ``--repeats``
+calls, on both sides.
 
     python benchmarks/peers.py [--dynamax-python /tmp/venv-bench/bin/python]
-                               [--imitation-python /tmp/venv-imitation/bin/python]
+                               [--imitation-python /tmp/venv-imitation/bin/python] [--no-vi] [--statistic min]
 """
 
 from __future__ import annotations
@@ -36,9 +37,12 @@ ROOT = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve().parent / "peers"
 
 
-def best(fn, *args, repeats):
-    """Least CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a shared machine
-    wall time counts the waits for a core, CPU time does not (the peers are timed the same way)."""
+def best(fn, *args, repeats, statistic="median"):
+    """Median (or least) CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a
+    shared machine wall time counts the waits for a core, CPU time does not (the peers are timed the same
+    way). The least time is biased low on a loaded machine: the kernel's process clock can miss the time of
+    a thread still running on another core when it is read (a call of 1.8 ms CPU, 2.8 ms wall, read as
+    0.7 ms), and one such call makes the minimum; the median is not moved by it."""
     import jax
 
     jax.block_until_ready(fn(*args))
@@ -47,7 +51,7 @@ def best(fn, *args, repeats):
         t0 = time.process_time()
         jax.block_until_ready(fn(*args))
         times.append(time.process_time() - t0)
-    return min(times)
+    return float(np.median(times)) if statistic == "median" else min(times)
 
 
 def _peer(python, script, inputs: dict, work: Path, tag: str) -> dict:
@@ -71,7 +75,8 @@ def hmm_case(N, T, K, args, work) -> dict:
     trans = rng.dirichlet(np.ones(K), K) * 0.5 + 0.5 * np.eye(K)  # sticky rows
     ll = rng.normal(size=(N, T, K)) * 3.0
     peer = _peer(args.dynamax_python, "peer_dynamax.py",
-                 dict(init=init, trans=trans, log_lik=ll, repeats=args.repeats, draws=args.draws), work,
+                 dict(init=init, trans=trans, log_lik=ll, repeats=args.repeats, draws=args.draws,
+                      statistic=args.statistic), work,
                  f"hmm_{N}_{T}_{K}")
     i, tr, l = jnp.asarray(init), jnp.asarray(trans), jnp.asarray(ll)
     mask = jnp.ones((N, T), bool)
@@ -96,8 +101,8 @@ def hmm_case(N, T, K, args, work) -> dict:
     if bad or z_ours > limit or z_peer > limit:
         raise SystemExit(f"npbrs and dynamax disagree on N={N}, T={T}, K={K}: {checks}, draw z {z_ours:.1f} "
                          f"(dynamax's own {z_peer:.1f}, limit {limit:.1f})")
-    ours_f = best(filt, l, mask, repeats=args.repeats)
-    ours_s = best(samp, keys, l, mask, repeats=args.repeats)
+    ours_f = best(filt, l, mask, repeats=args.repeats, statistic=args.statistic)
+    ours_s = best(samp, keys, l, mask, repeats=args.repeats, statistic=args.statistic)
     return {"case": f"HMM N={N} T={T} K={K}", "peer": f"dynamax {peer['version']}",
             "npbrs_filter_ms": ours_f * 1e3, "peer_filter_ms": float(peer["filter_s"]) * 1e3,
             "npbrs_ffbs_ms": ours_s * 1e3, "peer_ffbs_ms": float(peer["ffbs_s"]) * 1e3,
@@ -119,7 +124,8 @@ def vi_case(name, mdp, args, work) -> dict:
     np.add.at(dense, (idx_s, idx_a, mdp.next_state), mdp.prob)
     H = args.horizon
     peer = _peer(args.imitation_python, "peer_imitation.py",
-                 dict(trans=dense, rewards=rewards, discount=args.discount, horizon=H, repeats=args.repeats),
+                 dict(trans=dense, rewards=rewards, discount=args.discount, horizon=H, repeats=args.repeats,
+                      statistic=args.statistic),
                  work, f"vi_{name}")
     layout = transitions(mdp.next_state, mdp.prob)
     one = jax.jit(lambda r: soft_value_iteration(r, None, None, args.discount, 1.0, H - 1, layout=layout))
@@ -129,8 +135,8 @@ def vi_case(name, mdp, args, work) -> dict:
               "policy": float(np.max(np.abs(pi - peer["pi0"])))}
     if not max(checks.values()) < 1e-8:
         raise SystemExit(f"npbrs and imitation disagree on {name}: {checks}")
-    ours_1 = best(one, jnp.asarray(rewards[:1]), repeats=args.repeats)
-    ours_r = best(one, jnp.asarray(rewards), repeats=args.repeats)
+    ours_1 = best(one, jnp.asarray(rewards[:1]), repeats=args.repeats, statistic=args.statistic)
+    ours_r = best(one, jnp.asarray(rewards), repeats=args.repeats, statistic=args.statistic)
     return {"case": f"soft VI, {name} (S={S}, A={A}), horizon {H}", "peer": f"imitation {peer['version']}",
             "npbrs_one_reward_ms": ours_1 * 1e3, "peer_one_reward_ms": float(peer["solve_s"]) * 1e3,
             f"npbrs_{R}_rewards_ms": ours_r * 1e3, "max_abs_diff": max(checks.values())}
@@ -147,6 +153,8 @@ def main(argv=None):
     p.add_argument("--discount", type=float, default=0.95)
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--draws", type=int, default=2000)
+    p.add_argument("--statistic", choices=("median", "min"), default="median",
+                   help="of the CPU times of --repeats calls (both sides); min is biased low on a loaded machine")
     p.add_argument("--no-vi", action="store_true", help="run the HMM cases only (no imitation peer needed)")
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     args = p.parse_args(argv)
@@ -193,7 +201,9 @@ def write(rows, args, load_before):
         w.writerows(rows)
     lines = [f"Machine: {machine()}. Load average before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}. {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
-             f"Least CPU time of {args.repeats} calls after a compiling one.", "",
+             f"{'Median' if args.statistic == 'median' else 'Least'} CPU time of {args.repeats} calls after a "
+             "compiling one.",
+             "",
              "| case | peer | npbrs ms | peer ms | peer / npbrs | max abs difference |", "|---|---|---|---|---|---|"]
     for r in rows:
         if "npbrs_filter_ms" in r:

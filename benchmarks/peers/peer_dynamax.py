@@ -1,8 +1,8 @@
 """Peer side of benchmarks/peers.py, run in its own interpreter with dynamax installed (not npbrs).
 
-Reads IN.npz (init (K,), trans (K, K), log_lik (N, T, K), repeats, draws), writes OUT.npz: dynamax's
+Reads IN.npz (init (K,), trans (K, K), log_lik (N, T, K), repeats, draws, statistic), writes OUT.npz: dynamax's
 marginal log-likelihoods, filtered probabilities, FFBS log normalisers, smoothed marginals of sequence 0 and
-the least CPU time of a jitted, vmapped hmm_filter and hmm_posterior_sample over all N sequences.
+the median (or least) CPU time of a jitted, vmapped hmm_filter and hmm_posterior_sample over all N sequences.
 
     python peer_dynamax.py IN.npz OUT.npz
 """
@@ -18,22 +18,23 @@ import numpy as np  # noqa: E402
 from dynamax.hidden_markov_model import hmm_filter, hmm_posterior_sample, hmm_smoother  # noqa: E402
 
 
-def best(fn, *args, repeats):
-    """Least CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a shared machine
-    wall time counts the waits for a core, CPU time does not."""
+def best(fn, *args, repeats, median=False):
+    """Median (or least) CPU time (process, all threads) of ``repeats`` calls after a compiling one: on a
+    shared machine wall time counts the waits for a core, CPU time does not."""
     jax.block_until_ready(fn(*args))
     times = []
     for _ in range(repeats):
         t0 = time.process_time()
         jax.block_until_ready(fn(*args))
         times.append(time.process_time() - t0)
-    return min(times)
+    return float(np.median(times)) if median else min(times)
 
 
 def main(inp, out):
     d = np.load(inp)
     init, trans, ll = (jnp.asarray(d[k]) for k in ("init", "trans", "log_lik"))
     repeats, draws = int(d["repeats"]), int(d["draws"])
+    median = str(d["statistic"]) == "median" if "statistic" in d.files else False
     filt = jax.jit(jax.vmap(lambda l: hmm_filter(init, trans, l)))
     samp = jax.jit(jax.vmap(lambda k, l: hmm_posterior_sample(k, init, trans, l)))
     keys = jax.random.split(jax.random.key(0), ll.shape[0])
@@ -44,7 +45,8 @@ def main(inp, out):
     freq0 = jax.nn.one_hot(many(jax.random.split(jax.random.key(1), draws)), init.shape[0]).mean(0)
     np.savez(out, marginal=np.asarray(post.marginal_loglik), filtered=np.asarray(post.filtered_probs),
              ffbs_log_norm=np.asarray(log_norm), smoothed0=np.asarray(smoothed0), freq0=np.asarray(freq0),
-             filter_s=best(filt, ll, repeats=repeats), ffbs_s=best(samp, keys, ll, repeats=repeats),
+             filter_s=best(filt, ll, repeats=repeats, median=median),
+             ffbs_s=best(samp, keys, ll, repeats=repeats, median=median),
              version=np.asarray(__import__("dynamax").__version__))
 
 

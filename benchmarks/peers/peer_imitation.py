@@ -19,6 +19,7 @@ def main(inp, out):
     d = np.load(inp)
     trans, rewards = d["trans"], d["rewards"]
     discount, horizon, repeats = float(d["discount"]), int(d["horizon"]), int(d["repeats"])
+    median = str(d["statistic"]) == "median" if "statistic" in d.files else False
     S, A, _ = trans.shape
     env = SimpleNamespace(horizon=horizon, state_dim=S, action_dim=A, transition_matrix=trans,
                           reward_matrix=rewards[0])
@@ -34,7 +35,8 @@ def main(inp, out):
         times.append(time.process_time() - t0)
     import imitation
 
-    np.savez(out, q0=np.stack(q0), pi0=np.stack(pi0), solve_s=min(times), version=np.asarray(imitation.__version__))
+    np.savez(out, q0=np.stack(q0), pi0=np.stack(pi0), solve_s=float(np.median(times)) if median else min(times),
+             version=np.asarray(imitation.__version__))
 
 
 if __name__ == "__main__":

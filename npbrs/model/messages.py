@@ -126,7 +126,7 @@ def _scaled_filter(init, trans, log_lik, step_mask):
     top = jnp.where(jnp.isfinite(top), top, 0.0)
 
     # the steps that start the recursion from init: those before which no step is scored
-    first = jnp.cumsum(step_mask) == step_mask
+    first = (jnp.arange(step_mask.shape[0]) <= jnp.argmax(step_mask)) | ~jnp.any(step_mask)
 
     def step(carry, inputs):
         alpha_prev, log_z = carry
@@ -142,35 +142,49 @@ def _scaled_filter(init, trans, log_lik, step_mask):
 
     K = init.shape[0]
     carry0 = (jnp.zeros((K,), init.dtype), jnp.zeros((), init.dtype))
-    (_, log_z), filtered = _indexed_scan(step, carry0, (log_lik, top, step_mask, first))
+    (_, log_z), filtered = _indexed_scan(step, carry0, (log_lik, top, step_mask, first), block=4)
     # a marginal of -inf is an underflow unless some scored step forbids every state (then it is exact);
     # other impossible sequences (mass only on forbidden states) take the log-space pass and stay at -inf
     forbidden_step = jnp.any(step_mask & forbidden)
     return log_z, filtered, (log_z == _NEG_INF) & ~forbidden_step
 
 
-def _indexed_scan(step, carry, xs, reverse=False):
-    """``lax.scan(step, carry, xs, reverse=reverse)`` that reads step t's inputs as ``x[t]`` and writes its
-    outputs into preallocated (T, ...) arrays, instead of scanning over and stacking along the leading axis.
+def _indexed_scan(step, carry, xs, reverse=False, block=1):
+    """``lax.scan(step, carry, xs, reverse=reverse)`` that reads the inputs of steps t..t+block-1 as
+    ``x[t:t + block]`` and writes their outputs into preallocated (T, ...) arrays, instead of scanning over
+    and stacking along the leading axis; the steps of a block are unrolled.
 
     Same results, bit for bit. Under ``vmap`` over sequences the difference is the memory layout: a scan's
     stacked inputs and outputs become time-major (T, N, ...) arrays, transposed from and to the callers'
-    (N, T, ...) at the cost of several full copies, where here each step reads and writes a (N, ...) slice
-    of the (N, T, ...) arrays in place; on CPU this makes the vmapped filter and sampler about twice as fast.
+    (N, T, ...) at the cost of several full copies, where here each block reads and writes a (N, block, ...)
+    slice of the (N, T, ...) arrays in place; on CPU this makes the vmapped filter twice as fast at 256
+    sequences. Blocks of a few steps save most of the per-step slicing and loop overhead that dominates short
+    batches.
     """
     T = jax.tree.leaves(xs)[0].shape[0]
     x0 = jax.tree.map(lambda x: x[0], xs)
     ys = jax.tree.map(lambda y: jnp.zeros((T,) + y.shape, y.dtype), jax.eval_shape(step, carry, x0)[1])
+    n_blocks, rest = divmod(T, block)
 
-    def body(i, state):
-        t = T - 1 - i if reverse else i
+    def run(start, n, state):
         c, ys = state
-        x_t = jax.tree.map(lambda x: lax.dynamic_index_in_dim(x, t, 0, False, allow_negative_indices=False), xs)
-        c, y = step(c, x_t)
-        put = lambda b, v: lax.dynamic_update_index_in_dim(b, v, t, 0, allow_negative_indices=False)  # noqa: E731
-        return c, jax.tree.map(put, ys, y)
+        xb = jax.tree.map(lambda x: lax.dynamic_slice_in_dim(x, start, n, 0, allow_negative_indices=False), xs)
+        outs = [None] * n
+        for k in range(n - 1, -1, -1) if reverse else range(n):
+            c, outs[k] = step(c, jax.tree.map(lambda x: x[k], xb))
+        yb = jax.tree.map(lambda *v: jnp.stack(v), *outs)
+        put = lambda b, v: lax.dynamic_update_slice_in_dim(b, v, start, 0, allow_negative_indices=False)  # noqa: E731
+        return c, jax.tree.map(put, ys, yb)
 
-    return lax.fori_loop(0, T, body, (carry, ys))
+    def blocks(state):
+        body = lambda i, state: run((n_blocks - 1 - i if reverse else i) * block, block, state)  # noqa: E731
+        return lax.fori_loop(0, n_blocks, body, state) if n_blocks else state
+
+    state = (carry, ys)
+    if reverse:  # the last, partial block first
+        return blocks(run(n_blocks * block, rest, state) if rest else state)
+    state = blocks(state)
+    return run(n_blocks * block, rest, state) if rest else state
 
 
 def _log_space_filter(init, trans, log_lik, step_mask):
