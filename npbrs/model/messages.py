@@ -126,7 +126,8 @@ def _scaled_filter(init, trans, log_lik, step_mask):
     top = jnp.where(jnp.isfinite(top), top, 0.0)
 
     # the steps that start the recursion from init: those before which no step is scored
-    first = (jnp.arange(step_mask.shape[0]) <= jnp.argmax(step_mask)) | ~jnp.any(step_mask)
+    T = step_mask.shape[0]
+    first = (jnp.arange(T) <= jnp.argmax(step_mask)) | ~jnp.any(step_mask) if T else step_mask
 
     def step(carry, inputs):
         alpha_prev, log_z = carry
@@ -162,8 +163,8 @@ def _indexed_scan(step, carry, xs, reverse=False, block=1):
     batches.
     """
     T = jax.tree.leaves(xs)[0].shape[0]
-    x0 = jax.tree.map(lambda x: x[0], xs)
-    ys = jax.tree.map(lambda y: jnp.zeros((T,) + y.shape, y.dtype), jax.eval_shape(step, carry, x0)[1])
+    x_t = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), xs)
+    ys = jax.tree.map(lambda y: jnp.zeros((T,) + y.shape, y.dtype), jax.eval_shape(step, carry, x_t)[1])
     n_blocks, rest = divmod(T, block)
 
     def run(start, n, state):
@@ -284,7 +285,7 @@ def _cumulative_weights(p):
     values (tests/test_messages.py checks this; only subnormal weights, below 2.2e-308, which XLA's
     reduce-window may flush to zero, can differ). As scalars, each sequence of a vmapped backward sampler
     keeps them in registers, where the cumsum's reduce-window makes four passes over (N, K) arrays per step
-    and took most of the sampler's time (the backward pass is about 4 times faster at 256 sequences)."""
+    and took most of the sampler's time (the backward pass is several times faster at 256 sequences)."""
     K = p.shape[0]
     c, offset = [], None
     for start in range(0, K, 16):
