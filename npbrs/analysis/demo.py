@@ -16,9 +16,11 @@ from npbrs.inference import rundir
 __all__ = ["DEMO", "run_demo"]
 
 
-#: the problem and the run of ``npbrs demo``: small enough for a few minutes on a laptop's CPU, compile included
+#: the problem and the run of ``npbrs demo``: 300 sweeps give the convergence diagnostics enough draws (R-hat
+#: at most 1.01 and 100 effective draws of every quantity the verdict reads, from the second half of 2 chains);
+#: the run stops at ``time_limit`` seconds, compile included, so that the demo ends within a minute on 2 cores
 DEMO = dict(domain="highway", trajectories=6, length=150, switch_prob=0.02, seed=0, emission="irl", chains=2,
-            sweeps=60, time_limit=200.0)
+            sweeps=300, time_limit=45.0)
 
 
 def run_demo(out="npbrs-demo", progress: bool = True, **overrides) -> Path:
