@@ -18,9 +18,9 @@ __all__ = ["DEMO", "run_demo"]
 
 #: the problem and the run of ``npbrs demo``: 300 sweeps give the convergence diagnostics enough draws (R-hat
 #: at most 1.01 and 100 effective draws of every quantity the verdict reads, from the second half of 2 chains);
-#: the run stops at ``time_limit`` seconds, compile included, so that the demo ends within a minute on 2 cores
+#: on a busy machine the run stops at ``time_limit`` seconds, compile included, with fewer
 DEMO = dict(domain="highway", trajectories=6, length=150, switch_prob=0.02, seed=0, emission="irl", chains=2,
-            sweeps=300, time_limit=45.0)
+            sweeps=300, time_limit=120.0)
 
 
 def run_demo(out="npbrs-demo", progress: bool = True, **overrides) -> Path:
