@@ -86,7 +86,9 @@ def _one(case, source, level, sweeps, work, python):
         t0 = time.time()
         subprocess.run([python, "-m", "npbrs.cli", "run", str(demos), *args, "--sweeps", str(sweeps), "--seed", "0",
                         "--time-limit", "1000000", "--out", str(out), "--quiet"],
-                       check=True, env=env, stdout=subprocess.DEVNULL)
+                       check=True, env=env, stdout=subprocess.DEVNULL, cwd=str(source))
+        # cwd: ``python -m`` puts the working directory first on sys.path, ahead of PYTHONPATH, so from another
+        # checkout's root every source ran that checkout's npbrs
         wall = time.time() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         summary = json.loads((out / "summary.json").read_text())
