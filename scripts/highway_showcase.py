@@ -224,6 +224,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--length", type=int, default=100, help="most steps per episode (one step = 1 s)")
     parser.add_argument("--switch-prob", type=float, default=0.04, help="skill switch chance per step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the recording and the runs")
+    parser.add_argument("--vehicles", type=int, default=CONFIG["vehicles_count"],
+                        help="other vehicles on the road (highway-env's vehicles_count; fewer: lighter traffic)")
     add_run_arguments(parser, sweeps=300, chains=2, num_modes=12, time_limit=400.0)
     parser.add_argument("--methods", default="rhirl,rhirl_gap,rhirl_driving,ar",
                         help=f"comma-separated among {', '.join(METHODS)}")
@@ -253,8 +255,9 @@ def recording(args):
     from npbrs.errors import InputError
     from npbrs.io import load_demonstrations, save_demonstrations
 
+    config = {**CONFIG, "vehicles_count": args.vehicles}
     key = json.dumps({"trajectories": args.trajectories, "length": args.length, "switch_prob": args.switch_prob,
-                      "seed": args.seed, "config": CONFIG, "skills": list(SKILLS)}, sort_keys=True)
+                      "seed": args.seed, "config": config, "skills": list(SKILLS)}, sort_keys=True)
     path = args.work / "demos.nc"
     if path.exists():
         try:
@@ -265,12 +268,12 @@ def recording(args):
             print(f"reusing the recording {path}")
             return demos, float(demos.attrs["record_wall_s"])
     args.work.mkdir(parents=True, exist_ok=True)
-    env = make_env(duration=args.length)
+    env = make_env(duration=args.length, vehicles=args.vehicles)
     start = time.perf_counter()
     demos = record(env, SKILLS, args.trajectories, args.length, args.switch_prob, args.seed)
     wall = time.perf_counter() - start
     env.close()
-    demos.attrs.update(showcase=key, record_wall_s=wall, env_kwargs=json.dumps({"config": CONFIG}, sort_keys=True))
+    demos.attrs.update(showcase=key, record_wall_s=wall, env_kwargs=json.dumps({"config": config}, sort_keys=True))
     save_demonstrations(demos, path)
     print(f"recorded {path}: {int(demos['length'].sum())} steps in {wall:.1f} s "
           f"({int(demos['terminated'].sum())} of {args.trajectories} episodes ended by a crash)")
