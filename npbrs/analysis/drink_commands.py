@@ -2,9 +2,19 @@
 
 :func:`commands_to_make` runs a breadth-first search over command sequences, one command being either a whole
 option run to termination (:class:`npbrs.analysis.skills.SkillOption`) or one primitive gripper action (open,
-close), for the fewest commands that reach each subgoal of the recipe in turn (hold the ingredient, pour it).
-Without skills every primitive action is a command, so the primitive actions the options executed are the
-"without skills" count of the same path.
+close), for the fewest commands that reach each subgoal of the recipe in turn. The subgoals of a task
+(:data:`TASKS`):
+
+- ``"full"`` (the default; the thesis's task, as its teleoperator made the drinks): for each ingredient, hold
+  its container, pour it, and put the container back where it stood (released with the hand open within
+  ``grasp_radius`` of its grasp point), so every drink ends with the containers in their places;
+- ``"pour"``: hold and pour each ingredient, the containers left wherever the hand opens (npbrs's count
+  before the full task; kept to compare with).
+
+A drink counts as made only when, after the last command, every subgoal holds at once (an ingredient poured
+stays poured; a container picked up again by a later command is no longer in its place). Without skills
+every primitive action is a command, so the primitive actions the options executed are the "without
+skills" count of the same path.
 """
 
 from __future__ import annotations
@@ -19,24 +29,33 @@ from npbrs.errors import ConfigError
 if TYPE_CHECKING:
     from npbrs.analysis.skills import SkillLibrary
 
-__all__ = ["commands_to_make"]
+__all__ = ["TASKS", "commands_to_make"]
+
+#: what making a drink asks for (module docstring)
+TASKS = ("full", "pour")
 
 
-def _subgoals(recipe):
+def _subgoals(recipe, task: str):
     goals = []
     for ingredient in recipe:
         goals.append(("hold", ingredient))
         goals.append(("pour", ingredient))
+        if task == "full":
+            goals.append(("return", ingredient))
     return goals
 
 
 def _reached(goal, tracker) -> bool:
     kind, ingredient = goal
-    return tracker.held == ingredient if kind == "hold" else ingredient in tracker.poured
+    if kind == "hold":
+        return tracker.held == ingredient
+    if kind == "pour":
+        return ingredient in tracker.poured
+    return tracker.held is None and tracker.in_place(ingredient)
 
 
 def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, max_depth: int = 4,
-                     primitives: tuple[int, ...] = (14, 15), start=None) -> dict:
+                     primitives: tuple[int, ...] = (14, 15), start=None, task: str = "full") -> dict:
     """The fewest commands that make ``drink`` with a library's options and primitive gripper actions.
 
     Parameters
@@ -53,6 +72,8 @@ def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, m
         The primitive actions available as single commands.
     start : int array (8,), optional
         The starting lattice point (default: home with the hand open).
+    task : str
+        One of :data:`TASKS` (module docstring): ``"full"`` puts every container back.
 
     Returns
     -------
@@ -65,13 +86,16 @@ def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, m
 
     if drink not in DRINKS:
         raise ConfigError(f"unknown drink {drink!r}; drinks: {', '.join(DRINKS)}")
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
     domain = library.domain if domain is None else domain
     options = [] if library is None else [library.option(k) for k in range(len(library["skills"]))]
     commands = [(opt.name, opt) for opt in options] + [(domain.action_names[a], a) for a in primitives]
     current = np.zeros(domain.state_dim, dtype=np.int64) if start is None else np.asarray(start)
     tracker = DrinkTracker(domain)
     sequence, executed, per_goal = [], 0, []
-    for goal in _subgoals(DRINKS[drink]):
+    goals = _subgoals(DRINKS[drink], task)
+    for goal in goals:
         if _reached(goal, tracker):
             per_goal.append(0)
             continue
@@ -83,8 +107,12 @@ def commands_to_make(library: SkillLibrary | None, drink: str, *, domain=None, m
         sequence += names
         executed += steps
         per_goal.append(len(names))
-    return {"drink": drink, "made": True, "commands": sequence, "with_skills": len(sequence),
-            "primitive_actions": executed, "subgoal_commands": per_goal}
+    undone = [list(goal) for goal in goals if not _reached(goal, tracker) and goal[0] != "hold"]
+    result = {"drink": drink, "made": not undone, "task": task, "commands": sequence, "with_skills": len(sequence),
+              "primitive_actions": executed, "subgoal_commands": per_goal}
+    if undone:
+        result["undone"] = undone  # a later command undid an earlier subgoal (a container moved again)
+    return result
 
 
 def _apply(domain, command, lattice, tracker):

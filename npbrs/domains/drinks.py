@@ -133,13 +133,20 @@ class DrinkTracker:
     """What has happened to the containers along a lattice path (module docstring).
 
     ``held`` is the container in the hand (or None), ``where`` each container's grasp point, ``poured`` the
-    ingredients poured so far, in order. :meth:`advance` consumes one transition."""
+    ingredients poured so far, in order. :meth:`advance` consumes one transition; :meth:`in_place` says
+    whether a container stands where it started."""
 
     def __init__(self, domain: "DrinksDomain"):
         self.domain = domain
         self.where = {name: domain.locations[i].copy() for i, name in enumerate(INGREDIENTS)}
         self.held: str | None = None
         self.poured: list[str] = []
+
+    def in_place(self, name: str) -> bool:
+        """Whether container ``name`` is not in the hand and stands within ``grasp_radius`` of its starting
+        grasp point."""
+        home = self.domain.locations[INGREDIENTS.index(name)]
+        return self.held != name and float(np.linalg.norm(self.where[name] - home)) <= self.domain.params.grasp_radius
 
     def copy(self) -> "DrinkTracker":
         other = DrinkTracker.__new__(DrinkTracker)
