@@ -99,21 +99,40 @@ def simulate(
         None, "--temperature", help="Boltzmann experts exp(Q/T) instead of greedy ones  [default: greedy]"),
     distractors: int = typer.Option(0, "--distractors",
                                     help="extra reward features the true rewards do not use, written into the file"),
+    param: Optional[list[str]] = typer.Option(
+        None, "--param", help="NAME=VALUE: a domain parameter (a JSON value, else text), repeatable; e.g. drinks "
+                              "depth=3 for a teleoperator planning deeper than the rhirl emission"),
     out: Path = typer.Option(..., "--out", help="demonstrations netCDF file to write"),
 ):
     """Simulate experts switching between the true skills of a domain.
 
     The arm and drinks domains switch at goal locations instead (the task's plan; --switch-prob is not
     used) and --length is the most steps a demonstration keeps. --epsilon, --temperature and --distractors
-    make noisy or misspecified demonstrators in every domain (the world is the one --seed gives without them)."""
+    make noisy or misspecified demonstrators in every domain (the world is the one --seed gives without them);
+    --param sets the domain's own parameters (written into the file's domain_params)."""
     from npbrs.domains import get_domain
     from npbrs.io import save_demonstrations
 
-    dom = get_domain(domain)
+    dom = get_domain(domain, _domain_params(param or []))
     ds = dom.simulate_demonstrations(trajectories, length, switch_prob, seed, epsilon=epsilon,
                                      temperature=temperature, distractors=distractors)
     save_demonstrations(ds, out)
     typer.echo(f"wrote {out}: {dom.describe_demonstrations(ds)}")
+
+
+def _domain_params(items: list[str]) -> dict | None:
+    """``--param NAME=VALUE`` items as a mapping (VALUE read as JSON, else kept as text); None when there are none."""
+    params = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ConfigError(f"--param {item!r}: expected NAME=VALUE, e.g. --param depth=3")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        params[name.strip()] = tuple(value) if isinstance(value, list) else value
+    return params or None
 
 
 @app.command()

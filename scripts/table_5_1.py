@@ -1,10 +1,15 @@
 """Thesis Table 5.1: the commands needed to make each drink with and without skills.
 
 With skills: the fewest commands (a whole option run, or one primitive open/close of the hand) that make the
-drink, found by breadth-first search over command sequences per subgoal (hold each ingredient, pour it;
-:func:`npbrs.analysis.drink_commands.commands_to_make`). Without skills: the primitive actions those commands
-executed (every primitive action is one command), and, beside it, the mean length of the teleoperated
-demonstrations of the drink (the keyboard demonstrations, with their slips).
+drink, found by breadth-first search over command sequences per subgoal
+(:func:`npbrs.analysis.drink_commands.commands_to_make`), for the full task by default (``--task full``: hold
+each ingredient, pour it, put its container back where it stood with the hand open, as the thesis's
+teleoperator made the drinks) and, in a column beside it, for the earlier count (``pour``: the containers
+left wherever the hand opens). Without skills: the primitive actions the full task's commands executed (every
+primitive action is one command), and, beside it, the mean length of the teleoperated demonstrations of the
+drink (the keyboard demonstrations, with their slips). With ``--skills``, the annotated skills' intents make
+the same drinks in comparator columns (``--no-comparator`` skips them): what the domain and the search allow
+with the demonstrator's own skills.
 
 The skills are an exported library (``--skills DIR``, written by ``npbrs skills export RUN --out DIR``, e.g.
 of an rhirl run on the drinks demonstrations), or with ``--annotated`` the annotated skills' intents (the
@@ -55,6 +60,8 @@ def main(argv=None) -> int:
     source.add_argument("--annotated", action="store_true", help="the annotated skills' intents")
     parser.add_argument("--drinks", nargs="+", default=list(DRINKS), choices=list(DRINKS))
     parser.add_argument("--max-depth", type=int, default=4, help="most commands searched per subgoal")
+    parser.add_argument("--no-comparator", action="store_true",
+                        help="with --skills: no columns of the annotated intents making the same drinks")
     parser.add_argument("--tag", default=None)
     parser.add_argument("--no-calibration", action="store_true",
                         help="skip the calibration section (its replays of the 8 drinks demonstrations take "
@@ -77,19 +84,32 @@ def main(argv=None) -> int:
     demos = domain.simulate(seed=0)
     lengths = {d: [int(n) for n, dd in zip(demos["length"].values, demos["drink"].values) if dd == d]
                for d in DRINKS}
+    comparator = None
+    if not args.annotated and not args.no_comparator:
+        comparator = library_from_weights(domain, domain.true_weights, list(domain.skill_names))
+
+    def count(lib, drink, task):
+        result = commands_to_make(lib, drink, domain=domain, max_depth=args.max_depth, task=task)
+        made = result["made"]
+        return (result["with_skills"] if made else None, result["primitive_actions"] if made else None,
+                " ".join(result["commands"]))
+
     rows = []
     for drink in args.drinks:
         start = time.perf_counter()
-        result = commands_to_make(library, drink, domain=domain, max_depth=args.max_depth)
+        with_full, without_full, commands = count(library, drink, "full")
+        with_pour, _, commands_pour = count(library, drink, "pour")
         teleop = lengths.get(drink) or []
-        rows.append({
-            "drink": drink, "made": result["made"],
-            "with_skills": result["with_skills"] if result["made"] else None,
-            "without_skills": result["primitive_actions"] if result["made"] else None,
-            "teleoperated_mean": round(sum(teleop) / len(teleop), 1) if teleop else None,
-            "thesis_with": THESIS[drink][0], "thesis_without": THESIS[drink][1],
-            "commands": " ".join(result["commands"]), "seconds": round(time.perf_counter() - start, 1),
-        })
+        row = {"drink": drink, "made": with_full is not None, "with_skills": with_full,
+               "without_skills": without_full, "with_skills_pour_only": with_pour,
+               "teleoperated_mean": round(sum(teleop) / len(teleop), 1) if teleop else None,
+               "thesis_with": THESIS[drink][0], "thesis_without": THESIS[drink][1], "commands": commands,
+               "commands_pour_only": commands_pour}
+        if comparator is not None:
+            row["annotated_with"], row["annotated_without"], row["annotated_commands"] = count(comparator, drink,
+                                                                                                "full")
+        row["seconds"] = round(time.perf_counter() - start, 1)
+        rows.append(row)
         print(rows[-1], flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"table_5_1_{tag}"
@@ -98,15 +118,24 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     names = ", ".join(f"{s['name']}" + (f" ({s['label']})" if s.get("label") else "") for s in library["skills"])
+    def cell(value):
+        return "not made" if value is None else str(value)
+
     lines = [f"# Table 5.1: commands to make each drink ({tag} skills)", "",
              f"Skills: {names}. Commands: whole option runs or one open/close of the hand; search depth "
-             f"{args.max_depth} per subgoal.", "",
-             "| drink | with skills | without skills (primitives of that path) | teleoperated demos (mean length) "
-             "| thesis with | thesis without | commands |", "|---|---|---|---|---|---|---|"]
+             f"{args.max_depth} per subgoal. Full task: every ingredient held, poured and its container put back "
+             "where it stood with the hand open (the thesis's task); pour only: the containers left wherever the "
+             "hand opens (the earlier count).", "",
+             "| drink | with skills | without skills (primitives of that path) | with skills, pour only "
+             "| teleoperated demos (mean length) | thesis with | thesis without | "
+             + ("annotated intents: with | annotated intents: without | " if comparator is not None else "")
+             + "commands |", "|---|---|---|---|---|---|---|" + ("---|---|" if comparator is not None else "") + "---|"]
     for r in rows:
-        lines.append(f"| {r['drink']} | {r['with_skills'] if r['made'] else 'not made'} | "
-                     f"{r['without_skills'] if r['made'] else '-'} | {r['teleoperated_mean'] or '-'} | "
-                     f"{r['thesis_with']} | {r['thesis_without']} | {r['commands']} |")
+        extra = (f"{cell(r['annotated_with'])} | {cell(r['annotated_without'])} | " if comparator is not None
+                 else "")
+        lines.append(f"| {r['drink']} | {cell(r['with_skills'])} | {cell(r['without_skills'])} | "
+                     f"{cell(r['with_skills_pour_only'])} | {r['teleoperated_mean'] or '-'} | "
+                     f"{r['thesis_with']} | {r['thesis_without']} | {extra}{r['commands']} |")
     # the reward ratio's calibration on the drinks demonstrations (those the skills are inferred from)
     lines += ["", calibration_section([calibrate(demos, seed=0) if not args.no_calibration
                                        else "skipped (--no-calibration)"])]

@@ -315,6 +315,8 @@ CASES: list[Case] = [
     Case("command line", "unknown domain to simulate", _cli_case("simulate", "boatyard", "--out", "x.nc")),
     Case("command line", "negative switch probability",
          _cli_case("simulate", "highway", "--switch-prob", "-0.1", "--out", lambda d: d / "x.nc")),
+    Case("command line", "`npbrs simulate --param` naming no parameter of the domain",
+         _cli_case("simulate", "drinks", "--param", "planner=deep", "--out", lambda d: d / "x.nc")),
     Case("command line", "report of a folder that is not a run", _cli_case("report", lambda d: d)),
     # Gymnasium recordings and Minari datasets (the gym extra)
     Case("Gymnasium recording", "unknown environment id",

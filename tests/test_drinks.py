@@ -28,6 +28,9 @@ def test_the_thesis_demonstrations_make_their_drinks(drinks, demos):
         path = lattice[i, : length + 1]
         assert np.array_equal(drinks.successors_lattice(path[:-1], demos["action"].values[i, :length]), path[1:])
         assert drinks.drink_made(path) == DRINKS[str(drink)]
+        # the teleoperator puts every container back where it stood (the full task of Table 5.1)
+        tracker = DrinkTracker(drinks).run(path)
+        assert tracker.held is None and all(tracker.in_place(name) for name in ("coffee", "sugar", "cocoa"))
         labels = demos["true_skill"].values[i, :length]
         order = "".join(drinks.skill_names[k] for k in labels[np.r_[0, np.flatnonzero(np.diff(labels)) + 1]])
         moves = {"coffee": "C", "sugar": "D", "cocoa": "E"}
@@ -77,6 +80,17 @@ def test_simulate_command_writes_the_drinks_demonstrations(tmp_path, capsys):
     assert "2 demonstrations of drinks" in capsys.readouterr().out
     assert main(["simulate", "teapot", "--out", str(tmp_path / "x.nc")]) == 2
     assert "unknown domain 'teapot'" in capsys.readouterr().err
+    # --param: the domain's own parameters, written into the file (a teleoperator planning 3 steps deep)
+    assert main(["simulate", "drinks", "--trajectories", "1", "--length", "30", "--param", "depth=3",
+                 "--param", "hesitation_prob=0.1", "--out", str(tmp_path / "deep.nc")]) == 0
+    deep = domain_from_dataset(load_demonstrations(tmp_path / "deep.nc"))
+    assert deep.params.depth == 3 and deep.params.hesitation_prob == 0.1 and deep.params.discount == 0.9
+    capsys.readouterr()
+    for bad, message in ((["--param", "depth"], "expected NAME=VALUE"), (["--param", "nope=1"], "unknown drinks "
+                         "parameter(s) nope"), (["--param", "depth=deep"], "depth must be an integer")):
+        assert main(["simulate", "drinks", *bad, "--out", str(tmp_path / "y.nc")]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "y.nc").exists()
 
 
 def test_rhirl_plans_two_steps_deep_on_drinks_unless_told(demos):

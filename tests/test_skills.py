@@ -14,7 +14,7 @@ from npbrs.analysis.skills import SkillOption, export_skills, library_from_weigh
 from npbrs.cli import main  # noqa: E402
 from npbrs.domains.arm import ArmDomain  # noqa: E402
 from npbrs.domains.drinks import DrinksDomain  # noqa: E402
-from npbrs.errors import InputError  # noqa: E402
+from npbrs.errors import ConfigError, InputError  # noqa: E402
 from npbrs.io import save_demonstrations  # noqa: E402
 
 
@@ -108,7 +108,7 @@ def test_an_option_runs_to_its_goal_and_terminates_there(drinks):
 
 def test_commands_to_make_sugar_water(drinks):
     library = library_from_weights(drinks, drinks.true_weights, drinks.skill_names)
-    made = commands_to_make(library, "sugar water")
+    made = commands_to_make(library, "sugar water", task="pour")
     assert skills.commands_to_make is commands_to_make  # still importable from the skill library's module
     assert made["made"] and made["with_skills"] <= 5 and made["primitive_actions"] > 20
     # replaying the commands makes the drink
@@ -126,3 +126,35 @@ def test_commands_to_make_sugar_water(drinks):
     # negative control: without a skill that moves the arm, nothing gets made
     gripper_only = library_from_weights(drinks, drinks.true_weights[5:], ["F", "G"])
     assert not commands_to_make(gripper_only, "sugar water", max_depth=3)["made"]
+
+
+def _replay(drinks, library, commands):
+    """The tracker after replaying command names from home with the hand open."""
+    from npbrs.domains.drinks import DrinkTracker
+
+    current, tracker = np.zeros(8, dtype=np.int64), DrinkTracker(drinks)
+    for name in commands:
+        if name in library.names:
+            path = library.option(library.names.index(name)).run(current).lattice
+        else:
+            path = np.stack([current, drinks.successors_lattice(current, drinks.action_names.index(name))])
+        tracker.run(path)
+        current = path[-1]
+    return tracker
+
+
+def test_the_full_task_puts_the_container_back_and_the_pour_count_does_not(drinks):
+    library = library_from_weights(drinks, drinks.true_weights, drinks.skill_names)
+    full = commands_to_make(library, "sugar water", task="full")
+    pour = commands_to_make(library, "sugar water", task="pour")
+    assert full["made"] and pour["made"] and full["task"] == "full"
+    assert pour["commands"] == ["D", "F", "B"]  # the earlier count, unchanged
+    assert full["commands"][:3] == pour["commands"] and full["with_skills"] > pour["with_skills"]
+    assert full["commands"][-1] == "G" and full["primitive_actions"] > pour["primitive_actions"]
+    done = _replay(drinks, library, full["commands"])
+    assert done.poured == ["sugar"] and done.held is None and done.in_place("sugar")
+    # negative control: the pour-only commands leave the sugar in the hand, away from its place
+    left = _replay(drinks, library, pour["commands"])
+    assert left.poured == ["sugar"] and not left.in_place("sugar")
+    with pytest.raises(ConfigError, match="unknown task 'tidy'"):
+        commands_to_make(library, "sugar water", task="tidy")
