@@ -17,6 +17,7 @@ from npbrs.cli import main  # noqa: E402
 from npbrs.domains.gym import MAX_STATE_DIM, flat_dimension, flatten_observations, record, state_names  # noqa: E402
 from npbrs.errors import ConfigError, InputError  # noqa: E402
 from npbrs.io import load_demonstrations  # noqa: E402
+from run_checks import assert_summary_hamming  # noqa: E402
 
 
 def push_left(obs):
@@ -178,7 +179,8 @@ def test_a_recording_segments_on_the_command_line(tmp_path, policies_module):
                              "--seed", 0, "--out", tmp_path / "run", "--quiet")
     assert status == 0, stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert summary["sweeps"] == 2 and 0.0 <= summary["hamming"] <= 1.0 and summary["true_skills"] >= 1
+    assert summary["sweeps"] == 2 and summary["true_skills"] >= 1
+    assert_summary_hamming(tmp_path / "run", out)
 
 
 def _skills():

@@ -258,3 +258,18 @@ def test_change_point_scores_hand_built_case():
     assert (missed["precision"], missed["recall"], missed["f1"]) == (1.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="tolerance"):
         change_point_scores(est, true, mask, tolerance=-1)
+
+
+def test_the_tests_independent_hamming_agrees_with_npbrs_on_random_segmentations():
+    """tests/run_checks.py's Hungarian Hamming (scipy on confusion counts), which the run tests compare the
+    summaries against, agrees with npbrs.inference.metrics.hamming_distance, and a hand-made case."""
+    from run_checks import one_to_one_hamming
+
+    from npbrs.inference.metrics import hamming_distance
+
+    assert one_to_one_hamming([[0, 0, 1, 1, 2]], [[1, 1, 0, 0, 0]], [[True] * 5]) == pytest.approx(0.2)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        z, truth = rng.integers(0, 5, (3, 30)), rng.integers(0, 3, (3, 30))
+        mask = rng.random((3, 30)) < 0.8
+        assert one_to_one_hamming(z, truth, mask) == pytest.approx(hamming_distance(z, truth, mask), abs=1e-12)

@@ -16,6 +16,7 @@ from npbrs.domains.demonstrations import (
 )
 from npbrs.errors import ConfigError, InputError
 from pointmass import ACTIONS, GOALS, simulate
+from run_checks import assert_summary_hamming
 
 # the smallest sweep that still runs every move the runs below use: depth-1 planning, no split-merge or
 # births (their compilation is what an end-to-end test pays for)
@@ -153,7 +154,8 @@ def test_rhirl_on_continuous_demonstrations_without_a_domain(demos, tmp_path, ca
                         "--out", out, *TINY], capsys)
     assert status == 0, err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["sweeps"] == 3 and 0.0 <= summary["hamming"] <= 1.0 and summary["true_skills"] == 3
+    assert summary["sweeps"] == 3 and summary["true_skills"] == 3
+    assert_summary_hamming(out, path)  # the summary's Hamming is that of the written segmentation
     model = summary["demonstrations_model"]
     assert model["features"]["names"] == ["rbf0", "rbf1", "rbf2", "rbf3"] and model["num_actions"] == 5
     assert model["standardisation"]["mean"] == pytest.approx(list(_visited(demos).mean(0)))

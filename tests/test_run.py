@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 import tiny
+from run_checks import assert_summary_hamming
 import xarray as xr
 
 from npbrs import RunConfig, resume, run
@@ -91,7 +92,8 @@ def test_the_driver_writes_the_outputs_and_the_evaluation_stage_adds_its_figures
     for key in evaluated:
         if key not in ("wall_s", "compile"):
             assert evaluated[key] == composed[key], key
-    assert 0.0 <= evaluated["hamming"] <= 1.0 and evaluated["true_skills"] >= 1
+    assert evaluated["true_skills"] == 2
+    assert_summary_hamming(tmp_path / "driven") == pytest.approx(evaluated["hamming"])
 
 
 def test_resume_gives_the_same_draws(demos, tmp_path):
