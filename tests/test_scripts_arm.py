@@ -28,7 +28,9 @@ def test_table_5_1_smoke(tmp_path):
     # the calibration replays of the 8 drinks demonstrations take minutes; tests/test_calibration.py checks them
     assert _load("table_5_1").main(["--annotated", "--drinks", "sugar water", "--no-calibration",
                                     "--out", str(tmp_path)]) == 0
-    assert "sugar water" in (tmp_path / "table_5_1_annotated.md").read_text()
+    text = (tmp_path / "table_5_1_annotated.md").read_text()
+    # the full task (6 commands: D F B, then back to the sugar's place and open) beside the pour-only count (3)
+    assert "| sugar water | 6 | 171 | 3 |" in text and "D F B A D G" in text
 
 
 @pytest.mark.slow
