@@ -14,7 +14,8 @@ the observation alone:
 
 Every skill keeps a headway: it brakes (SLOWER) when the car ahead in its lane is closer than about a
 second, speeds up only when it is more than two seconds away, and changes lane only into a gap. The ego switches skill with probability ``--switch-prob`` per step
-(sticky switching, :func:`npbrs.domains.gym.record`); an episode a crash ends is shorter. The recording is
+(sticky switching, :func:`npbrs.domains.gym.record`); an episode a crash ends is shorter. ``--vehicles`` sets
+how many other vehicles share the road (highway-env's ``vehicles_count``, 8 by default). The recording is
 cached in ``WORK/demos.nc`` (about 100 steps/s on a loaded core: the full one took 14 s) and
 reused while the recording options are unchanged.
 
