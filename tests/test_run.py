@@ -325,3 +325,25 @@ def test_the_python_api_runs_in_float64_whatever_the_caller_set(demos, tmp_path)
         np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
     with pytest.raises(ConfigError, match="precision must be 'float64' or 'float32'"):
         run(_cfg(demos, precision="float16"), tmp_path / "c", progress=False)
+
+
+def test_a_run_made_with_relative_paths_is_read_from_another_directory(demos, tmp_path, monkeypatch):
+    """config.json records the demonstrations (and held-out) files as absolute paths: a run started with
+    relative ones is evaluated, reported and scored on held-out data from any working directory."""
+    import shutil
+
+    from npbrs.analysis.heldout import evaluate_heldout
+    from npbrs.analysis.stage import evaluate_run
+
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copy(demos, work / "demos.nc")
+    shutil.copy(demos, work / "held.nc")
+    monkeypatch.chdir(work)
+    run(_cfg("demos.nc", sweeps=2, holdout="held.nc"), "r", progress=False)
+    config = json.loads((work / "r" / "config.json").read_text())
+    assert config["demos"] == str(work / "demos.nc") and config["holdout"] == str(work / "held.nc")
+    assert config["mdp"] is None
+    monkeypatch.chdir(tmp_path)  # elsewhere: the relative names would not resolve here
+    assert evaluate_run(work / "r")["true_skills"] == 2
+    assert evaluate_heldout(work / "r", work / "held.nc")["trajectories"] == 3

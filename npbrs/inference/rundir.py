@@ -80,9 +80,18 @@ def create(out: Path, overwrite: bool) -> None:
         (out / stale).unlink(missing_ok=True)
 
 
+#: the RunConfig fields that name files: ``config.json`` records them as absolute paths, so that the run is
+#: read again (report, evaluate, resume, skills export, the table scripts) from any working directory
+PATH_FIELDS = ("demos", "mdp", "holdout")
+
+
 def write_config(out: Path, cfg) -> None:
-    """``config.json``: every field of the RunConfig ``cfg``."""
-    _write_json(out / "config.json", dataclasses.asdict(cfg))
+    """``config.json``: every field of the RunConfig ``cfg``, the files of :data:`PATH_FIELDS` made absolute."""
+    config = dataclasses.asdict(cfg)
+    for name in PATH_FIELDS:
+        if config.get(name):
+            config[name] = str(Path(config[name]).resolve())
+    _write_json(out / "config.json", config)
 
 
 def write_config_json(out, config: dict) -> None:
