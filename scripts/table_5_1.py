@@ -2,9 +2,9 @@
 
 With skills: the fewest commands (a whole option run, or one primitive open/close of the hand) that make the
 drink, found by breadth-first search over command sequences per subgoal
-(:func:`npbrs.analysis.drink_commands.commands_to_make`), for the full task by default (``--task full``: hold
+(:func:`npbrs.analysis.drink_commands.commands_to_make`), for the full task (``task="full"``: hold
 each ingredient, pour it, put its container back where it stood with the hand open, as the thesis's
-teleoperator made the drinks) and, in a column beside it, for the earlier count (``pour``: the containers
+teleoperator made the drinks) and, in a column beside it, for the earlier count (``task="pour"``: the containers
 left wherever the hand opens). Without skills: the primitive actions the full task's commands executed (every
 primitive action is one command), and, beside it, the mean length of the teleoperated demonstrations of the
 drink (the keyboard demonstrations, with their slips). With ``--skills``, the annotated skills' intents make
@@ -118,6 +118,7 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     names = ", ".join(f"{s['name']}" + (f" ({s['label']})" if s.get("label") else "") for s in library["skills"])
+
     def cell(value):
         return "not made" if value is None else str(value)
 
