@@ -112,17 +112,7 @@ def test_commands_to_make_sugar_water(drinks):
     assert skills.commands_to_make is commands_to_make  # still importable from the skill library's module
     assert made["made"] and made["with_skills"] <= 5 and made["primitive_actions"] > 20
     # replaying the commands makes the drink
-    from npbrs.domains.drinks import DrinkTracker
-
-    current, tracker = np.zeros(8, dtype=np.int64), DrinkTracker(drinks)
-    for name in made["commands"]:
-        if name in library.names:
-            path = library.option(library.names.index(name)).run(current).lattice
-        else:
-            path = np.stack([current, drinks.successors_lattice(current, drinks.action_names.index(name))])
-        tracker.run(path)
-        current = path[-1]
-    assert tracker.poured == ["sugar"]
+    assert _replay(drinks, library, made["commands"]).poured == ["sugar"]
     # negative control: without a skill that moves the arm, nothing gets made
     gripper_only = library_from_weights(drinks, drinks.true_weights[5:], ["F", "G"])
     assert not commands_to_make(gripper_only, "sugar water", max_depth=3)["made"]
