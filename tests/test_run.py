@@ -11,8 +11,8 @@ import time
 import numpy as np
 import pytest
 import tiny
-from run_checks import assert_summary_hamming
 import xarray as xr
+from run_checks import assert_summary_hamming
 
 from npbrs import RunConfig, resume, run
 from npbrs.errors import ConfigError
@@ -329,7 +329,7 @@ def test_the_python_api_runs_in_float64_whatever_the_caller_set(demos, tmp_path)
 
 def test_a_run_made_with_relative_paths_is_read_from_another_directory(demos, tmp_path, monkeypatch):
     """config.json records the demonstrations (and held-out) files as absolute paths: a run started with
-    relative ones is evaluated, reported and scored on held-out data from any working directory."""
+    relative ones is evaluated and scored on held-out data from another working directory."""
     import shutil
 
     from npbrs.analysis.heldout import evaluate_heldout
