@@ -46,6 +46,8 @@ GRID = {
     "S0 scale 8": {"emission_options": {"scale": 8.0}},
     "kappa~Ga(1,0.002), S0 scale 8": {"hyper": {"kappa_rate": 0.002}, "emission_options": {"scale": 8.0}},
     "kappa~Ga(1,0.002), standardised": {"hyper": {"kappa_rate": 0.002}, "standardise": True},
+    "min duration 5": {"min_duration": 5},
+    "min duration 10": {"min_duration": 10},
 }
 
 

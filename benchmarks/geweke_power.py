@@ -60,9 +60,12 @@ def main(argv=None):
     args = p.parse_args(argv)
     real = gm.Mutant("real", "the sampler as it is", None, None)
     mutants = [m for m in gm.MUTANTS if args.only is None or m.name in args.only]
+    # the real sampler of each opt-in problem whose mutants run (the problems differ)
+    reals = [real] + [gm.Mutant(f"real_{o}", f"the sampler as it is, problem '{o}'", None, None, optin=o)
+                      for o in dict.fromkeys(m.optin for m in mutants) if o]
     t_all = time.perf_counter()
     rows = []
-    for m in [real, *mutants]:
+    for m in [*reals, *mutants]:
         cells, fails, t0 = [], 0, time.perf_counter()
         for k in args.keys:
             res, zmax, stat = _run(m, k, args)

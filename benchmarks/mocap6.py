@@ -44,6 +44,7 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     p.add_argument("--runs", default="/tmp/npbrs-mocap6-runs")
     p.add_argument("--tag", default="")
+    p.add_argument("--min-duration", type=int, default=1, help="the runs' min_duration (npbrs.model.durations)")
     p.add_argument("--heldout", action="store_true",
                    help="leave-one-sequence-out folds (see the module docstring) instead of the full-data runs")
     p.add_argument("--folds", type=int, nargs="+", default=None,
@@ -73,9 +74,10 @@ def main(argv=None):
     curves = []
     for chains in args.chains:
         for seed in args.seeds:
-            name = runs / f"c{chains}_s{seed}_{args.init}"
+            tail = f"_d{args.min_duration}" if args.min_duration > 1 else ""
+            name = runs / f"c{chains}_s{seed}_{args.init}{tail}"
             cfg = RunConfig(demos=str(demos), emission="ar", chains=chains, sweeps=10**7, seed=seed,
-                            time_limit=args.time_limit, init=args.init)
+                            time_limit=args.time_limit, init=args.init, min_duration=args.min_duration)
             summary = run(cfg, name, overwrite=True, progress=False)
             tree = xr.open_datatree(name / "draws.nc", engine="h5netcdf")
             ham = np.asarray(tree["posterior"]["hamming"].values)
@@ -105,7 +107,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     tag = f"_{args.tag}" if args.tag else ""
     machine = f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the end, {time.strftime('%Y-%m-%d')}"
-    (out / f"mocap6{tag}.md").write_text(f"# mocap6, AR(1), init={args.init}\n\nMachine: {machine}\n\n{table}\n")
+    (out / f"mocap6{tag}.md").write_text(f"# mocap6, AR(1), init={args.init}, min_duration={args.min_duration}\n\n"
+                                         f"Machine: {machine}\n\n{table}\n")
     with open(out / f"mocap6{tag}.csv", "w") as fh:
         fh.write(",".join(cols) + "\n")
         for r in rows:

@@ -163,6 +163,9 @@ def run(
     init: Optional[str] = typer.Option(
         None, "--init", help="where the chains start: auto (agglomerative for ar, fitted for irl, subgoal and rhirl, "
                              "unique for single) | agglomerative | fitted | unique  [default: auto]"),
+    min_duration: Optional[int] = typer.Option(
+        None, "--min-duration", help="the shortest behaviour in steps (a skill, once entered, is kept this long; "
+                                     "the sweep costs about this many times more)  [default: 1, none]"),
     init_spread: Optional[str] = typer.Option(
         None, "--init-spread", help="overdispersed (every chain from its own start, chain 0 from the usual one) | "
                                     "same (every chain from one start)  [default: overdispersed]"),
@@ -187,7 +190,7 @@ def run(
     overrides = dict(emission=emission, dynamics=dynamics, chains=chains, sweeps=sweeps, time_limit=time_limit,
                      seed=seed, num_modes=num_modes, features=features, num_features=num_features,
                      discount=discount, holdout=None if holdout is None else str(holdout), init=init,
-                     init_spread=init_spread)
+                     init_spread=init_spread, min_duration=min_duration)
     for k, v in overrides.items():
         if v is not None:
             setattr(cfg, k, v)

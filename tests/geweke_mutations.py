@@ -32,11 +32,12 @@ __all__ = ["DEFAULT_MOVES", "MOVES", "MUTANTS", "Mutant", "applied", "problem", 
 MOVES = record.MOVES
 
 
-def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), optin=""):
+def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), optin="", min_duration=1):
     """(sampler, data) of the Geweke test: N = 3 sequences of 7, 7 and 5 frames (AR(1), D = ``dim``), K =
     ``num_modes``, alpha ~ Ga(``alpha_prior``), every move of the default sweep on, one split-merge proposal and five
     (gamma, kappa) steps a sweep; ``optin`` "shared" adds the opt-in shared birth/death, "window_splits" puts the
-    opt-in window split-merge in place of split-merge (one proposal a sweep). A new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that already has unique
+    opt-in window split-merge in place of split-merge (one proposal a sweep), "duration" a minimum duration of 3
+    steps (npbrs.model.durations; or any ``min_duration``). A new sampler every call. (K = 6 with alpha ~ Ga(6, 2) makes births from a sequence that already has unique
     features common, where the counting terms of birth/death matter most.)"""
     rng = np.random.default_rng(0)
     ds = xr.Dataset({
@@ -47,6 +48,7 @@ def problem(dim=1, num_modes=4, alpha_prior=(2.0, 2.0), optin=""):
     cfg = SamplerConfig(
         num_modes=num_modes, hyper=HyperPrior(*alpha_prior, 2.0, 2.0, 4.0, 1.0), window=(2, 4), num_split_merge=1,
         shared=optin == "shared", window_splits=optin == "window_splits", num_shared=1, hyper_steps=5, hyper_step_size=0.5, init_alpha=1.0, init_gamma=1.0, init_kappa=4.0,
+        min_duration=3 if optin == "duration" else min_duration,
     )
     sampler = BPHMMSampler(em, cfg)
     assert cfg.flips and cfg.birth_death and cfg.split_merge and cfg.sample_hypers and em.conjugate
@@ -134,16 +136,41 @@ def _alpha_jacobian_dropped(f):
 
 def _eta_transposed(f):
     # eta_i | z, F with the transition counts transposed (n_kj for n_jk): z and its mask read backwards
-    def broken(key, F, z, mask, gamma, kappa):
-        return f(key, F, z[:, ::-1], mask[:, ::-1], gamma, kappa)
+    def broken(key, F, z, mask, gamma, kappa, *rest):
+        return f(key, F, z[:, ::-1], mask[:, ::-1], gamma, kappa, *rest)
 
     return broken
 
 
 def _eta_prior(f):
     # eta_i | F without the transition counts: a draw from the prior, as if z had no transitions
-    def broken(key, F, z, mask, gamma, kappa):
-        return f(key, F, z, jnp.zeros_like(mask), gamma, kappa)
+    def broken(key, F, z, mask, gamma, kappa, *rest):
+        return f(key, F, z, jnp.zeros_like(mask), gamma, kappa, *rest)
+
+    return broken
+
+
+def _marginals_markov(f):
+    """sequence_log_marginals(F, eta, log_lik, mask, min_duration) without its minimum duration."""
+    def broken(F, eta, log_lik, mask, min_duration=1):
+        return f(F, eta, log_lik, mask)
+
+    return broken
+
+
+def _path_markov(f):
+    """path_log_joint(init, trans, log_lik, z, mask, min_duration) without its minimum duration: the path's
+    density under the plain Markov chain (pi at the forced steps too)."""
+    def broken(init, trans, log_lik, z, mask, min_duration=1):
+        return f(init, trans, log_lik, z, mask)
+
+    return broken
+
+
+def _counts_markov(f):
+    """transition_counts(z, mask, K, min_duration) without its minimum duration: every scored transition."""
+    def broken(z, mask, num_modes, min_duration=1):
+        return f(z, mask, num_modes)
 
     return broken
 
@@ -211,6 +238,13 @@ MUTANTS = (
     Mutant("eta_transposed", "eta: transition counts transposed (n_kj for n_jk)", "conditionals.sample_eta",
            _eta_transposed),
     Mutant("eta_prior", "eta: transition counts ignored (a prior draw)", "conditionals.sample_eta", _eta_prior),
+    Mutant("duration_flips", "minimum duration 3: the flips score features with the plain Markov filter",
+           "flips.sequence_log_marginals", _marginals_markov, optin="duration"),
+    Mutant("duration_counts", "minimum duration 3: eta's and (gamma, kappa)'s counts include the forced steps",
+           "conditionals.transition_counts", _counts_markov, optin="duration"),
+    Mutant("duration_alloc",
+           "minimum duration 3: split-merge scores its allocations' paths under the plain Markov chain",
+           "splitmerge.path_log_joint", _path_markov, optin="duration"),
 )
 
 

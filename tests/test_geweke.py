@@ -44,6 +44,13 @@ def real_window_splits():
 
 
 @pytest.fixture(scope="module")
+def real_duration():
+    """The real sampler with a minimum duration of 3 steps (npbrs.model.durations), the test's size, key 0."""
+    sampler, data = gm.problem(optin="duration")
+    return geweke_test(sampler, data, jax.random.key(0), **SIZE)
+
+
+@pytest.fixture(scope="module")
 def real(setup):
     """The real sampler at the test's size, key 0 (the mutants below run the same forward draws)."""
     sampler, data = setup
@@ -87,6 +94,17 @@ def test_window_split_merge_gets_it_right(real_window_splits):
     emission, in place of the conjugate split-merge: the same harness, splits and merges tried and accepted (max
     |z| 1.9 when measured; its two mutants below 15.9 and 9.4)."""
     res = real_window_splits
+    print(_zs(res))
+    assert np.all(np.isfinite(res.z)) and np.all(np.abs(res.z) < Z_MAX), _zs(res)
+    _assert_every_move_accepted(res)
+
+
+@pytest.mark.slow
+def test_minimum_duration_gets_it_right(real_duration):
+    """Every move under a minimum duration of 3 steps (segments of the 7-frame sequences last 3 steps or more,
+    but the last): the filters of the flips and births, FFBS, split-merge's restricted allocations, the free
+    transitions' counts of eta and (gamma, kappa), and the model's prior of z, all on the expanded chain."""
+    res = real_duration
     print(_zs(res))
     assert np.all(np.isfinite(res.z)) and np.all(np.abs(res.z) < Z_MAX), _zs(res)
     _assert_every_move_accepted(res)

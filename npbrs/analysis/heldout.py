@@ -12,7 +12,8 @@ there are more), each draw supplies
   its own (they were never inferred), so it may use every skill of the draw.
 
 Nothing of the held-out file's ``true_skill`` enters the inference; it is read only to score the result.
-Per draw, the forward-backward recursions (:func:`npbrs.inference.messages.forward_backward`) give the
+Per draw, the forward-backward recursions (:func:`npbrs.model.durations.forward_backward`, under the run's
+``min_duration``) give the
 one-step predictive p_d(z_t | y_{<t}), the normaliser :math:`c^{(d)}_t = p_d(y_t \mid y_{<t})` and the
 smoothed p_d(z_t | y). Then:
 
@@ -184,12 +185,19 @@ def _kept_draws(zds, max_draws: int):
     return pairs, len(pairs)
 
 
-def _transitions(z, mask, active, gamma, kappa):
-    """Posterior-mean sticky transition rows over the used modes given pooled training transitions."""
+def _transitions(z, mask, active, gamma, kappa, min_duration=1):
+    """Posterior-mean sticky transition rows over the used modes given pooled training transitions (with a
+    minimum duration, the free ones: :func:`npbrs.model.durations.free_transitions`)."""
+    import jax.numpy as jnp
+
+    from npbrs.model.durations import free_transitions
+
     index = {int(k): j for j, k in enumerate(active)}
     K = len(active)
     counts = np.zeros((K, K))
     both = mask[:, 1:] & mask[:, :-1]
+    if min_duration > 1:
+        both = np.asarray(free_transitions(jnp.asarray(z), jnp.asarray(mask), min_duration))
     src = np.vectorize(index.get)(z[:, :-1][both]) if both.any() else np.zeros(0, int)
     dst = np.vectorize(index.get)(z[:, 1:][both]) if both.any() else np.zeros(0, int)
     np.add.at(counts, (src, dst), 1.0)
@@ -231,7 +239,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
     from npbrs.analysis.metrics import change_point_scores, count_switches, hamming_distance, hamming_many_to_one
     from npbrs.inference import guards
     from npbrs.inference.programs import restore
-    from npbrs.model.messages import forward_backward
+    from npbrs.model.durations import forward_backward
     from npbrs.io import load_demonstrations
 
     if isinstance(max_draws, bool) or not isinstance(max_draws, (int, np.integer)) or max_draws < 1:
@@ -264,7 +272,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
     z_all, train_mask = np.asarray(zds["z"].values), np.asarray(zds["mask"].values, bool)
     z_thin = int(zds.attrs.get("z_thin", 1))
     num_sweeps = post["gamma"].shape[1]
-    fb = jax.jit(jax.vmap(forward_backward, in_axes=(None, None, 0, 0)))
+    fb = jax.jit(jax.vmap(lambda *a: forward_backward(*a, cfg.min_duration), in_axes=(None, None, 0, 0)))
     num_actions = _num_actions(emission) if observes_actions else 0
 
     prefix, step_ll, action_probs, decoded = [], [], [], []
@@ -275,7 +283,7 @@ def evaluate_heldout(run_dir, demos, *, max_draws: int = DEFAULT_MAX_DRAWS, tole
         active = np.unique(z_train[train_mask])
         sweep = min((m + 1) * z_thin - 1, num_sweeps - 1)
         trans = _transitions(z_train, train_mask, active, float(post["gamma"][c, sweep]),
-                             float(post["kappa"][c, sweep]))
+                             float(post["kappa"][c, sweep]), cfg.min_duration)
         init = np.full(len(active), 1.0 / len(active))
         ll = np.asarray(emission.log_likelihood(theta, data))[..., active]
         log_z, predicted, smoothed = fb(jnp.asarray(init), jnp.asarray(trans), jnp.asarray(ll), jnp.asarray(mask))

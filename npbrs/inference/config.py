@@ -88,6 +88,11 @@ class RunConfig:
         ``heldout`` in summary.json); a failure there is a warning, not a failed run
     precision : float64 (default, from Python as on the command line) or float32, the floats the chains run in
         (JAX's ``jax_enable_x64`` is set to match for the duration of :func:`run` and restored after it)
+    min_duration : the shortest behaviour in steps: once a sequence enters a skill it keeps it for at least this
+        many steps (the last segment of a sequence may be cut short by its end); 1, the default, for no minimum.
+        A prior on granularity that the data cannot overturn, so set it from what a behaviour is (e.g. a
+        fraction of a second of motion capture), not to match labels (npbrs.model.durations; the sweep's filters
+        cost about min_duration times more per step)
     drop_failed_chains : a chain that goes non-finite (NaN or inf, see npbrs.inference.guards) fails the command
         when the sampler is exact (an emission with ``exact_update`` and no annealing), since its draws can
         then not be trusted to be a numerical accident; true leaves such chains out of the outputs with a
@@ -128,6 +133,7 @@ class RunConfig:
     holdout: str | None = None
     precision: str = "float64"
     drop_failed_chains: bool = False
+    min_duration: int = 1
 
     def validate(self) -> "RunConfig":
         guards.check_config_types(self)
@@ -136,7 +142,7 @@ class RunConfig:
         interval = EMISSIONS[self.emission].discount_interval
         if self.dynamics not in ("true", "learned"):
             raise ConfigError(f"--dynamics must be 'true' or 'learned', got {self.dynamics!r}")
-        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk"):
+        for name in ("chains", "sweeps", "num_modes", "ar_order", "z_thin", "chunk", "min_duration"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.num_modes < 2:
@@ -241,4 +247,5 @@ def sampler_config(cfg: RunConfig) -> SamplerConfig:
         birth_death=cfg.birth_death, shared=cfg.shared, window_splits=cfg.window_splits,
         num_shared=cfg.num_shared,
         split_merge=cfg.split_merge, num_split_merge=cfg.num_split_merge, init=cfg.init, init_window=cfg.init_window,
+        min_duration=cfg.min_duration,
     )

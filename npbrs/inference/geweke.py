@@ -51,7 +51,7 @@ def _forward_one(sampler: BPHMMSampler, key, data):
     False when all of _MAX_TRIES draws failed). eta and omega are stored as the sampler stores them: at least
     the smallest normal float (small-shape Gamma and Beta draws underflow to 0, outside the support)."""
     cfg = sampler.config
-    args = (sampler.emission, data, cfg.num_modes, cfg.hyper, sampler._template)
+    args = (sampler.emission, data, cfg.num_modes, cfg.hyper, sampler._template, cfg.min_duration)
     k_model, k_data = jax.random.split(key)
 
     def values(k):

@@ -57,7 +57,8 @@ from npbrs.inference.init_fitted import DEFAULT_WINDOW, fitted_labels, fitted_wi
 from npbrs.model.emissions.base import Emission
 
 __all__ = ["FITTED_BY_DEFAULT", "INITS", "SPREADS", "agglomerative_segmentation", "chain_segmentations",
-           "features_of", "fitted_segmentation", "perturb_segmentation", "start_of", "unique_segmentation"]
+           "features_of", "fitted_segmentation", "lengthen_segments", "perturb_segmentation", "start_of",
+           "unique_segmentation"]
 
 #: the values of ``init_spread``: every chain from its own start, or all from one
 SPREADS = ("overdispersed", "same")
@@ -179,6 +180,25 @@ def perturb_segmentation(z: np.ndarray, mask: np.ndarray, num_modes: int, rng: n
     return features_of(z, mask, num_modes), z
 
 
+def lengthen_segments(z: np.ndarray, mask: np.ndarray, min_duration: int) -> np.ndarray:
+    """z (N, T) with every segment but a sequence's last at least ``min_duration`` scored steps long: a shorter
+    one takes the skill of the segment before it (the first segment, of the one after it), until none is left.
+    Relabelling only lengthens segments, so it ends; the starts of runs with a minimum duration."""
+    z = np.asarray(z).copy()
+    for i in range(z.shape[0]):
+        n = int(mask[i].sum())
+        while True:
+            seq = z[i, :n]
+            starts = np.flatnonzero(np.r_[True, seq[1:] != seq[:-1]])
+            lengths = np.diff(np.r_[starts, n])
+            short = np.flatnonzero(lengths[:-1] < min_duration)
+            if short.size == 0:
+                break
+            s = int(short[0])
+            z[i, starts[s]:starts[s] + lengths[s]] = seq[starts[s - 1]] if s > 0 else seq[starts[1]]
+    return z
+
+
 def start_of(init: str, emission: Emission) -> str:
     """The start ``init`` gives ``emission``: "agglomerative", "fitted" or "unique" (see :data:`INITS`)."""
     if init not in INITS:
@@ -191,14 +211,15 @@ def start_of(init: str, emission: Emission) -> str:
 
 
 def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, seed: int, base: str = "agglomerative",
-                        window: int = 0, spread: str = "overdispersed"):
+                        window: int = 0, spread: str = "overdispersed", min_duration: int = 1):
     """The starting segmentations of ``chains`` chains: F (C, N, K) and z (C, N, T) (module docstring).
 
     Chain 0's is the ``base`` start (:func:`start_of`) with windows of ``window`` steps (0: the default,
     :data:`~npbrs.inference.init_fitted.DEFAULT_WINDOW`, lengthened for long data by the fitted start's
     :func:`~npbrs.inference.init_fitted.fitted_window`); with
     ``spread = "same"`` every chain's is; with ``"overdispersed"`` chain c >= 1 has its own, drawn from
-    ``numpy.random.default_rng([seed, c])``.
+    ``numpy.random.default_rng([seed, c])``. With ``min_duration`` > 1 every start's short segments are
+    merged into their neighbours (:func:`lengthen_segments`), and F is what the steps then use.
     """
     if spread not in SPREADS:
         raise ValueError(f"spread must be one of {SPREADS}, got {spread!r}")
@@ -235,4 +256,7 @@ def chain_segmentations(emission: Emission, data, num_modes: int, chains: int, s
     while len(Fs) < chains:
         Fs.append(F0)
         zs.append(z0)
+    if min_duration > 1:
+        zs = [lengthen_segments(z, mask, min_duration) for z in zs]
+        Fs = [features_of(z, mask, num_modes) for z in zs]
     return np.stack(Fs), np.stack(zs).astype(np.int32)

@@ -75,7 +75,7 @@ class BPHMMSampler:
         alpha = jnp.asarray(cfg.init_alpha, dtype)
         gamma = jnp.asarray(cfg.init_gamma, dtype)
         kappa = jnp.asarray(cfg.init_kappa, dtype)
-        eta = conditionals.sample_eta(k_eta, F, z, data.mask, gamma, kappa)
+        eta = conditionals.sample_eta(k_eta, F, z, data.mask, gamma, kappa, cfg.min_duration)
         log_omega, _, _ = conditionals.sample_omega_alpha(k_omega, F, alpha, SamplerConfig(sample_hypers=False))
         return BPHMMState(F, z, eta, theta, log_omega, alpha, gamma, kappa)
 
@@ -90,7 +90,7 @@ class BPHMMSampler:
         chain 0's is :meth:`initial_segmentation`'s, and with ``spread = "same"`` every chain's is."""
         cfg = self.config
         return chain_segmentations(self.emission, data, cfg.num_modes, chains, seed, base=cfg.init,
-                                   window=cfg.init_window, spread=spread)
+                                   window=cfg.init_window, spread=spread, min_duration=cfg.min_duration)
 
     # --- the sweep --------------------------------------------------------------------------------
     def sweep(self, key, state: BPHMMState, data, hastings=1.0) -> tuple[BPHMMState, SweepInfo]:
@@ -107,7 +107,7 @@ class BPHMMSampler:
 
         flip = FlipInfo(accepted=zero, tried=zero)
         if cfg.flips:
-            state, flip = flips.flip_features(k_flip, state, log_lik, mask)
+            state, flip = flips.flip_features(k_flip, state, log_lik, mask, cfg.min_duration)
         bd = BirthDeathInfo(birth_accepted=zero, birth_tried=zero, death_accepted=zero, death_tried=zero,
                             saturated=zero)
         if cfg.birth_death:
@@ -122,15 +122,17 @@ class BPHMMSampler:
             # on (F, theta) with z summed out, so before z's draw; a key of its own, as for the shared births
             state, sm, log_lik = windowsplit.window_split_merge(jax.random.fold_in(key, 9), state, data, log_lik, em,
                                                                 cfg, hastings)
-        state, z_info = conditionals.update_z(k_z, state, log_lik, mask)
+        state, z_info = conditionals.update_z(k_z, state, log_lik, mask, cfg.min_duration)
         if cfg.split_merge and em.conjugate and cfg.num_split_merge > 0 and not cfg.window_splits:
-            state, per_proposal = jax.lax.scan(lambda st, kk: splitmerge.split_merge(kk, st, data, em, hastings),
+            move = lambda st, kk: splitmerge.split_merge(kk, st, data, em, hastings,  # noqa: E731
+                                                         min_duration=cfg.min_duration)
+            state, per_proposal = jax.lax.scan(move,
                                                state, jax.random.split(k_sm, cfg.num_split_merge))
             sm = jax.tree.map(lambda c: c.sum().astype(jnp.int32), per_proposal)
         state, theta_info = conditionals.update_theta(k_theta, state, data, em)
         eta_info = EtaInfo()
         if not cfg.sample_hypers:  # else the (gamma, kappa) move below draws all of eta | z, F, gamma, kappa
-            state, eta_info = conditionals.update_eta(k_eta, state, mask)
+            state, eta_info = conditionals.update_eta(k_eta, state, mask, cfg.min_duration)
         state, omega_info = conditionals.update_omega_alpha(k_omega, state, cfg)
         state, hyper = conditionals.update_gamma_kappa(k_hyp, state, mask, cfg)
         info = SweepInfo(flip=flip, birth_death=bd, shared=sh, z=z_info, split_merge=sm, theta=theta_info, eta=eta_info,
@@ -152,7 +154,8 @@ class BPHMMSampler:
     def model_log_density(self, state: BPHMMState, data) -> jnp.ndarray:
         """log p(X, z, F, eta, theta, omega, alpha, gamma, kappa): the NumPyro model's joint density."""
         lp, _ = log_density(
-            bp_hmm_model, (self.emission, data, self.config.num_modes, self.config.hyper, self._template), {},
+            bp_hmm_model, (self.emission, data, self.config.num_modes, self.config.hyper, self._template,
+                           self.config.min_duration), {},
             self.model_params(state),
         )
         return lp
@@ -175,7 +178,7 @@ class BPHMMSampler:
     def sequence_log_likelihoods(self, state: BPHMMState, data) -> jnp.ndarray:
         """log p(x_i | F_i, eta_i, theta) with z summed out, per sequence (N,) (pointwise terms for LOO)."""
         log_lik = self.emission.log_likelihood(state.theta, data)
-        return marginals.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
+        return marginals.sequence_log_marginals(state.F, state.eta, log_lik, data.mask, self.config.min_duration)
 
     def active_features(self, state: BPHMMState) -> jnp.ndarray:
         """Number of slots owned by at least one sequence."""

@@ -196,6 +196,7 @@ class SamplerConfig:
         unique for the others), "fitted" (emissions with a point fit: windows fitted and merged by held-out
         likelihood) or "unique" (one feature per sequence); see :mod:`npbrs.inference.init`
     init_window : window length of the agglomerative and fitted starts (0: the default, 10 steps)
+    min_duration : the shortest segment in steps (1, the default: any; see :mod:`npbrs.model.durations`)
     """
 
     num_modes: int = 20
@@ -216,3 +217,4 @@ class SamplerConfig:
     init_kappa: float = 25.0
     init: str = "auto"
     init_window: int = 0
+    min_duration: int = 1

@@ -32,6 +32,7 @@ from jax.flatten_util import ravel_pytree
 from jax.scipy.special import betaln, gammaln
 from numpyro.distributions import constraints
 
+from npbrs.model import durations
 from npbrs.model.messages import feature_transitions
 
 __all__ = [
@@ -61,13 +62,15 @@ class SwitchingChain(dist.Distribution):
     """Distribution of the mode sequences z (N, T) given features and transition weights.
 
     ``log_prob`` is :math:`\\sum_i [\\log p(z_{i0}) + \\sum_{t \\ge 1, \\text{scored}} \\log \\pi^{(i)}_{z_{t-1} z_t}]`;
-    ``sample`` runs the chains forward. Unscored steps (padding) carry no density.
+    ``sample`` runs the chains forward. Unscored steps (padding) carry no density. With ``min_duration`` D > 1
+    every segment lasts at least D steps (:mod:`npbrs.model.durations`): the chains run on the expanded states,
+    and only transitions after D steps in a segment carry pi.
     """
 
     support = constraints.nonnegative_integer
 
-    def __init__(self, features, eta, mask, validate_args=None):
-        self.features, self.eta, self.mask = features, eta, mask
+    def __init__(self, features, eta, mask, min_duration: int = 1, validate_args=None):
+        self.features, self.eta, self.mask, self.min_duration = features, eta, mask, int(min_duration)
         init, trans = jax.vmap(feature_transitions)(eta, features)
         self.init, self.trans = init, trans
         super().__init__(batch_shape=(), event_shape=mask.shape, validate_args=validate_args)
@@ -77,8 +80,12 @@ class SwitchingChain(dist.Distribution):
             raise NotImplementedError("SwitchingChain draws one set of sequences at a time")
         N, T = self.mask.shape
         keys = jax.random.split(key, N)
+        D = self.min_duration
 
         def one(k, init, trans):
+            if D > 1:
+                init, trans = durations.expand_chain(init, trans, D)
+                trans = trans.dense()
             k0, kt = jax.random.split(k)
             z0 = jax.random.categorical(k0, jnp.log(init))
 
@@ -87,7 +94,8 @@ class SwitchingChain(dist.Distribution):
                 return z_new, z_new
 
             _, zs = jax.lax.scan(step, z0, jax.random.split(kt, T - 1))
-            return jnp.concatenate([z0[None], zs]).astype(jnp.int32)
+            z = jnp.concatenate([z0[None], zs])
+            return (z if D == 1 else z // D).astype(jnp.int32)
 
         return jax.vmap(one)(keys, self.init, self.trans)
 
@@ -95,7 +103,11 @@ class SwitchingChain(dist.Distribution):
         z = value
         lp0 = jnp.log(jnp.take_along_axis(self.init, z[:, :1], axis=1)[:, 0])
         lt = jnp.log(jax.vmap(lambda tr, zz: tr[zz[:-1], zz[1:]])(self.trans, z))
-        return jnp.sum(lp0) + jnp.sum(jnp.where(self.mask[:, 1:], lt, 0.0))
+        scored = self.mask[:, 1:]
+        if self.min_duration > 1:  # forced steps have probability 1; a segment left early, 0
+            lt = jnp.where(durations.free_transitions(z, self.mask, self.min_duration), lt, 0.0)
+            lt = jnp.where(durations.short_exits(z, self.mask, self.min_duration)[:, None], -jnp.inf, lt)
+        return jnp.sum(lp0) + jnp.sum(jnp.where(scored, lt, 0.0))
 
 
 class BaseMeasure(dist.Distribution):
@@ -119,12 +131,14 @@ class BaseMeasure(dist.Distribution):
         return jnp.sum(self.emission.log_prior(self.unflatten(value)))
 
 
-def bp_hmm_model(emission, data, num_modes: int, hyper: HyperPrior = HyperPrior(), theta_template=None):
+def bp_hmm_model(emission, data, num_modes: int, hyper: HyperPrior = HyperPrior(), theta_template=None,
+                 min_duration: int = 1):
     """NumPyro model of the BP-AR-HMM.
 
     Sites: ``alpha``, ``gamma``, ``kappa`` (scalars), ``omega`` (K,), ``F`` (N, K) in {0,1}, ``eta`` (N, K, K),
     ``theta`` (K, P) flattened emission parameters, ``z`` (N, T) and the factor ``obs``, the emission's
-    log-likelihood of the observations given z.
+    log-likelihood of the observations given z. ``min_duration``: the shortest segment (see
+    :class:`SwitchingChain`).
     """
     mask = data.mask
     N = mask.shape[0]
@@ -141,7 +155,7 @@ def bp_hmm_model(emission, data, num_modes: int, hyper: HyperPrior = HyperPrior(
     base = BaseMeasure(emission, K, theta_template)
     theta_flat = numpyro.sample("theta", base)
     features = F.astype(bool)
-    z = numpyro.sample("z", SwitchingChain(features, eta, mask))
+    z = numpyro.sample("z", SwitchingChain(features, eta, mask, min_duration))
     theta = base.unflatten(theta_flat)
     ll = emission.log_likelihood(theta, data)
     ll_z = jnp.take_along_axis(ll, z[..., None], axis=-1)[..., 0]
@@ -159,23 +173,26 @@ def log_feature_prior_collapsed(F, alpha):
     return jnp.sum(betaln(m + a, N - m + 1.0) - betaln(a, 1.0))
 
 
-def transition_counts(z, mask, num_modes):
-    """n[i, j, k]: number of scored transitions j -> k in sequence i. z: (N, T), mask: (N, T)."""
-    valid = (mask[:, 1:] & mask[:, :-1]).astype(jnp.result_type(float))
+def transition_counts(z, mask, num_modes, min_duration: int = 1):
+    """n[i, j, k]: number of scored transitions j -> k in sequence i. z: (N, T), mask: (N, T). With
+    ``min_duration`` D > 1 only the free transitions, after D steps in a segment
+    (:func:`npbrs.model.durations.free_transitions`)."""
+    valid = durations.free_transitions(z, mask, min_duration).astype(jnp.result_type(float))
     idx = z[:, :-1] * num_modes + z[:, 1:]
     oh = jax.nn.one_hot(idx, num_modes * num_modes, dtype=valid.dtype) * valid[..., None]
     return oh.sum(1).reshape(z.shape[0], num_modes, num_modes)
 
 
-def log_z_prior_collapsed(z, F, mask, gamma, kappa):
+def log_z_prior_collapsed(z, F, mask, gamma, kappa, min_duration: int = 1):
     r"""log p(z | F, gamma, kappa) with the transition weights eta integrated out.
 
     Row j of sequence i is a Dirichlet-multinomial over the sequence's features with concentrations
-    :math:`\gamma + \kappa [j = k]`; the first state is uniform over the features.
+    :math:`\gamma + \kappa [j = k]`; the first state is uniform over the features. With ``min_duration`` D > 1
+    the counts are the free transitions, and a segment left before D steps has probability 0.
     """
     N, K = F.shape
     Ff = F.astype(jnp.result_type(float))
-    counts = transition_counts(z, mask, K)
+    counts = transition_counts(z, mask, K, min_duration)
     conc = (gamma + kappa * jnp.eye(K))[None] * Ff[:, None, :]  # (N, K, K) restricted to owned columns
     owned = Ff[:, :, None] * Ff[:, None, :] > 0
     row_conc = conc.sum(-1)
@@ -183,7 +200,7 @@ def log_z_prior_collapsed(z, F, mask, gamma, kappa):
     term = jnp.where(owned, gammaln(conc + counts) - gammaln(jnp.where(owned, conc, 1.0)), 0.0).sum(-1)
     rows = jnp.where(Ff > 0, gammaln(row_conc) - gammaln(row_conc + row_n) + term, 0.0)
     # transitions from or into unowned states have probability 0
-    bad = jnp.sum(jnp.where(owned, 0.0, counts)) > 0
+    bad = (jnp.sum(jnp.where(owned, 0.0, counts)) > 0) | jnp.any(durations.short_exits(z, mask, min_duration))
     num_f = Ff.sum(-1)
     z0_ok = jnp.take_along_axis(Ff, z[:, :1], axis=1)[:, 0] > 0
     init = jnp.where(z0_ok, -jnp.log(num_f), -jnp.inf)

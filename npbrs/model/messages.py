@@ -70,6 +70,20 @@ def feature_transitions(eta, features):
     return init, trans
 
 
+def _structured(trans):
+    """Whether ``trans`` is a structured transition operator (:class:`npbrs.model.durations.DurationTransitions`)
+    rather than a (K, K) matrix: every recursion here reads the transitions only through the products below."""
+    return hasattr(trans, "predict")
+
+
+def _predict(trans, alpha):
+    return trans.predict(alpha) if _structured(trans) else alpha @ trans
+
+
+def _column(trans, b):
+    return trans.column(b) if _structured(trans) else trans[:, b]
+
+
 def forward_filter(init, trans, log_lik, step_mask):
     r"""Scaled forward filter, with a log-space fallback for sequences whose normaliser underflows.
 
@@ -132,7 +146,7 @@ def _scaled_filter(init, trans, log_lik, step_mask):
     def step(carry, inputs):
         alpha_prev, log_z = carry
         ll_t, top, m, first = inputs
-        pred = jnp.where(first, init, alpha_prev @ trans)
+        pred = jnp.where(first, init, _predict(trans, alpha_prev))
         a = pred * jnp.exp(ll_t - top)
         c = a.sum()
         alpha = a / jnp.where(c > 0, c, 1.0)
@@ -193,12 +207,17 @@ def _log_space_filter(init, trans, log_lik, step_mask):
     \operatorname{logsumexp}_j(\log\alpha_{t-1}(j) + \log\pi_{jk})`: the fallback of :func:`forward_filter`
     (about twice as slow, but no mass is lost to underflow). Same arguments; returns (log_marginal, log of the
     filter)."""
-    log_init, log_trans = jnp.log(init), jnp.log(trans)
+    log_init = jnp.log(init)
+    if _structured(trans):
+        log_predict = trans.log_predict
+    else:
+        log_trans = jnp.log(trans)
+        log_predict = lambda la: logsumexp(la[:, None] + log_trans, axis=0)  # noqa: E731
 
     def step(carry, inputs):
         log_alpha_prev, log_z, first = carry
         ll_t, m = inputs
-        pred = jnp.where(first, log_init, logsumexp(log_alpha_prev[:, None] + log_trans, axis=0))
+        pred = jnp.where(first, log_init, log_predict(log_alpha_prev))
         la = pred + ll_t
         log_c = logsumexp(la)
         log_alpha = jnp.where(jnp.isfinite(log_c), la - jnp.where(jnp.isfinite(log_c), log_c, 0.0), _NEG_INF)
@@ -237,13 +256,14 @@ def forward_backward(init, trans, log_lik, step_mask):
     smoothed : (T, K) p(z_t | y_{1:T}) (at unscored steps: the last scored step's smoother)
     """
     log_z, filtered = forward_filter(init, trans, log_lik, step_mask)
-    predicted = jnp.concatenate([init[None, :], filtered[:-1] @ trans], axis=0)
+    ahead = jax.vmap(trans.predict)(filtered[:-1]) if _structured(trans) else filtered[:-1] @ trans
+    predicted = jnp.concatenate([init[None, :], ahead], axis=0)
     next_mask = jnp.concatenate([step_mask[1:], jnp.array([False])])
 
     def step(smooth_next, inputs):
         alpha, pred_next, m, m_next = inputs
         ratio = smooth_next / jnp.where(pred_next > 0, pred_next, 1.0)
-        s = alpha * (trans @ ratio)
+        s = alpha * (trans.smooth(ratio) if _structured(trans) else trans @ ratio)
         s = s / jnp.where(s.sum() > 0, s.sum(), 1.0)
         s = jnp.where(m_next, s, alpha)
         s = jnp.where(m, s, smooth_next)
@@ -313,7 +333,7 @@ def backward_sample(key, trans, filtered, step_mask):
 
     def step(z_next, inputs):
         u_t, alpha, m, m_next = inputs
-        cond = jnp.where(m_next, alpha * trans[:, z_next], alpha)
+        cond = jnp.where(m_next, alpha * _column(trans, z_next), alpha)
         z = jnp.where(m, _inverse_cdf(cond, u_t), z_next)
         return z, z
 
@@ -329,7 +349,7 @@ def _log_backward_sample(key, trans, log_filtered, step_mask):
     T = log_filtered.shape[0]
     u = 1.0 - jax.random.uniform(key, (T,), dtype=log_filtered.dtype)
     next_mask = jnp.concatenate([step_mask[1:], jnp.array([False])])
-    log_trans = jnp.log(trans)
+    log_column = trans.log_column if _structured(trans) else (lambda b, lt=jnp.log(trans): lt[:, b])
 
     def weights(lw):
         top = jnp.max(lw)
@@ -337,7 +357,7 @@ def _log_backward_sample(key, trans, log_filtered, step_mask):
 
     def step(z_next, inputs):
         u_t, log_alpha, m, m_next = inputs
-        lw = jnp.where(m_next, log_alpha + log_trans[:, z_next], log_alpha)
+        lw = jnp.where(m_next, log_alpha + log_column(z_next), log_alpha)
         z = jnp.where(m, _inverse_cdf(weights(lw), u_t), z_next)
         return z, z
 
@@ -368,7 +388,7 @@ def path_log_joint(init, trans, log_lik, z, step_mask):
     + \sum_t \log p(y_t\mid z_t)` over scored steps. With :func:`forward_filter`'s marginal this gives the
     FFBS probability of the path, log p(z | y) = path_log_joint - log_marginal."""
     lp0 = jnp.log(init[z[0]])
-    lt = jnp.log(trans[z[:-1], z[1:]])
+    lt = jnp.log(trans.entries(z[:-1], z[1:]) if _structured(trans) else trans[z[:-1], z[1:]])
     trans_mask = step_mask[1:]
     emit = jnp.take_along_axis(log_lik, z[:, None], axis=1)[:, 0]
     total = lp0 + jnp.sum(jnp.where(trans_mask, lt, 0.0)) + jnp.sum(jnp.where(step_mask, emit, 0.0))

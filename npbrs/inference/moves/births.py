@@ -83,7 +83,7 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
     mask = data.mask
     N, K = state.F.shape
     dtype = log_lik.dtype
-    ll0 = sequence_log_marginals(state.F, state.eta, log_lik, mask)
+    ll0 = sequence_log_marginals(state.F, state.eta, log_lik, mask, config.min_duration)
     log_a = jnp.log(state.alpha / K)
 
     # Everything a proposal needs that does not depend on the state is drawn first, for all N sequences at
@@ -117,7 +117,7 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
         col_new = emission.log_likelihood(one(theta_new), data)[..., 0]  # (N, T)
         ll_i_new = ll_all[i].at[:, k].set(col_new[i])
         f_new = f_i.at[k].set(birth)
-        ll_new = _seq_marginal(state.eta[i], f_new, ll_i_new, mask[i])
+        ll_new = _seq_marginal(state.eta[i], f_new, ll_i_new, mask[i], config.min_duration)
         log_prior_f = jnp.where(birth, log_a - jnp.log(N), jnp.log(N) - log_a)
         log_hastings = _birth_death_log_hastings(birth, U, E, log_q_star_i, log_q_old, lp0_new, lp0_old)
         log_r = ll_new - ll[i] + log_prior_f + lp0_new - lp0_old + hastings * log_hastings

@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln, logsumexp
 
-from npbrs.model.messages import feature_transitions, ffbs, mask_log_likelihoods
+from npbrs.model import durations
+from npbrs.model.messages import feature_transitions, mask_log_likelihoods
 from npbrs.inference.moves.marginals import _NEG_INF
 from npbrs.inference.state import (
     BPHMMState,
@@ -50,21 +51,22 @@ __all__ = [
 ]
 
 
-def sample_z(key, F, eta, log_lik, mask):
-    """Blocked FFBS of every sequence: z_i ~ p(z_i | F_i, eta_i, theta, x_i). Returns (z (N, T), log marginals)."""
+def sample_z(key, F, eta, log_lik, mask, min_duration: int = 1):
+    """Blocked FFBS of every sequence: z_i ~ p(z_i | F_i, eta_i, theta, x_i), every segment at least
+    ``min_duration`` steps long (:mod:`npbrs.model.durations`). Returns (z (N, T), log marginals)."""
 
     def one(k, eta_i, f_i, ll_i, m_i):
         init, trans = feature_transitions(eta_i, f_i)
-        return ffbs(k, init, trans, mask_log_likelihoods(ll_i, f_i), m_i)
+        return durations.ffbs(k, init, trans, mask_log_likelihoods(ll_i, f_i), m_i, min_duration)
 
     keys = jax.random.split(key, F.shape[0])
     return jax.vmap(one)(keys, eta, F, log_lik, mask)
 
 
-def update_z(key, state: BPHMMState, log_lik, mask) -> tuple[BPHMMState, ZInfo]:
+def update_z(key, state: BPHMMState, log_lik, mask, min_duration: int = 1) -> tuple[BPHMMState, ZInfo]:
     """The move of :func:`sample_z`: z from ``state``'s F and eta and the log-likelihoods ``log_lik`` (N, T, K)
     under its theta. Returns (state with the new z, :class:`ZInfo`)."""
-    z, log_marginal = sample_z(key, state.F, state.eta, log_lik, mask)
+    z, log_marginal = sample_z(key, state.F, state.eta, log_lik, mask, min_duration)
     return state._replace(z=z), ZInfo(log_marginal=log_marginal)
 
 
@@ -80,16 +82,17 @@ def _positive(x):
     return jnp.maximum(x, jnp.finfo(x.dtype).tiny)
 
 
-def sample_eta(key, F, z, mask, gamma, kappa):
+def sample_eta(key, F, z, mask, gamma, kappa, min_duration: int = 1):
     r"""eta | z, F: for owned rows j, :math:`\pi_j \sim \mathrm{Dir}(\gamma + \kappa[j=k] + n_{jk})` over owned
     k and :math:`C_j \sim \mathrm{Ga}(K_i\gamma + \kappa, 1)`, eta_jk = C_j pi_jk; every other entry from its prior
     Ga(gamma + kappa [j = k], 1). All variates come from one log-gamma call (stable for small shapes); values
-    below the smallest normal float are stored as it (:func:`_positive`)."""
+    below the smallest normal float are stored as it (:func:`_positive`). With ``min_duration`` D > 1 the counts
+    n are the free transitions (:func:`npbrs.model.durations.free_transitions`)."""
     N, K = F.shape
     dtype = jnp.result_type(float)
     Ff = F.astype(dtype)
     owned = (Ff[:, :, None] * Ff[:, None, :]) > 0
-    counts = transition_counts(z, mask, K)
+    counts = transition_counts(z, mask, K, min_duration)
     conc = gamma + kappa * jnp.eye(K, dtype=dtype)
     shape_g = conc[None] + jnp.where(owned, counts, 0.0)
     shape_c = (Ff.sum(-1, keepdims=True) * gamma + kappa) * jnp.ones((N, K), dtype)
@@ -100,10 +103,11 @@ def sample_eta(key, F, z, mask, gamma, kappa):
     return _positive(jnp.where(owned, jnp.exp(log_c[..., None] + log_pi), jnp.exp(log_g)))
 
 
-def update_eta(key, state: BPHMMState, mask) -> tuple[BPHMMState, EtaInfo]:
+def update_eta(key, state: BPHMMState, mask, min_duration: int = 1) -> tuple[BPHMMState, EtaInfo]:
     """The move of :func:`sample_eta`: eta | z, F with ``state``'s F, z, gamma and kappa. Returns (state with the
     new eta, :class:`EtaInfo`)."""
-    return state._replace(eta=sample_eta(key, state.F, state.z, mask, state.gamma, state.kappa)), EtaInfo()
+    eta = sample_eta(key, state.F, state.z, mask, state.gamma, state.kappa, min_duration)
+    return state._replace(eta=eta), EtaInfo()
 
 
 def _alpha_log_target(la, hyper, m, N):
@@ -202,14 +206,14 @@ def sample_gamma_kappa(key, F, z, mask, gamma, kappa, config: SamplerConfig):
     h = config.hyper
     Ff = F.astype(dtype)
     owned = (Ff[:, :, None] * Ff[:, None, :]) > 0
-    counts = transition_counts(z, mask, K)
+    counts = transition_counts(z, mask, K, config.min_duration)
     num_f = Ff.sum(-1)
     k_steps, k_eta = jax.random.split(key)
     x0 = jnp.stack([jnp.log(jnp.asarray(gamma, dtype)), jnp.log(jnp.asarray(kappa, dtype))])
     x, acc = _random_walk(k_steps, lambda x: _gamma_kappa_log_target(x[0], x[1], h, counts, owned, num_f), x0,
                           config.hyper_steps, config.hyper_step_size)
     gamma, kappa = jnp.exp(x[0]), jnp.exp(x[1])
-    return gamma, kappa, sample_eta(k_eta, F, z, mask, gamma, kappa), acc
+    return gamma, kappa, sample_eta(k_eta, F, z, mask, gamma, kappa, config.min_duration), acc
 
 
 def update_gamma_kappa(key, state: BPHMMState, mask, config: SamplerConfig) -> tuple[BPHMMState, HyperInfo]:

@@ -19,7 +19,7 @@ def _log1mexp(x):
     return jnp.where(x > -0.693, jnp.log(-jnp.expm1(x)), jnp.log1p(-jnp.exp(x)))
 
 
-def flip_features(key, state: BPHMMState, log_lik, mask) -> tuple[BPHMMState, FlipInfo]:
+def flip_features(key, state: BPHMMState, log_lik, mask, min_duration: int = 1) -> tuple[BPHMMState, FlipInfo]:
     r"""MH flip of every f_ik given omega: log rho = log p(x_i | f') - log p(x_i | f) + log prior odds,
     odds :math:`\omega_k / (1 - \omega_k)` for turning on. A flip that leaves a sequence with no feature is
     refused.
@@ -30,6 +30,7 @@ def flip_features(key, state: BPHMMState, log_lik, mask) -> tuple[BPHMMState, Fl
     state : the chain's state; its F, eta and log omega are read
     log_lik : (N, T, K), the emission's log-likelihoods under ``state.theta``
     mask : (N, T), the scored steps
+    min_duration : the shortest segment (:mod:`npbrs.model.durations`)
 
     Returns
     -------
@@ -38,7 +39,7 @@ def flip_features(key, state: BPHMMState, log_lik, mask) -> tuple[BPHMMState, Fl
     N, K = state.F.shape
     log_on = state.log_omega
     log_off = _log1mexp(state.log_omega)
-    ll0 = sequence_log_marginals(state.F, state.eta, log_lik, mask)
+    ll0 = sequence_log_marginals(state.F, state.eta, log_lik, mask, min_duration)
 
     def body(carry, inputs):
         F, ll = carry
@@ -46,7 +47,7 @@ def flip_features(key, state: BPHMMState, log_lik, mask) -> tuple[BPHMMState, Fl
         fk = F[:, k]
         Fp = F.at[:, k].set(~fk)
         ok = Fp.sum(1) > 0
-        llp = sequence_log_marginals(Fp, state.eta, log_lik, mask)
+        llp = sequence_log_marginals(Fp, state.eta, log_lik, mask, min_duration)
         log_prior = jnp.where(fk, log_off[k] - log_on[k], log_on[k] - log_off[k])
         log_r = llp - ll + log_prior
         u = jax.random.uniform(kk, (N,), dtype=ll.dtype)

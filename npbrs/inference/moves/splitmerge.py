@@ -14,7 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
 
-from npbrs.model.messages import feature_transitions, ffbs, log_marginal, path_log_joint
+from npbrs.model.durations import ffbs, log_marginal, path_log_joint
+from npbrs.model.messages import feature_transitions
 from npbrs.inference.moves.marginals import _NEG_INF, collapsed_log_joint
 from npbrs.inference.state import BPHMMState, SplitMergeInfo
 from npbrs.model.bp_hmm import transition_counts
@@ -39,7 +40,8 @@ def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
 _OPTIONS = np.array([[True, False], [False, True], [True, True]])  # NumPy: no program compiled at import
 
 
-def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, data, emission, gamma, kappa):
+def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, data, emission, gamma, kappa,
+              min_duration=1):
     r"""Sequential allocation of the owners of merged feature k between k (``a``) and kb (``b``).
 
     Owners are visited in ``order`` (the two anchors first, forced to [10] and [01]; when both anchors are one
@@ -52,12 +54,13 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
     cut for a, the rest for b), and a and b do not count each other's transitions (the merged counts would make
     them swap at every step). The cut's distribution depends on the merged state alone, the same in both
     directions, so it is an auxiliary choice of the move. With ``sample`` False the given
-    (F_target, z_target) are scored instead. Returns (log q, F, z).
+    (F_target, z_target) are scored instead. Every path drawn or scored keeps segments of at least
+    ``min_duration`` steps (:mod:`npbrs.model.durations`). Returns (log q, F, z).
     """
     N, K = F_m.shape
     mask = data.mask
     dtype = jnp.result_type(float)
-    counts = transition_counts(z_m, mask, K)
+    counts = transition_counts(z_m, mask, K, min_duration)
     states = jnp.arange(K)
     counts = counts.at[:, kb, :].set(counts[:, k, :])
     counts = counts.at[:, :, kb].set(counts[:, :, k])
@@ -103,15 +106,16 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
             return f, init, trans, ll
 
         fs, inits, transs, lls = jax.vmap(restricted)(_OPTIONS)
-        marg = jax.vmap(lambda i0, tr, ll: log_marginal(i0, tr, ll, mask[l]))(inits, transs, lls)
+        marg = jax.vmap(lambda i0, tr, ll: log_marginal(i0, tr, ll, mask[l], min_duration))(
+            inits, transs, lls)
         log_qc = marg - logsumexp(marg)
         c_sampled = jax.random.categorical(k_c, marg)
         c_target = jnp.where(F_target[l, k], jnp.where(F_target[l, kb], 2, 0), 1)
         forced = jnp.where(p == 0, jnp.where(same, 2, 0), jnp.where((p == 1) & ~same, 1, -1))
         c = jnp.where(forced >= 0, forced, jnp.where(sample, c_sampled, c_target))
-        z_new, _ = ffbs(k_z, inits[c], transs[c], lls[c], mask[l])
+        z_new, _ = ffbs(k_z, inits[c], transs[c], lls[c], mask[l], min_duration)
         z_new = jnp.where(sample, z_new, z_target[l]).astype(z_m.dtype)
-        log_qz = path_log_joint(inits[c], transs[c], lls[c], z_new, mask[l]) - marg[c]
+        log_qz = path_log_joint(inits[c], transs[c], lls[c], z_new, mask[l], min_duration) - marg[c]
         owner = F_m[l, k]
         log_q = log_q + jnp.where(owner, jnp.where(forced >= 0, 0.0, log_qc[c]) + log_qz, 0.0)
         w = jnp.stack([z_new == k, z_new == kb], -1)[None].astype(dtype) * owner
@@ -143,7 +147,7 @@ def _split_merge_log_hastings(is_split, log_sel_fwd, log_sel_rev, log_q_alloc, E
 
 
 def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
-                clip=20.0) -> tuple[BPHMMState, SplitMergeInfo]:
+                clip=20.0, min_duration=1) -> tuple[BPHMMState, SplitMergeInfo]:
     r"""One split-merge proposal (Hughes, Fox and Sudderth 2012) on (F, z) with theta, eta, omega integrated out.
 
     The anchor sequences (i, j) are an ordered pair drawn uniformly among all N^2: the same sequence with
@@ -170,6 +174,7 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     emission : a conjugate emission (sufficient statistics, marginal likelihoods, posterior point estimates)
     hastings : scale of the log proposal ratio (1: the exact sampler)
     clip : bound on the log merge ratios that weight the choice of k_j
+    min_duration : the shortest segment (:mod:`npbrs.model.durations`)
 
     Returns
     -------
@@ -202,7 +207,8 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     order = jnp.where(same, jnp.concatenate([jnp.array([i]), rest])[:N],
                       jnp.concatenate([jnp.array([i, j]), rest[: max(N - 2, 0)]])[:N]).astype(jnp.int32)
     log_q_alloc, F_split, z_split = _allocate(
-        k_alloc, F_merged, z_merged, ki, kb, order, same, is_split, F, z, data, emission, state.gamma, state.kappa
+        k_alloc, F_merged, z_merged, ki, kb, order, same, is_split, F, z, data, emission, state.gamma, state.kappa,
+        min_duration,
     )
     F_new = jnp.where(is_split, F_split, F_merged)
     z_new = jnp.where(is_split, z_split, z_merged)
@@ -210,7 +216,7 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     # the reverse move's choice of partner, in the proposed state: kb after a split, k_i after a merge
     sel_rev = _partner_log_probs(stats_new, emission, F_new[j], ki, clip)[jnp.where(is_split, kb, ki)]
     target = lambda F_, z_, st_: collapsed_log_joint(F_, z_, data, emission, state.alpha, state.gamma,
-                                                    state.kappa, st_)
+                                                    state.kappa, st_, min_duration)
     d_target = target(F_new, z_new, stats_new) - target(F, z, stats)
     log_hastings = _split_merge_log_hastings(is_split, sel_fwd[kj], sel_rev, log_q_alloc, E, F[i].sum(),
                                              F_new[i].sum())

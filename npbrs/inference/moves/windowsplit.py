@@ -88,8 +88,9 @@ def _one_proposal(key, state: BPHMMState, log_lik, data, emission: Emission, con
     ll_split = log_lik.at[:, :, k].set(col(sp_k)).at[:, :, k2].set(col(sp_k2))
     base = F.at[:, k].set(False).at[:, k2].set(False)
     options = jnp.array([[True, False], [False, True], [True, True]])
-    opt_ll = jnp.stack([sequence_log_marginals(base.at[:, k].set(o[0]).at[:, k2].set(o[1]), state.eta, ll_split, mask)
-                        for o in options], axis=1)  # (N, 3)
+    marginals = lambda F_, ll_: sequence_log_marginals(F_, state.eta, ll_, mask, config.min_duration)  # noqa: E731
+    opt_ll = jnp.stack([marginals(base.at[:, k].set(o[0]).at[:, k2].set(o[1]), ll_split) for o in options],
+                       axis=1)  # (N, 3)
     probs = (1.0 - MIX) * jax.nn.softmax(opt_ll, axis=1) + MIX / 3.0
     owners = F[:, k] | jnp.where(split, False, F[:, k2])  # the split's owners: k's, or the merge's union
     drawn = jax.random.categorical(keys[9], jnp.log(probs))  # (N,) in a split
@@ -101,9 +102,8 @@ def _one_proposal(key, state: BPHMMState, log_lik, data, emission: Emission, con
     F_merge = base.at[:, k].set(owners)
     F_new = jnp.where(split, F_split, F_merge)
     ll_merge = log_lik.at[:, :, k].set(col(new_k))
-    ll_new = jnp.where(split, sequence_log_marginals(F_split, state.eta, ll_split, mask),
-                       sequence_log_marginals(F_merge, state.eta, ll_merge, mask))
-    ll_old = sequence_log_marginals(F, state.eta, log_lik, mask)
+    ll_new = jnp.where(split, marginals(F_split, ll_split), marginals(F_merge, ll_merge))
+    ll_old = marginals(F, log_lik)
     dll = jnp.sum(jnp.where(owners, ll_new - ll_old, 0.0))
     d_prior_f = log_feature_prior_collapsed(F_new, state.alpha) - log_feature_prior_collapsed(F, state.alpha)
     lp0 = lambda t: emission.log_prior(one(t))[0]
