@@ -165,7 +165,7 @@ def run(
                              "unique for single) | agglomerative | fitted | unique  [default: auto]"),
     min_duration: Optional[int] = typer.Option(
         None, "--min-duration", help="the shortest behaviour in steps (a skill, once entered, is kept this long; "
-                                     "the sweep costs about this many times more)  [default: 1, none]"),
+                                     "a longer minimum makes the sweep slower)  [default: 1, none]"),
     init_spread: Optional[str] = typer.Option(
         None, "--init-spread", help="overdispersed (every chain from its own start, chain 0 from the usual one) | "
                                     "same (every chain from one start)  [default: overdispersed]"),

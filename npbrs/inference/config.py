@@ -91,8 +91,8 @@ class RunConfig:
     min_duration : the shortest behaviour in steps: once a sequence enters a skill it keeps it for at least this
         many steps (the last segment of a sequence may be cut short by its end); 1, the default, for no minimum.
         A prior on granularity that the data cannot overturn, so set it from what a behaviour is (e.g. a
-        fraction of a second of motion capture), not to match labels (npbrs.model.durations; the sweep's filters
-        cost about min_duration times more per step)
+        fraction of a second of motion capture), not to match labels (npbrs.model.durations; the filters run on
+        K x min_duration expanded states: a mocap6 sweep costs 2.7 times as much at min_duration 10)
     drop_failed_chains : a chain that goes non-finite (NaN or inf, see npbrs.inference.guards) fails the command
         when the sampler is exact (an emission with ``exact_update`` and no annealing), since its draws can
         then not be trusted to be a numerical accident; true leaves such chains out of the outputs with a
