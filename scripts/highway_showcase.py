@@ -234,6 +234,8 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--init-window", type=int, default=None,
                         help="window of the chains' start in steps (RunConfig.init_window); default: the expected "
                              "skill duration 1 / --switch-prob (at most --length), 0 for npbrs's own 10")
+    parser.add_argument("--min-duration", type=int, default=1,
+                        help="the runs' shortest skill in steps (RunConfig.min_duration; one step = 1 s)")
     parser.add_argument("--collect", action="store_true",
                         help="run nothing: tabulate and draw the methods' runs already in WORK")
     parser.add_argument("--out", type=Path, default=RESULTS, help="directory of the results")
@@ -297,7 +299,7 @@ def segment(args, demos) -> dict:
         if not args.collect:
             cfg = RunConfig(demos=str(args.work / "demos.nc"), chains=args.chains, sweeps=args.sweeps,
                             time_limit=args.time_limit, seed=args.seed, num_modes=args.num_modes,
-                            init_window=args.init_window, **METHODS[method][1])
+                            init_window=args.init_window, min_duration=args.min_duration, **METHODS[method][1])
             run(cfg, args.work / method, overwrite=True, progress=False)
         summary = json.loads((args.work / method / "summary.json").read_text())
         with xr.open_dataset(args.work / method / "segmentation.nc", engine="h5netcdf") as seg:
@@ -411,6 +413,7 @@ def write_results(args, demos, record_wall: float, result: dict) -> list[Path]:
         f"`python scripts/highway_showcase.py --trajectories {args.trajectories} --length {args.length} "
         f"--switch-prob {args.switch_prob} --seed {args.seed} --sweeps {args.sweeps} --chains {args.chains} "
         f"--num-modes {args.num_modes} --init-window {args.init_window}"
+        + ("" if args.min_duration == 1 else f" --min-duration {args.min_duration}")
         + ("" if args.time_limit is None else f" --time-limit {args.time_limit:g}")
         + f"` ({datetime.date.today().isoformat()}, {platform.machine()}, "
         f"{os.cpu_count()} cores, load {load:.1f} at the end).",
