@@ -11,7 +11,9 @@ where :math:`c_t` is the normaliser of step t. States that a sequence does not o
 ``-inf`` rather than NaN, so moves reject it. A sequence whose normaliser underflows although its marginal is
 finite is filtered again in log space (:func:`forward_filter`), at no cost to the others. Unscored steps
 (``step_mask`` False, padding at the end of a sequence) neither emit nor transition. Functions here are
-unbatched; callers vmap over sequences.
+unbatched; callers vmap over sequences. ``trans`` is a (K, K) matrix or a structured operator with the same
+products (:class:`npbrs.model.durations.DurationTransitions`, the chain of a minimum duration), which the
+recursions read only through :func:`_predict`, :func:`_column` and the smoother's and log-space counterparts.
 """
 
 from __future__ import annotations
