@@ -51,8 +51,8 @@ def test_structured_transitions_are_the_dense_matrix(D):
     assert np.allclose(op.predict(jnp.asarray(v)), v @ P, atol=1e-14)
     assert np.allclose(op.smooth(jnp.asarray(v)), P @ v, atol=1e-14)
     assert np.allclose(op.log_predict(jnp.log(jnp.asarray(v))), np.log(v @ P), atol=1e-13)
-    for b in range(4 * D):
-        assert np.array_equal(np.asarray(op.column(b)), P[:, b])
+    columns = np.asarray(jax.jit(jax.vmap(op.column))(jnp.arange(4 * D)))
+    assert np.array_equal(columns.T, P)
     # P itself, from the definition: forced steps, then stay with pi_kk or enter (j, 0) with pi_kj
     for a, b in itertools.product(range(4 * D), repeat=2):
         (ka, ca), (kb, cb) = divmod(a, D), divmod(b, D)
@@ -72,8 +72,9 @@ def test_filter_smoother_and_paths_match_enumeration(D, n):
     lps = np.array([_semi_markov_log_prob(z, init, trans, D) + ll[np.arange(n), z].sum() for z in paths])
     assert np.isinf(lps).any() and np.isfinite(lps).any()
     args = (jnp.asarray(init), jnp.asarray(trans), jnp.asarray(ll), jnp.asarray(mask))
-    assert float(durations.log_marginal(*args, D)) == pytest.approx(logsumexp(lps), abs=1e-12)
-    log_z, _, smoothed = durations.forward_backward(*args, D)
+    assert float(jax.jit(durations.log_marginal, static_argnums=4)(*args, D)) == pytest.approx(logsumexp(lps),
+                                                                                               abs=1e-12)
+    log_z, _, smoothed = jax.jit(durations.forward_backward, static_argnums=4)(*args, D)
     assert float(log_z) == pytest.approx(logsumexp(lps), abs=1e-12)
     w = np.exp(lps - logsumexp(lps))
     want = np.array([[w[paths[:, t] == k].sum() for k in range(K)] for t in range(n)])
@@ -113,15 +114,16 @@ def test_the_models_prior_of_z_is_the_semi_markov_chain():
     init, trans = np.asarray(chain.init[0]), np.asarray(chain.trans[0])
     owned = [0, 2]
     paths = np.array(list(itertools.product(owned, repeat=T)))
-    got = np.asarray(jax.vmap(lambda z: chain.log_prob(z[None]))(jnp.asarray(paths)))
+    got = np.asarray(jax.jit(jax.vmap(lambda z: chain.log_prob(z[None])))(jnp.asarray(paths)))
     want = np.array([_semi_markov_log_prob(z, init, trans, D) for z in paths])
     finite = np.isfinite(want)
     assert np.array_equal(np.isinf(got), ~finite) and np.allclose(got[finite], want[finite])
     assert logsumexp(got) == pytest.approx(0.0, abs=1e-12)
-    draws = np.asarray(jax.vmap(lambda k: chain.sample(k))(jax.random.split(jax.random.key(1), 2000)))[:, 0]
+    draws = np.asarray(jax.jit(jax.vmap(chain.sample))(jax.random.split(jax.random.key(1), 2000)))[:, 0]
     assert not np.asarray(durations.short_exits(jnp.asarray(draws), jnp.ones_like(draws, bool), D)).any()
     assert np.isin(draws, owned).all()
-    collapsed = np.asarray(jax.vmap(lambda z: log_z_prior_collapsed(z[None], F, mask, 0.7, 2.0, D))(jnp.asarray(paths)))
+    prior = jax.jit(jax.vmap(lambda z: log_z_prior_collapsed(z[None], F, mask, 0.7, 2.0, D)))
+    collapsed = np.asarray(prior(jnp.asarray(paths)))
     assert np.array_equal(np.isinf(collapsed), np.isinf(want))
     assert logsumexp(collapsed) == pytest.approx(0.0, abs=1e-12)
 
@@ -146,8 +148,9 @@ def test_the_z_move_keeps_every_segment_at_least_the_minimum():
     F = jnp.ones((N, K), bool)
     eta = jnp.ones((N, K, K))
     mask = jnp.asarray(np.arange(T)[None] < np.array([30, 28, 25, 30])[:, None])
-    z_free, _ = sample_z(jax.random.key(0), F, eta, ll, mask)
-    z, log_marginal = sample_z(jax.random.key(0), F, eta, ll, mask, D)
+    draw = jax.jit(sample_z, static_argnums=5)
+    z_free, _ = draw(jax.random.key(0), F, eta, ll, mask, 1)
+    z, log_marginal = draw(jax.random.key(0), F, eta, ll, mask, D)
     assert bool(durations.short_exits(z_free, mask, D).any())
     assert not bool(durations.short_exits(z, mask, D).any())
     assert np.all(np.isfinite(np.asarray(log_marginal)))
