@@ -121,6 +121,8 @@ def parse_args(argv) -> argparse.Namespace:
                              "of --variant-labels only, with --variant-options merged onto the domain's options")
     parser.add_argument("--variant-options", type=json.loads, default={},
                         help='JSON {domain: {option: value}}, e.g. \'{"gridworld": {"tau_prior": [2, 0.4]}}\'')
+    parser.add_argument("--min-duration", type=int, default=1,
+                        help="the runs' min_duration (RunConfig.min_duration); above 1 only with --variant")
     parser.add_argument("--variant-labels", default="eps0.25_d8,eps0.2,eps0.3,clean",
                         help="comma-separated point labels the variant runs on")
     parser.add_argument("--notes", type=Path, default=None,
@@ -128,6 +130,8 @@ def parse_args(argv) -> argparse.Namespace:
                              "command lines of the passes whose runs it collects)")
     args = parser.parse_args(argv)
     args.variant_labels = [x.strip() for x in args.variant_labels.split(",") if x.strip()]
+    if args.min_duration > 1 and not args.variant:
+        parser.error("--min-duration above 1 changes the model: name the runs with --variant")
     args.domains = [d.strip() for d in args.domains.split(",") if d.strip()]
     args.axes = [a.strip() for a in args.axes.split(",") if a.strip()]
     for name, given, known in (("--domains", args.domains, DOMAINS), ("--axes", args.axes, AXES)):
@@ -239,7 +243,7 @@ def run_point(domain: str, point, seed: int, args) -> dict:
                                                held_sim, None)) if args.heldout_trajectories else None
     cfg = RunConfig(demos=str(demos_path), mdp=None if mdp_path is None else str(mdp_path), emission="irl",
                     chains=args.chains, sweeps=args.sweeps, seed=seed, num_modes=args.num_modes,
-                    emission_options=options, discount=discount,
+                    emission_options=options, discount=discount, min_duration=args.min_duration,
                     holdout=None if holdout is None else str(holdout))
     t0 = time.time()
     summary = run_or_reuse(cfg, run_dir, args.reuse)
