@@ -146,27 +146,33 @@ def test_every_mutant_breaks_a_function_the_sweep_calls():
     """Each mutant's target (``module.function`` under npbrs.inference.moves) exists and is called when the sweep
     is traced under the patch, and the patch is gone afterwards: a mutant whose function moved, or that the sweep
     no longer looks up where it is patched, would leave the sampler intact and its power row meaningless. By
-    abstract evaluation only (nothing compiles)."""
+    abstract evaluation only (nothing compiles). The mutants of one problem are applied together, each with its
+    own call counter (mutants of one function wrap each other), so the sweep is traced once per problem."""
+    groups = {}
     for mutant in gm.MUTANTS:
-        if mutant.attr is None:
-            continue
-        calls = []
+        if mutant.attr is not None:
+            groups.setdefault(mutant.optin, []).append(mutant)
+    for optin, mutants in groups.items():
+        calls = {m.name: 0 for m in mutants}
+        originals = {m.attr: getattr(*gm.target(m.attr)) for m in mutants}
 
-        def breaks(f, mutant=mutant):
+        def counted(mutant, f):
             broken = mutant.breaks(f)
 
-            def counted(*args):
-                calls.append(1)
+            def wrapper(*args):
+                calls[mutant.name] += 1
                 return broken(*args)
 
-            return counted
+            return wrapper
 
-        module, name = gm.target(mutant.attr)
-        original = getattr(module, name)
-        with gm.applied(mutant._replace(breaks=breaks)):
-            sampler, data = gm.problem(optin=mutant.optin)
+        with pytest.MonkeyPatch.context() as mp:
+            for m in mutants:
+                module, name = gm.target(m.attr)
+                mp.setattr(module, name, counted(m, getattr(module, name)))
+            sampler, data = gm.problem(optin=optin)
             F0, z0 = sampler.initial_segmentation(data)
             state = jax.eval_shape(lambda k: sampler.init(k, data, F0, z0), jax.random.key(0))
             jax.eval_shape(lambda k, s: sampler.sweep(k, s, data), jax.random.key(1), state)
-        assert calls, mutant.name
-        assert getattr(module, name) is original, mutant.name
+        assert all(calls.values()), (optin, calls)
+        for attr, original in originals.items():
+            assert getattr(*gm.target(attr)) is original, attr
