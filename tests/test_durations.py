@@ -226,3 +226,16 @@ def test_a_run_with_a_minimum_duration_writes_no_shorter_behaviour(tmp_path):
         assert not np.asarray(durations.short_exits(jnp.asarray(draw), jnp.asarray(mask), 8)).any()
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["hamming"] < 0.25, summary
+
+
+def test_a_minimum_longer_than_every_sequence_is_refused_before_anything_is_written(tmp_path):
+    import tiny
+
+    from npbrs.inference.run import run
+
+    demos = tiny.write(tmp_path / "demos.nc")
+    cfg = RunConfig(demos=demos, emission="ar", chains=1, num_modes=5, sweeps=1, min_duration=45)
+    with pytest.raises(ConfigError, match=r"min_duration 45 is longer than the longest sequence of .*demos.nc "
+                                          r"\(39 scored steps\): no behaviour could ever end; give at most 39"):
+        run(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

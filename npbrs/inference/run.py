@@ -91,6 +91,10 @@ def _run(cfg: RunConfig, out: Path, overwrite: bool, progress: bool, resume: boo
     compiled_before = CompileCounter.snapshot()
     with guards.naming(cfg.demos):  # messages about the data name the demonstrations file; a model that cannot
         emission, ds, data_out, data = prepare_data(cfg, ds)  # be built leaves no run directory behind either
+    longest = int(np.asarray(data_out.mask).sum(1).max())
+    if cfg.min_duration > longest:
+        raise ConfigError(f"min_duration {cfg.min_duration} is longer than the longest sequence of {cfg.demos} "
+                          f"({longest} scored steps): no behaviour could ever end; give at most {longest}")
     if not resume:
         rundir.create(out, overwrite)
         rundir.write_config(out, cfg)
