@@ -161,13 +161,15 @@ def heldout_folds(args) -> int:
                 train_path, held_path = runs / f"train_without_{fold}.nc", runs / f"heldout_{fold}.nc"
                 save_demonstrations(train, train_path)
                 save_demonstrations(held, held_path)
-                name = runs / f"heldout_c{chains}_s{seed}_f{fold}_{args.init}"
+                tail = f"_d{args.min_duration}" if args.min_duration > 1 else ""
+                name = runs / f"heldout_c{chains}_s{seed}_f{fold}_{args.init}{tail}"
                 if args.collect:
                     if (name / "heldout_row.json").exists():
                         rows.append(json.loads((name / "heldout_row.json").read_text()))
                     continue
                 cfg = RunConfig(demos=str(train_path), emission="ar", chains=chains, sweeps=10**7, seed=seed,
-                                time_limit=args.time_limit, init=args.init, holdout=str(held_path))
+                                time_limit=args.time_limit, init=args.init, holdout=str(held_path),
+                                min_duration=args.min_duration)
                 summary = run(cfg, name, overwrite=True, progress=False)
                 out = summary.get("heldout", {})
                 if "error" in out:
