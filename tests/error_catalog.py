@@ -367,6 +367,10 @@ CASES: list[Case] = [
          _cli_case("simulate", "arm", "--trajectories", "1", "--distractors", "-2", "--out", "x.nc")),
     Case("run options", "`--discount` with the ar emission",
          _cli_case("run", lambda d: _demos(d), "--emission", "ar", "--discount", "0.9", "--out", "r")),
+    Case("run options", "`--min-duration` 0",
+         _cli_case("run", lambda d: _demos(d), "--emission", "ar", "--min-duration", "0", "--out", "r")),
+    Case("run options", "`--min-duration` longer than every sequence",
+         lambda d: _run(d, emission="ar", min_duration=9)),
 ]
 
 
