@@ -239,3 +239,44 @@ def test_a_minimum_longer_than_every_sequence_is_refused_before_anything_is_writ
                                           r"\(39 scored steps\): no behaviour could ever end; give at most 39"):
         run(cfg, tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_flips_accept_by_the_duration_chains_marginal():
+    """The first flip of a sweep (feature 0 of the one sequence) is accepted with probability min(1, rho), rho
+    from the marginals under the run's minimum duration: checked on 4000 keys, on data that alternates between
+    two skills every 2 steps, where a minimum of 3 makes owning both skills worth far less than with none. The
+    same check with the flips' marginals taken from the plain chain (the Geweke test's duration_flips mutant,
+    which that test does not see at its size) fails."""
+    import geweke_mutations as gm
+
+    from npbrs.inference.moves import flips
+    from npbrs.inference.moves.marginals import sequence_log_marginals
+    from npbrs.inference.state import BPHMMState
+
+    D, T = 3, 12
+    which = (np.arange(T) // 2) % 2  # skill 0, 0, 1, 1, 0, 0, ...
+    ll = jnp.asarray(np.where(np.arange(2)[None, :] == which[:, None], 0.0, -1.5)[None])  # (1, T, 2)
+    mask = jnp.ones((1, T), bool)
+    F = jnp.ones((1, 2), bool)
+    eta = jnp.ones((1, 2, 2))
+    state = BPHMMState(F, jnp.zeros((1, T), jnp.int32), eta, None, jnp.log(jnp.array([0.5, 0.5])),
+                       jnp.asarray(1.0), jnp.asarray(1.0), jnp.asarray(1.0))
+
+    def accept_prob(min_duration):
+        off = F.at[0, 0].set(False)
+        log_r = (sequence_log_marginals(off, eta, ll, mask, min_duration)
+                 - sequence_log_marginals(F, eta, ll, mask, min_duration))[0]  # prior odds 1 at omega 1/2
+        return float(jnp.minimum(1.0, jnp.exp(log_r)))
+
+    def frequency():
+        move = jax.jit(jax.vmap(lambda k: flips.flip_features(k, state, ll, mask, D)[0].F[0, 0]))
+        return 1.0 - float(np.mean(np.asarray(move(jax.random.split(jax.random.key(0), 4000)))))
+
+    want, plain = accept_prob(D), accept_prob(1)
+    se = np.sqrt(want * (1 - want) / 4000)
+    assert abs(plain - want) > 10 * se, (want, plain)  # the check can tell the two chains apart
+    assert abs(frequency() - want) < 4 * se, (frequency(), want)
+    mutant = next(m for m in gm.MUTANTS if m.name == "duration_flips")
+    with gm.applied(mutant):
+        broken = frequency()
+    assert abs(broken - want) > 4 * se, (broken, want)

@@ -122,8 +122,8 @@ def test_two_dimensional_states_get_it_right():
 
 # the mutants this test sees at its size on every key of docs/results/geweke_power.md; of the others, unique_U
 # and birth_q (max |z| 2.4 to 3.4: the terms matter only in rare births) are caught by the exact birth/death
-# frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants and
-# duration_flips (max |z| 2.0 and 1.8) by nothing
+# frequencies of test_model_consistency (test_birth_frequency_catches_a_broken_count); the eta mutants by
+# nothing; duration_flips (max |z| 2.0 and 1.8) by tests/test_durations.py's exact flip frequency
 DETECTED = ("birth_log_E", "shared_set", "shared_log_E", "window_alloc", "window_pair", "partner", "split_log_E",
             "jacobian", "alpha_jacobian", "duration_counts", "duration_alloc")
 
