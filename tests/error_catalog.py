@@ -465,7 +465,7 @@ def _hanging(d: Path):
 
     path = d / "demos.nc"
     path.write_bytes((REPO / "tests" / "data" / "hanging_attribute.nc").read_bytes())
-    saved, npbrs_io.READ_TIMEOUT = npbrs_io.READ_TIMEOUT, 5.0
+    saved, npbrs_io.READ_TIMEOUT = npbrs_io.READ_TIMEOUT, 2.0
     try:
         return _load(path)
     finally:

@@ -154,7 +154,7 @@ def valid_file(tmp_path_factory):
 @settings(max_examples=12, **SETTINGS)
 @given(case=_byte_corruption())
 def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_file, monkeypatch, case):
-    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 10.0)  # some corruptions make HDF5 loop forever
+    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 2.0)  # some corruptions make HDF5 loop forever
     kind, fraction, width, junk = case
     at = int(fraction * len(valid_file))
     if kind == "truncate":
@@ -177,9 +177,9 @@ def test_corrupted_netcdf_bytes_give_input_error_or_valid_data(tmp_path, valid_f
 def test_a_file_that_sends_hdf5_into_an_endless_loop_is_reported(monkeypatch):
     """Found by the test above: overwritten bytes in an attribute record of this file make the HDF5 library
     spin forever when the attribute is read; the loader reports it instead of hanging."""
-    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 5.0)
+    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 2.0)
     path = Path(__file__).parent / "data" / "hanging_attribute.nc"
-    _assert_input_error(lambda: load_demonstrations(path), str(path), "did not finish within 5 s")
+    _assert_input_error(lambda: load_demonstrations(path), str(path), "did not finish within 2 s")
 
 
 # --- tabular MDPs -----------------------------------------------------------------------------------------

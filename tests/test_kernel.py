@@ -46,7 +46,7 @@ def test_mcmc_runs_the_kernel(problem, method):
     # the adapter's model (what az.from_numpyro reads) is the sampler's model on the kernel's data
     lp = jax.jit(lambda p: numpyro.infer.util.log_density(kernel.model, (), {}, p)[0])(
         sampler.model_params(last.chain))
-    np.testing.assert_allclose(lp, sampler.model_log_density(last.chain, data), rtol=1e-10)
+    np.testing.assert_allclose(lp, jax.jit(sampler.model_log_density)(last.chain, data), rtol=1e-10)
     # the collected log joint is the model's density of the last state less the prior terms of the auxiliary
     # variables (eta of transitions between features a sequence does not own, theta of unused modes),
     # recomputed here with scipy from the state itself
@@ -56,7 +56,7 @@ def test_mcmc_runs_the_kernel(problem, method):
     owned = F[:, :, None] & F[:, None, :]
     conc = np.broadcast_to(chain.gamma + chain.kappa * np.eye(K), chain.eta.shape)
     aux_eta = scipy.stats.gamma.logpdf(chain.eta, conc)[~owned].sum()
-    aux_theta = np.asarray(sampler.emission.log_prior(last.chain.theta))[~F.any(0)].sum()
+    aux_theta = np.asarray(jax.jit(sampler.emission.log_prior)(last.chain.theta))[~F.any(0)].sum()
     np.testing.assert_allclose(last.stats["log_joint"], float(lp) - aux_eta - aux_theta, rtol=1e-10)
     # and the other collected quantities are the last state's
     assert int(last.stats["n_features"]) == int(F.any(0).sum()) == int(samples["n_features"][0, -1])

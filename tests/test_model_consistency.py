@@ -143,6 +143,13 @@ class _Model:
         return ref + np.log(value)
 
 
+# the AR emission's likelihood and prior and the sequences' marginals, each one compiled program per shape: called
+# op by op (as the tests below used to) they compiled a few hundred small programs
+_seq_log_marginals = jax.jit(moves.sequence_log_marginals)
+_log_lik = jax.jit(lambda theta, data: _emission().log_likelihood(theta, data))
+_log_prior = jax.jit(lambda theta: _emission().log_prior(theta))
+
+
 @pytest.fixture(scope="module")
 def tiny():
     em = _emission()
@@ -454,7 +461,7 @@ def test_sequence_marginals_are_the_model_with_z_summed(tiny):
     em, data, model = tiny
     for F in (F_START, np.array([[1, 1, 1], [1, 0, 0]], bool)):
         state = _state(F)
-        ll = moves.sequence_log_marginals(state.F, state.eta, em.log_likelihood(state.theta, data), data.mask)
+        ll = _seq_log_marginals(state.F, state.eta, _log_lik(state.theta, data), data.mask)
         others = model.site_log_prob(state, ["alpha", "gamma", "kappa", "omega", "F", "eta", "theta"])
         np.testing.assert_allclose(float(ll.sum()) + others, model.log_marginal_z(state), rtol=1e-11)
 
@@ -473,15 +480,15 @@ def test_flip_log_ratio_is_the_model_marginal_ratio(tiny):
     em, data, model = tiny
     for F in (F_START, np.array([[1, 1, 0], [1, 0, 1]], bool)):
         state = _state(F)
-        log_lik = em.log_likelihood(state.theta, data)
+        log_lik = _log_lik(state.theta, data)
         base = model.log_marginal_z(state)
-        ll = moves.sequence_log_marginals(state.F, state.eta, log_lik, data.mask)
+        ll = _seq_log_marginals(state.F, state.eta, log_lik, data.mask)
         omega = np.exp(np.asarray(state.log_omega))
         for i, k in itertools.product(range(2), range(K)):
             Fp = F.copy()
             Fp[i, k] = ~Fp[i, k]
             ref = model.log_marginal_z(state._replace(F=jnp.asarray(Fp)))
-            llp = moves.sequence_log_marginals(jnp.asarray(Fp), state.eta, log_lik, data.mask)
+            llp = _seq_log_marginals(jnp.asarray(Fp), state.eta, log_lik, data.mask)
             odds = np.log(omega[k] / (1 - omega[k]))
             got = float(llp[i] - ll[i]) + (odds if Fp[i, k] else -odds)
             if Fp[i].any():
@@ -533,7 +540,7 @@ def test_flip_move_transition_frequencies_match_the_model(tiny):
     np.testing.assert_allclose(dist_F.sum(), 1.0, rtol=1e-12)
     assert np.sum(dist_F > 0.01) >= 10 and dist_F.max() < 0.3  # the check has something to see
 
-    log_lik = em.log_likelihood(state.theta, data)
+    log_lik = _log_lik(state.theta, data)
 
     def calls(key):
         F = state.F
@@ -573,9 +580,9 @@ def test_birth_target_is_the_model_with_omega_integrated(tiny):
     born = _born(state)
     ref = model.log_marginal_z_omega(born, 2) - model.log_marginal_z_omega(state, 2)
 
-    ll_old = moves.sequence_log_marginals(state.F, state.eta, em.log_likelihood(state.theta, data), data.mask)
-    ll_new = moves.sequence_log_marginals(born.F, born.eta, em.log_likelihood(born.theta, data), data.mask)
-    lp0 = em.log_prior(born.theta)[2] - em.log_prior(state.theta)[2]
+    ll_old = _seq_log_marginals(state.F, state.eta, _log_lik(state.theta, data), data.mask)
+    ll_new = _seq_log_marginals(born.F, born.eta, _log_lik(born.theta, data), data.mask)
+    lp0 = _log_prior(born.theta)[2] - _log_prior(state.theta)[2]
     N = 2
     got = float(ll_new.sum() - ll_old.sum() + np.log(ALPHA / K / N) + lp0)
     np.testing.assert_allclose(got, ref, rtol=1e-9)
@@ -596,16 +603,26 @@ class _FixedProposal(ARGaussian):
         return jnp.asarray(self.log_q)
 
 
-def _row0_slot2(em, state, data, key):
-    """f_02 after one birth/death pass, and the births tried, for NUM_DRAWS keys."""
-    cfg = SamplerConfig(num_modes=state.F.shape[1], hyper=HYPER, window=(2, 4))
-    log_lik = em.log_likelihood(state.theta, data)
+#: one compiled birth/death pass per Hastings function (the mutants of test_birth_frequency_catches_a_broken_count
+#: patch it, and need programs of their own); log q*, the state and the data are its arguments, so that every test
+#: of one shape shares the program
+_BIRTH_PASSES = {}
 
-    def one(kk):
-        new, info, _ = moves.birth_death(kk, state, data, log_lik, em, cfg, 1.0)
-        return new.F[0, 2], info.birth_tried
 
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jax.random.split(key, NUM_DRAWS)))
+def _row0_slot2(log_q, state, data, key):
+    """f_02 after one birth/death pass of the emission with proposal density ``log_q`` (_FixedProposal), and the
+    births tried, for NUM_DRAWS keys."""
+    hastings_fn = births._birth_death_log_hastings
+    if hastings_fn not in _BIRTH_PASSES:
+        def one(kk, state, data, log_q):
+            em = _FixedProposal(log_q)
+            cfg = SamplerConfig(num_modes=state.F.shape[1], hyper=HYPER, window=(2, 4))
+            new, info, _ = moves.birth_death(kk, state, data, em.log_likelihood(state.theta, data), em, cfg, 1.0)
+            return new.F[0, 2], info.birth_tried
+
+        _BIRTH_PASSES[hastings_fn] = jax.jit(jax.vmap(one, in_axes=(0, None, None, None)))
+    draws = _BIRTH_PASSES[hastings_fn](jax.random.split(key, NUM_DRAWS), state, data, jnp.asarray(log_q, float))
+    return jax.tree.map(np.asarray, draws)
 
 
 def test_birth_and_death_acceptance_frequencies_match_the_model(tiny):
@@ -627,14 +644,14 @@ def test_birth_and_death_acceptance_frequencies_match_the_model(tiny):
 
     p_birth = 0.4
     log_q = target + np.log(0.5) + lp0_old - np.log(p_birth)
-    on, tried = _row0_slot2(_FixedProposal(log_q), state, data, jax.random.key(20))
+    on, tried = _row0_slot2(log_q, state, data, jax.random.key(20))
     assert tried.min() >= 1
     z = (on.mean() - p_birth) / np.sqrt(p_birth * (1 - p_birth) / NUM_DRAWS)
     assert abs(z) < Z_MAX, (on.mean(), p_birth, z)
 
     p_death = 0.3
     log_q = np.log(p_death) + target + np.log(0.5) + lp0_old
-    on, _ = _row0_slot2(_FixedProposal(log_q), born, data, jax.random.key(21))
+    on, _ = _row0_slot2(log_q, born, data, jax.random.key(21))
     p_off = 0.5 * p_death
     z = ((1 - on.mean()) - p_off) / np.sqrt(p_off * (1 - p_off) / NUM_DRAWS)
     assert abs(z) < Z_MAX, (1 - on.mean(), p_off, z)
@@ -676,12 +693,12 @@ def _counting_z(counting, direction, broken=None):
             mp.setattr(births, "_birth_death_log_hastings", broken(births._birth_death_log_hastings))
         if direction == "birth":
             log_q = target + np.log(3 / 2) + lp0_old - np.log(p_acc)
-            on, tried = _row0_slot2(_FixedProposal(log_q), state, data, jax.random.key(22))
+            on, tried = _row0_slot2(log_q, state, data, jax.random.key(22))
             assert tried.min() >= 1
             freq, p = on.mean(), p_acc / 2 / 3
         else:
             log_q = np.log(p_acc) + target + lp0_old - np.log(2 / 3)
-            on, _ = _row0_slot2(_FixedProposal(log_q), born, data, jax.random.key(23))
+            on, _ = _row0_slot2(log_q, born, data, jax.random.key(23))
             freq, p = 1 - on.mean(), p_acc / 2 / 2
     return (freq - p) / np.sqrt(p * (1 - p) / NUM_DRAWS)
 

@@ -158,13 +158,14 @@ def test_feature_probability_at_its_floor_keeps_the_log_joint_finite():
     sampler = BPHMMSampler(emission, SamplerConfig(num_modes=4, init="unique"))
     F0, z0 = sampler.initial_segmentation(data)
     state = jax.jit(sampler.init)(jax.random.key(0), data, F0, z0)  # one program, not hundreds op by op
-    base = float(sampler.log_joint(state, data))
+    log_joint = jax.jit(sampler.log_joint)  # likewise (one program per dtype of omega)
+    base = float(log_joint(state, data))
     for dtype in (jnp.float32, jnp.float64):
         floor = jnp.log(jnp.asarray(jnp.finfo(dtype).tiny, dtype))
         st = state._replace(log_omega=state.log_omega.astype(dtype).at[-1].set(floor))
-        omega = sampler.model_params(st)["omega"]
+        omega = jax.jit(sampler.model_params)(st)["omega"]
         assert omega.dtype == dtype and float(omega[-1]) >= float(jnp.finfo(dtype).tiny)
-        lj = float(sampler.log_joint(st, data))
+        lj = float(log_joint(st, data))
         assert np.isfinite(lj) and lj != base
 
 
@@ -300,7 +301,8 @@ def test_inverse_cdf_never_returns_an_unowned_state():
     sampler = BPHMMSampler(emission, SamplerConfig(num_modes=3, init="unique"))
     F0, z0 = sampler.initial_segmentation(data)
     state = jax.jit(sampler.init)(jax.random.key(0), data, F0, z0)  # one program, not hundreds op by op
-    assert np.isfinite(float(sampler.log_joint(state, data)))
+    log_joint = jax.jit(sampler.log_joint)
+    assert np.isfinite(float(log_joint(state, data)))
     for t in (0, 5):
         bad = state._replace(z=state.z.at[0, t].set(3))
-        assert not np.isfinite(float(sampler.log_joint(bad, data)))
+        assert not np.isfinite(float(log_joint(bad, data)))

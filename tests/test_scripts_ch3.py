@@ -1,10 +1,12 @@
 """Smoke tests of the chapter 3 scripts (tables 3.1, 3.2 and figures 3.4, 3.7) with tiny arguments.
 
 Every emission runs once across the four scripts (irl and ar in table 3.1, single in table 3.2, subgoal in
-figure 3.7's own run), and figure 3.4 draws table 3.1's runs. The default suite runs table 3.1 with NPBRS
-alone (its irl program comes from the persistent cache); table 3.1 with its LDS (AR) comparator (a highway AR
-program of its own, about 20 s of compilation) and the quadcopter scripts (table 3.2, figure 3.7; about 3
-minutes of compilation on 2 cores) are marked slow and run with ``make test-slow``.
+figure 3.7's own run), and figure 3.4 draws table 3.1's runs. All of them are marked slow and run with ``make
+test-slow`` (which ``.ci/run`` runs after the default suite): table 3.1 with its LDS (AR) comparator compiles a
+highway AR program of its own (about 20 s on 2 cores) and the script takes about 30 s in all, the quadcopter
+scripts (table 3.2, figure 3.7) about 3 minutes of compilation. Table 3.1 with NPBRS alone and figure 3.4 from
+its runs were default tests until 2026-12-24; the slow test below checks everything they checked (it is the
+same table with one more method) and the default suite's time needed their half minute.
 """
 
 import csv
@@ -35,11 +37,6 @@ def _table_3_1(tmp, methods):
     out = run_script("table_3_1.py", "--runs", "2", "--comparator-runs", "1", *REPORT_SHAPE, "--methods", methods,
                      "--heldout-trajectories", "2", "--out", str(tmp / "out"), "--work", str(tmp / "work"))
     return tmp, out
-
-
-@pytest.fixture(scope="module")
-def table_3_1(tmp_path_factory):
-    return _table_3_1(tmp_path_factory.mktemp("table_3_1"), "irl")
 
 
 def _check_table_3_1(tmp, stdout, comparator):
@@ -78,22 +75,11 @@ def _check_table_3_1(tmp, stdout, comparator):
     assert (tmp / "work" / "r1" / "heldout.nc").exists()
 
 
-def test_table_3_1(table_3_1):
-    _check_table_3_1(*table_3_1, comparator=False)
-
-
 @pytest.mark.slow
 def test_table_3_1_with_its_ar_comparator_and_figure_3_4(tmp_path):
     tmp, stdout = _table_3_1(tmp_path, "irl,ar")
     _check_table_3_1(tmp, stdout, comparator=True)
     run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl,ar", "--show", "2",
-               "--out", str(tmp / "fig"))
-    assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
-
-
-def test_figure_3_4_from_the_table_runs(table_3_1):
-    tmp, _ = table_3_1
-    run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl", "--show", "2",
                "--out", str(tmp / "fig"))
     assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
 

@@ -36,6 +36,10 @@ def test_variants_file_refusals(tmp_path):
     assert base == {"sweeps": 2} and variants == {"x": {"num_modes": 3}}
 
 
+# slow (``make test-slow``, which .ci/run runs after the default suite): a smoke test of Ray's path, about 30 s of
+# Ray's start and its workers' tracing; the sweep's options and refusals are default tests (test_cli.py and
+# test_variants_file_refusals above)
+@pytest.mark.slow
 def test_sweep_on_local_ray_gathers_runs_for_compare(demos, tmp_path, capsys):
     from npbrs.analysis.compare import compare_runs
     from npbrs.cli import main
