@@ -23,11 +23,14 @@ def test_marginal_equals_candidate_identity():
     data = em.prepare(ds)
     z = jnp.zeros(data.mask.shape, jnp.int32)
     stats_ = em.suff_stats(data, jax.nn.one_hot(z, 1))
-    for seed in range(3):
-        theta = em.sample_prior(jax.random.key(seed), 1)
+    @jax.jit  # one program (op by op it compiled about a hundred)
+    def sides(key):
+        theta = em.sample_prior(key, 1)
         loglik = em.log_likelihood(theta, data)[..., 0].sum()
-        lhs = em.log_marginal(stats_)[0]
-        rhs = loglik + em.log_prior(theta)[0] - em.log_posterior(theta, stats_)[0]
+        return em.log_marginal(stats_)[0], loglik + em.log_prior(theta)[0] - em.log_posterior(theta, stats_)[0]
+
+    for seed in range(3):
+        lhs, rhs = sides(jax.random.key(seed))
         np.testing.assert_allclose(lhs, rhs, rtol=1e-9, atol=1e-8)
 
 
@@ -64,7 +67,7 @@ def test_posterior_draws_match_posterior_mean():
     st = em.suff_stats(data, jax.nn.one_hot(z, 1))
     point = em.point_estimate(st)
     theta0 = em.sample_prior(jax.random.key(0), 1)
-    draws = jax.vmap(lambda k: em.update(k, theta0, data, z))(jax.random.split(jax.random.key(4), 4000))
+    draws = jax.jit(jax.vmap(lambda k: em.update(k, theta0, data, z)))(jax.random.split(jax.random.key(4), 4000))
     for name in ("A", "Sigma"):
         d = np.asarray(getattr(draws, name))[:, 0]
         target = np.asarray(getattr(point, name))[0]
@@ -77,14 +80,14 @@ def test_window_proposal_density_is_normalised_mixture():
     em = ARGaussian.from_dataset(ds, order=1)
     data = em.prepare(ds)
     w = jnp.zeros(data.mask.shape).at[0, 5:25].set(1.0)
-    theta, lq = em.propose(jax.random.key(0), data, w)
-    np.testing.assert_allclose(lq, em.log_proposal(theta, data, w))
+    theta, lq = jax.jit(em.propose)(jax.random.key(0), data, w)
+    np.testing.assert_allclose(lq, jax.jit(em.log_proposal)(theta, data, w))
     # numerically integrate q over (A, Sigma) for D = 1: it must be 1
     a = np.linspace(-4, 4, 401)
     s = np.exp(np.linspace(-8, 4, 401))
     Ag, Sg = np.meshgrid(a, s, indexing="ij")
     th = ARParams(jnp.asarray(Ag.reshape(-1, 1, 1)), jnp.asarray(Sg.reshape(-1, 1, 1)))
-    dens = np.exp(np.asarray(jax.vmap(lambda t: em.log_proposal(t, data, w))(th))).reshape(Ag.shape)
+    dens = np.exp(np.asarray(jax.jit(jax.vmap(lambda t: em.log_proposal(t, data, w)))(th))).reshape(Ag.shape)
     total = np.trapezoid(np.trapezoid(dens * Sg, np.log(s), axis=1), a)
     np.testing.assert_allclose(total, 1.0, atol=2e-3)
 

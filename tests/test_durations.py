@@ -264,8 +264,9 @@ def test_flips_accept_by_the_duration_chains_marginal():
 
     def accept_prob(min_duration):
         off = F.at[0, 0].set(False)
-        log_r = (sequence_log_marginals(off, eta, ll, mask, min_duration)
-                 - sequence_log_marginals(F, eta, ll, mask, min_duration))[0]  # prior odds 1 at omega 1/2
+        marginals = jax.jit(sequence_log_marginals, static_argnums=4)  # one program, not op by op
+        log_r = (marginals(off, eta, ll, mask, min_duration)
+                 - marginals(F, eta, ll, mask, min_duration))[0]  # prior odds 1 at omega 1/2
         return float(jnp.minimum(1.0, jnp.exp(log_r)))
 
     def frequency():

@@ -73,12 +73,15 @@ def test_closed_form_gradient_is_the_mixture_gradient(eps):
             log_pi = jnp.log((1 - eps) * jnp.exp(log_pi) + eps / mdp.num_actions)
         return log_pi
 
-    out = demonstration_log_likelihood(rewards, counts, layout, discount, tau, iters, epsilon=eps)
+    # each side one compiled program (op by op they compiled about a hundred)
+    out = jax.jit(lambda r, c: demonstration_log_likelihood(r, c, layout, discount, tau, iters, epsilon=eps))(
+        rewards, counts)
+    value_and_grad = jax.jit(lambda r, c: jax.value_and_grad(lambda r: jnp.sum(c * log_lik(r)))(r))
     for k in range(2):
-        value, grad = jax.value_and_grad(lambda r: jnp.sum(counts[k] * log_lik(r)))(rewards[k])
+        value, grad = value_and_grad(rewards[k], counts[k])
         np.testing.assert_allclose(out.log_lik[k], value, rtol=1e-10)
         np.testing.assert_allclose(out.grad[k], grad, rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(out.log_pi[k], log_lik(rewards[k]), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(out.log_pi[k], jax.jit(log_lik)(rewards[k]), rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("mode", ["map", "sample"])

@@ -18,6 +18,12 @@ from npbrs.model.messages import (
     path_log_joint,
 )
 
+# the recursions under test, each one compiled program per shape (called op by op, the module compiled some 400
+# small programs); jit traces the same functions, so what is checked is unchanged
+backward_sample, feature_transitions, ffbs, forward_backward, forward_filter, mask_log_likelihoods, path_log_joint = map(
+    jax.jit, (backward_sample, feature_transitions, ffbs, forward_backward, forward_filter, mask_log_likelihoods,
+              path_log_joint))
+
 K, T = 3, 5
 NUM_DRAWS = 20000
 Z_MAX = 5.0  # per-cell z-score threshold for Monte Carlo frequency checks
