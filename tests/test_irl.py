@@ -181,7 +181,7 @@ def test_log_likelihood_under_jit_and_vmap_over_chains():
     emission = MaxEntIRL(mdp, fit_steps=3, fit_sweeps=2, propose_steps=3, num_iters=40)
     data = emission.prepare(demos_dataset(GOOD_STATES, GOOD_ACTIONS, [3, 4]))
     num_chains, num_modes = 3, 4
-    thetas = jax.vmap(lambda k: emission.sample_prior(k, num_modes))(jax.random.split(jax.random.key(1), 3))
+    thetas = jax.jit(jax.vmap(lambda k: emission.sample_prior(k, num_modes)))(jax.random.split(jax.random.key(1), 3))
     ll = jax.jit(jax.vmap(emission.log_likelihood, in_axes=(0, None)))(thetas, data)
     assert ll.shape == (num_chains, 2, 4, num_modes)
     np.testing.assert_array_equal(ll[:, 0, 3], 0.0)
@@ -198,7 +198,7 @@ def test_log_likelihood_under_jit_and_vmap_over_chains():
     assert jax.tree.map(jnp.shape, new) == jax.tree.map(jnp.shape, thetas)
     assert not np.allclose(new.w[0], new.w[1])
     # mode 2 has no steps: a prior draw; its cached policy is the policy of its w
-    params = emission.params(new.w[0], new.tau[0])
+    params = jax.jit(emission.params)(new.w[0], new.tau[0])
     np.testing.assert_allclose(params.log_pi, new.log_pi[0], rtol=1e-10, atol=1e-12)
 
 
@@ -319,16 +319,17 @@ def test_proposal_density_is_recomputed_exactly():
         assert theta_k.w.shape == (64,) and theta_k.log_pi.shape == (64, 4)
         np.testing.assert_allclose(log_proposal(theta_k, data, window), log_q, rtol=1e-10)
     # the fitted component explains the window better than the prior's mean reward
-    w_fit = emission.proposal_context(data, window[None])[0]
+    context = jax.jit(emission.proposal_context)  # one program per number of windows (op by op: dozens)
+    w_fit = context(data, window[None])[0]
     # the batched fits of several windows are the fits of each window alone
     other = jnp.zeros(states.shape).at[0, 5:20].set(1.0)
-    both = jax.jit(emission.proposal_context)(data, jnp.stack([other, window]))
+    both = context(data, jnp.stack([other, window]))
     np.testing.assert_allclose(both[1], w_fit, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(both[0], emission.proposal_context(data, other[None])[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(both[0], context(data, other[None])[0], rtol=1e-9, atol=1e-12)
     theta_k, log_q = draws[0]
-    np.testing.assert_allclose(emission.log_proposal_from(theta_k, data, w_fit), log_q, rtol=1e-10)
-    theta = emission.params(jnp.stack([w_fit, jnp.zeros(64)]), jnp.ones(2))
-    fitted, uniform = jnp.sum(emission.log_likelihood(theta, data) * window[..., None], axis=(0, 1))
+    np.testing.assert_allclose(jax.jit(emission.log_proposal_from)(theta_k, data, w_fit), log_q, rtol=1e-10)
+    theta = jax.jit(emission.params)(jnp.stack([w_fit, jnp.zeros(64)]), jnp.ones(2))
+    fitted, uniform = jnp.sum(jax.jit(emission.log_likelihood)(theta, data) * window[..., None], axis=(0, 1))
     assert fitted > uniform + 5.0
 
 

@@ -228,9 +228,10 @@ def test_demonstration_gradient_matches_autodiff_and_occupancy():
         q, _ = soft_value_iteration(r, next_state, prob, discount, tau, 500)
         return jnp.sum(counts * boltzmann_log_policy(q, tau[:, :, None]))
 
-    out = demonstration_log_likelihood(rewards, counts, layout, discount, tau, 500)
-    np.testing.assert_allclose(out.log_lik.sum(), log_lik(rewards), rtol=1e-12)
-    np.testing.assert_allclose(out.grad, jax.grad(log_lik)(rewards), rtol=1e-9, atol=1e-10)
+    # each side one compiled program (op by op they compiled about a hundred)
+    out = jax.jit(lambda r: demonstration_log_likelihood(r, counts, layout, discount, tau, 500))(rewards)
+    np.testing.assert_allclose(out.log_lik.sum(), jax.jit(log_lik)(rewards), rtol=1e-12)
+    np.testing.assert_allclose(out.grad, jax.jit(jax.grad(log_lik))(rewards), rtol=1e-9, atol=1e-10)
     # d is the expected discounted visitation from the start weights n - gamma m (empirical minus expected)
     n = np.asarray(counts.sum(-1))
     m = np.einsum("ksa,sat->kt", np.asarray(counts), dense_transitions(next_state, prob))
@@ -238,7 +239,8 @@ def test_demonstration_gradient_matches_autodiff_and_occupancy():
     np.testing.assert_allclose(out.visits, d, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(out.grad.sum(1), 0.0, atol=1e-9)  # rewards are identified up to a shift
     # warm starts from the answer stay there
-    warm = demonstration_log_likelihood(rewards, counts, layout, discount, tau, 3, out.values, out.visits)
+    warm = jax.jit(lambda r, v, d: demonstration_log_likelihood(r, counts, layout, discount, tau, 3, v, d))(
+        rewards, out.values, out.visits)
     np.testing.assert_allclose(warm.grad, out.grad, rtol=1e-9, atol=1e-10)
 
 

@@ -97,7 +97,7 @@ def test_gradient_of_log_likelihood_matches_finite_differences():
     z = jnp.asarray([[0, 1, 1, 0, 1, 0], [1, 1, 0, 0, 0, 0]])
     w = jnp.asarray([[0.3, -0.2, 0.5], [-0.4, 0.1, 0.9]])
     flat = em._flat(data)
-    lp, grad = em._log_post_and_grad(w, flat, z.reshape(-1), flat[3].astype(w.dtype))
+    lp, grad = jax.jit(em._log_post_and_grad)(w, flat, z.reshape(-1), flat[3].astype(w.dtype))  # one program
 
     @jax.jit
     def f(w_):
@@ -110,7 +110,8 @@ def test_gradient_of_log_likelihood_matches_finite_differences():
     fd = np.zeros(w.shape)
     for k in range(2):
         for j in range(3):
-            e = jnp.zeros(w.shape).at[k, j].set(eps)
+            e = np.zeros(w.shape)
+            e[k, j] = eps
             fd[k, j] = (f(w + e)[k] - f(w - e)[k]) / (2 * eps)
     np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-8)
 
