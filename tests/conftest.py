@@ -39,7 +39,7 @@ def tiny_ar_demos(tmp_path_factory):
 #: groups of modules that share compiled programs
 SHARED_GROUPS = {
     # the highway irl run of 3 x 40 steps, 2 chains, K = 6: the report's runs, the domain-attribute run of
-    # test_run and the table 3.1 script's irl runs (a subprocess, which reads it from the persistent cache)
+    # test_run and (slow) the table 3.1 script's irl runs (a subprocess, which reads it from the persistent cache)
     "highway_irl": ("test_report.py", "test_scripts_ch3.py"),
 }
 

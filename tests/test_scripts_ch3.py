@@ -19,9 +19,9 @@ import pytest
 
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts"
 TINY = ["--trajectories", "2", "--length", "30", "--sweeps", "2", "--chains", "1", "--num-modes", "5"]
-# table 3.1's runs have the shape and options of tests/test_report.py's highway irl runs, which run before them
-# in the same worker (the xdist group "highway_irl" of tests/conftest.py): the script's irl runs fetch that
-# program from the persistent compilation cache instead of compiling their own
+# table 3.1's runs have the shape and options of tests/test_report.py's highway irl runs (the xdist group
+# "highway_irl" of tests/conftest.py): where the default suite ran first with the same cache folder, as in
+# .ci/run, the script's irl runs fetch that program from the persistent compilation cache
 REPORT_SHAPE = ["--trajectories", "3", "--length", "40", "--sweeps", "2", "--chains", "2", "--num-modes", "6"]
 
 
