@@ -24,6 +24,18 @@ def _assert_every_move_accepted(res, moves=gm.DEFAULT_MOVES):
         assert 0 < acc <= tried, (move, acc, tried)
 
 
+@pytest.fixture(autouse=True)
+def _release_compiled_programs(request):
+    """Drop JAX's compiled programs after each slow test. Every slow test here compiles a sampler of its own (a
+    mutant's is run once), and each compiled CPU program holds about 4,000 memory maps: a worker that kept the
+    slow set's programs passed the kernel's limit of 65,530 maps and aborted inside XLA (twice, at the last
+    mutant, in its persistent-cache write). The module's fixtures keep results, not programs; the three default
+    tests share one program and keep it."""
+    yield
+    if request.node.get_closest_marker("slow"):
+        jax.clear_caches()
+
+
 @pytest.fixture(scope="module")
 def setup():
     return gm.problem()
