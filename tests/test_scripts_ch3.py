@@ -39,12 +39,11 @@ def _table_3_1(tmp, methods):
     return tmp, out
 
 
-def _check_table_3_1(tmp, stdout, comparator):
+def _check_table_3_1(tmp, stdout):
     table = (tmp / "out" / "table_3_1.md").read_text()
     assert table in stdout
-    for row in ("| Expert | 2 |", "| NPBRS | 2 |", "37832") + (("| LDS (AR) | 1 |",) if comparator else ()):
+    for row in ("| Expert | 2 |", "| NPBRS | 2 |", "37832", "| LDS (AR) | 1 |"):
         assert row in table
-    assert ("| LDS (AR) |" in table) == comparator
     # the calibration rows of both runs' demonstrations (npbrs.analysis.calibration), after the table
     calibration = table[table.index("## Calibration"):]
     assert "| experts | 1.000 ± 0.000 |" in calibration  # the greedy experts along the true segmentation
@@ -53,7 +52,7 @@ def _check_table_3_1(tmp, stdout, comparator):
         assert row in calibration
     with open(tmp / "out" / "table_3_1.csv") as fh:
         rows = list(csv.DictReader(fh))
-    want = [("0", "irl"), ("0", "ar"), ("1", "irl")] if comparator else [("0", "irl"), ("1", "irl")]
+    want = [("0", "irl"), ("0", "ar"), ("1", "irl")]
     assert [(row["run"], row["method"]) for row in rows] == want
     assert all(float(row["expert_reward_per_trajectory"]) != 0 for row in rows)
     # held-out columns (npbrs.analysis.heldout) from demonstrations of seed 1000 + r: finite for NPBRS; the
@@ -64,21 +63,20 @@ def _check_table_3_1(tmp, stdout, comparator):
         assert name in header
         irl = [float(row[name]) for row in rows if row["method"] == "irl"]
         assert len(irl) == 2 and all(math.isfinite(x) for x in irl)
-        assert [row[name] for row in rows if row["method"] == "ar"] == ([""] if comparator else [])
+        assert [row[name] for row in rows if row["method"] == "ar"] == [""]
     for row in (row for row in rows if row["method"] == "irl"):  # log-probabilities of discrete actions
         assert float(row["held-out action log-lik/step"]) <= 0 and 0 <= float(row["held-out action accuracy"]) <= 1
         assert float(row["held-out uniform log-lik/step"]) == -math.log(3)  # the highway's 3 actions
     assert "Held-out columns (npbrs.analysis.heldout)" in table and "seed 1000 + r" in table
-    if comparator:
-        assert "not supported" in next(row["held-out error"] for row in rows if row["method"] == "ar")
-        assert "Held-out evaluation failed for some runs" in table
+    assert "not supported" in next(row["held-out error"] for row in rows if row["method"] == "ar")
+    assert "Held-out evaluation failed for some runs" in table
     assert (tmp / "work" / "r1" / "heldout.nc").exists()
 
 
 @pytest.mark.slow
 def test_table_3_1_with_its_ar_comparator_and_figure_3_4(tmp_path):
     tmp, stdout = _table_3_1(tmp_path, "irl,ar")
-    _check_table_3_1(tmp, stdout, comparator=True)
+    _check_table_3_1(tmp, stdout)
     run_script("figure_3_4.py", "--from-runs", str(tmp / "work" / "r0"), "--methods", "irl,ar", "--show", "2",
                "--out", str(tmp / "fig"))
     assert (tmp / "fig" / "figure_3_4.png").stat().st_size > 0
