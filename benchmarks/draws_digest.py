@@ -40,6 +40,12 @@ RUNS = {
 #: summary.json keys that are functions of the draws (no timings)
 SUMMARY_KEYS = ("hamming", "n_skills", "reward_ratio", "n_switches", "heldout", "emission_mode", "chains")
 SKIP = ("time", "wall", "elapsed", "seconds")
+#: keys of summary.json's held-out figures that name files (a temporary directory per run), not draws
+PATHS = ("demos",)
+
+
+def _clean(value):
+    return {k: v for k, v in value.items() if k not in PATHS} if isinstance(value, dict) else value
 
 
 def _data(name: str, work: Path) -> str:
@@ -96,7 +102,7 @@ def digest_run(run_dir: Path) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in SUMMARY_KEYS:
         if key in summary:
-            out[f"summary/{key}"] = summary[key]
+            out[f"summary/{key}"] = _clean(summary[key])
     return out
 
 
@@ -136,7 +142,7 @@ def main(argv=None) -> int:
                 print(f"{name}: not in {args.compare}")
                 bad += 1
                 continue
-            old = recorded[name]
+            old = {k: _clean(v) for k, v in recorded[name].items()}
             for key in sorted(set(old) | set(entries)):
                 if old.get(key) != entries.get(key):
                     print(f"  DIFFERS {name} {key}: {old.get(key)} -> {entries.get(key)}")

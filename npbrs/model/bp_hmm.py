@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
-from jax.scipy.special import betaln, gammaln
+from jax.scipy.special import gammaln
 from numpyro.distributions import constraints
 
 from npbrs.model import durations
@@ -170,7 +170,10 @@ def log_feature_prior_collapsed(F, alpha):
     N, K = F.shape
     m = F.sum(0).astype(jnp.result_type(float))
     a = alpha / K
-    return jnp.sum(betaln(m + a, N - m + 1.0) - betaln(a, 1.0))
+    # log B(x, y) by log-gammas (B(a, 1) = 1 / a): jax's betaln is a series of several hundred operations, which
+    # the sweep's split-merge and shared births compiled four times over; the arguments here are at most N + 1
+    x, y = m + a, N - m + 1.0
+    return jnp.sum(gammaln(x) + gammaln(y) - gammaln(x + y) + jnp.log(a))
 
 
 def transition_counts(z, mask, num_modes, min_duration: int = 1):

@@ -111,8 +111,8 @@ def birth_death(key, state: BPHMMState, data, log_lik, emission: Emission, confi
         theta_new = jax.tree.map(lambda a, b: jnp.where(birth, a, b), theta_star_i, theta_p0_i)
         theta_old = tree_take(theta, k)
         one = lambda t: jax.tree.map(lambda x: x[None], t)
-        lp0_new = emission.log_prior(one(theta_new))[0]
-        lp0_old = emission.log_prior(one(theta_old))[0]
+        # both parameters' prior densities in one batched call (one copy of the prior in the program)
+        lp0_new, lp0_old = emission.log_prior(jax.tree.map(lambda a, b: jnp.stack([a, b]), theta_new, theta_old))
         log_q_old = emission.log_proposal_from(theta_old, data, context_i)
         col_new = emission.log_likelihood(one(theta_new), data)[..., 0]  # (N, T)
         ll_i_new = ll_all[i].at[:, k].set(col_new[i])

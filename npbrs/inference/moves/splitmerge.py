@@ -28,10 +28,12 @@ def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
     r"""log q(k | k_a) of choosing the second anchor feature k among the features f_j of sequence j:
     weight 1 for k = k_a (a split) and, for k != k_a, the clipped marginal-likelihood ratio of merging,
     :math:`\log m(X_{k_a} \cup X_k) - \log m(X_{k_a}) - \log m(X_k)` (Hughes et al. 2012). Returns (K,)."""
-    lm = emission.log_marginal(stats)
+    K = f_j.shape[0]
     merged = jax.tree.map(lambda x: x + x[k_a], stats)
-    ratio = emission.log_marginal(merged) - lm - lm[k_a]
-    K = lm.shape[0]
+    # the K modes and the K merges in one call of the emission's marginal likelihood (one copy in the program)
+    lm2 = emission.log_marginal(jax.tree.map(lambda a, b: jnp.concatenate([a, b]), stats, merged))
+    lm = lm2[:K]
+    ratio = lm2[K:] - lm - lm[k_a]
     logw = jnp.where(jnp.arange(K) == k_a, 0.0, jnp.clip(ratio, -clip, clip))
     logw = jnp.where(f_j, logw, _NEG_INF)
     return logw - logsumexp(logw)
@@ -215,9 +217,11 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     stats_new = emission.suff_stats(data, onehot(z_new))
     # the reverse move's choice of partner, in the proposed state: kb after a split, k_i after a merge
     sel_rev = _partner_log_probs(stats_new, emission, F_new[j], ki, clip)[jnp.where(is_split, kb, ki)]
+    # both states' collapsed joints in one batched evaluation: one copy of the program instead of two
     target = lambda F_, z_, st_: collapsed_log_joint(F_, z_, data, emission, state.alpha, state.gamma,
                                                     state.kappa, st_, min_duration)
-    d_target = target(F_new, z_new, stats_new) - target(F, z, stats)
+    both = jax.vmap(target)(*jax.tree.map(lambda a, b: jnp.stack([a, b]), (F_new, z_new, stats_new), (F, z, stats)))
+    d_target = both[0] - both[1]
     log_hastings = _split_merge_log_hastings(is_split, sel_fwd[kj], sel_rev, log_q_alloc, E, F[i].sum(),
                                              F_new[i].sum())
     valid = jnp.where(is_split, E > 0, same | (~F[i, kj] & ~F[j, ki]))
