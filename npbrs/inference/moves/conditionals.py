@@ -32,6 +32,7 @@ from npbrs.inference.state import (
 )
 from npbrs.model.bp_hmm import transition_counts
 from npbrs.model.emissions.base import Emission
+from npbrs.model import variates
 
 __all__ = [
     "ZInfo",
@@ -96,7 +97,7 @@ def sample_eta(key, F, z, mask, gamma, kappa, min_duration: int = 1):
     conc = gamma + kappa * jnp.eye(K, dtype=dtype)
     shape_g = conc[None] + jnp.where(owned, counts, 0.0)
     shape_c = (Ff.sum(-1, keepdims=True) * gamma + kappa) * jnp.ones((N, K), dtype)
-    logs = jax.random.loggamma(key, jnp.concatenate([shape_g, shape_c[..., None]], -1), dtype=dtype)
+    logs = variates.loggamma(key, jnp.concatenate([shape_g, shape_c[..., None]], -1), dtype=dtype)
     log_g, log_c = logs[..., :K], logs[..., K]
     log_g_owned = jnp.where(owned, log_g, _NEG_INF)
     log_pi = log_g_owned - logsumexp(log_g_owned, -1, keepdims=True)
@@ -158,7 +159,7 @@ def sample_omega_alpha(key, F, alpha, config: SamplerConfig):
                                jnp.log(jnp.asarray(alpha, dtype))[None], config.hyper_steps, config.hyper_step_size)
         alpha = jnp.exp(la[0])
     shapes = jnp.concatenate([alpha / K + m, N - m + 1.0])
-    lg = jax.random.loggamma(k_w, shapes, dtype=dtype)
+    lg = variates.loggamma(k_w, shapes, dtype=dtype)
     log_omega = lg[:K] - jnp.logaddexp(lg[:K], lg[K:])
     return jnp.maximum(log_omega, jnp.log(jnp.finfo(dtype).tiny)), alpha, acc
 

@@ -26,6 +26,7 @@ from jax.scipy.special import multigammaln
 
 from npbrs.errors import ConfigError, InputError
 from npbrs.model.emissions.base import Emission
+from npbrs.model import variates
 
 __all__ = ["ARGaussian", "ARParams", "ARData", "ARStats"]
 
@@ -277,7 +278,7 @@ def _wishart_chol(key, nu, scale_chol):
     k_chi, k_norm = jax.random.split(key)
     batch = scale_chol.shape[:-2]
     df = nu[..., None] - jnp.arange(D, dtype=scale_chol.dtype)
-    chi2 = 2.0 * jax.random.gamma(k_chi, 0.5 * df, dtype=scale_chol.dtype)
+    chi2 = 2.0 * variates.gamma(k_chi, 0.5 * df, dtype=scale_chol.dtype)
     normals = jax.random.normal(k_norm, batch + (D, D), scale_chol.dtype)
     B = jnp.tril(normals, -1) + jnp.sqrt(chi2)[..., None] * jnp.eye(D, dtype=scale_chol.dtype)
     return scale_chol @ B

@@ -63,6 +63,7 @@ from jax.scipy.special import gammaln
 from npbrs.model.mdp import TabularMDP, validate_demonstrations_fit, validate_mdp
 from npbrs.model.emissions import optim
 from npbrs.model.emissions.base import Emission, tree_take
+from npbrs.model import variates
 from npbrs.model.planning import (
     boltzmann_log_policy,
     demonstration_log_likelihood,
@@ -322,7 +323,7 @@ class MaxEntIRL(Emission):
             tau = jnp.full((num_modes,), self.tau)
         else:
             a, b = self.tau_prior
-            tau = jax.random.gamma(key_tau, a, (num_modes,)) / b
+            tau = variates.gamma(key_tau, a, (num_modes,)) / b
         return w, tau
 
     def sample_prior(self, key, num_modes: int) -> IRLParams:
