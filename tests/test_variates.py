@@ -66,3 +66,11 @@ def test_the_program_is_a_fraction_of_jax_loggammas():
     ours = len(jax.jit(variates.loggamma).lower(k, a).compile().as_text())
     theirs = len(jax.jit(jax.random.loggamma).lower(k, a).compile().as_text())
     assert ours < 0.4 * theirs, (ours, theirs)
+
+
+def test_shapes_without_a_draw_give_nan_not_a_hang():
+    """A NaN, infinite or negative shape (a chain gone non-finite) ends at once with NaN, a zero shape with
+    log 0 (the point mass at 0); the valid elements of the same call keep their draws."""
+    a = jnp.asarray([2.0, jnp.nan, jnp.inf, 0.0, -1.0, 0.5])
+    lx = np.asarray(jax.jit(variates.loggamma)(jax.random.key(2), a))
+    assert np.isfinite(lx[[0, 5]]).all() and np.isnan(lx[[1, 2, 4]]).all() and lx[3] == -np.inf, lx

@@ -25,6 +25,8 @@ __all__ = ["gamma", "loggamma"]
 
 #: proposals per element and round; each is accepted with probability at least 0.95
 CANDIDATES = 4
+#: rounds before an element that accepted nothing is given up as NaN (see :func:`loggamma`)
+MAX_ROUNDS = 64
 
 
 def _uniforms(key, shape, dtype):
@@ -79,11 +81,16 @@ def loggamma(key, a, shape=None, dtype=None, candidates: int = CANDIDATES):
         u_boost = jnp.where(r == 0, u[-1], u_boost)
         return r + 1, done | take, jnp.where(take, log_new, log_x), u_boost
 
+    # a shape that is not a positive finite number has no draw: NaN at once (0 for a = 0, as in jax) (the sampler's guards see it), and
+    # so after MAX_ROUNDS rounds, which an element of a valid shape needs with probability below 0.05 ** 256
+    valid = jnp.isfinite(a) & (a > 0)
     zeros = jnp.zeros(shape, dtype)
-    init = (jnp.zeros((), jnp.int32), jnp.zeros(shape, bool), zeros, zeros)
-    _, _, log_x, u_boost = jax.lax.while_loop(lambda carry: ~jnp.all(carry[1]), body, init)
+    init = (jnp.zeros((), jnp.int32), ~valid, zeros, zeros)
+    rounds, done, log_x, u_boost = jax.lax.while_loop(
+        lambda carry: ~jnp.all(carry[1]) & (carry[0] < MAX_ROUNDS), body, init)
     # log U = -E with E = -log(1 - U) ~ Exp(1), finite
-    return log_x + jnp.where(boost, jnp.log1p(-u_boost) / jnp.where(boost, a, 1.0), 0.0)
+    log_x = log_x + jnp.where(boost, jnp.log1p(-u_boost) / jnp.where(boost, a, 1.0), 0.0)
+    return jnp.where(valid & done, log_x, jnp.where(a == 0, -jnp.inf, jnp.nan))  # Gamma(0) is the point 0
 
 
 def gamma(key, a, shape=None, dtype=None, candidates: int = CANDIDATES):
