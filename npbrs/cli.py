@@ -13,13 +13,20 @@ def _prepare_environment() -> None:
     prepare_environment()
 
 
+def _only_help(args) -> bool:
+    """Whether the command line asks for help and nothing else (no command runs, so JAX is not needed)."""
+    return not args or "--help" in args
+
+
 def main(argv=None) -> int:
     """Entry point of the console script."""
     _prepare_environment()
-    from npbrs._jaxsetup import configure_jax
+    if not _only_help(sys.argv[1:] if argv is None else list(argv)):
+        # JAX (about a second to import) only for a command that runs; help prints at once
+        from npbrs._jaxsetup import configure_jax
 
-    configure_jax()
-    import numpyro  # noqa: F401  (before arviz)
+        configure_jax()
+        import numpyro  # noqa: F401  (before arviz)
 
     from npbrs._app import app
     from npbrs.errors import NpbrsError

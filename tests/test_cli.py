@@ -136,3 +136,16 @@ def test_sweep_refusals(tiny_ar_demos, tmp_path, capsys):
     assert status == 2 and r"[variants.a] has unknown option(s) colour" in err
     status, _, err = _cli(capsys, "sweep", tmp_path / "none.nc", "--out", tmp_path / "s")
     assert status == 2 and "none.nc" in err and err.count("\n") == 1
+
+
+def test_help_prints_without_importing_jax():
+    """`npbrs --help` and a command's --help print at once: JAX is set up only for a command that runs."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom npbrs.cli import main\n"
+            "assert main(['--help']) == 0 and main(['run', '--help']) == 0\n"
+            "assert 'jax' not in sys.modules, 'help imported jax'\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("Usage:") == 2 and "--time-limit" in proc.stdout
