@@ -51,13 +51,16 @@ def test_tiny_shapes_are_finite_in_log_space(a):
 
 
 def test_dtypes_and_broadcasting():
+    # jitted, as the sweep calls them (op by op, each call would compile its while loop's pieces separately)
+    gamma = jax.jit(variates.gamma, static_argnums=(2,))
+    loggamma = jax.jit(variates.loggamma)
     a = jnp.asarray([[0.5], [3.0]], jnp.float32)
-    x = variates.gamma(jax.random.key(0), a, (2, 7))
+    x = gamma(jax.random.key(0), a, (2, 7))
     assert x.shape == (2, 7) and x.dtype == jnp.float32 and bool(jnp.all(x > 0))
-    assert variates.loggamma(jax.random.key(0), jnp.ones((3, 4))).shape == (3, 4)
-    assert variates.loggamma(jax.random.key(0), 2.0).shape == ()
-    same = variates.loggamma(jax.random.key(4), jnp.full((5,), 2.0))
-    assert np.array_equal(same, variates.loggamma(jax.random.key(4), jnp.full((5,), 2.0)))  # one key, one draw
+    assert loggamma(jax.random.key(0), jnp.ones((3, 4))).shape == (3, 4)
+    assert loggamma(jax.random.key(0), 2.0).shape == ()
+    same = loggamma(jax.random.key(4), jnp.full((5,), 2.0))
+    assert np.array_equal(same, loggamma(jax.random.key(4), jnp.full((5,), 2.0)))  # one key, one draw
 
 
 def test_the_program_is_a_fraction_of_jax_loggammas():
