@@ -3,6 +3,8 @@ refusing to overwrite, --overwrite, --time-limit, --resume, compare, skills expo
 run uses the suite's shared tiny shape (tests/tiny.py), so one compiled program serves the whole file."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -140,9 +142,6 @@ def test_sweep_refusals(tiny_ar_demos, tmp_path, capsys):
 
 def test_help_prints_without_importing_jax():
     """`npbrs --help` and a command's --help print at once: JAX is set up only for a command that runs."""
-    import subprocess
-    import sys
-
     code = ("import sys\nfrom npbrs.cli import main\n"
             "assert main(['--help']) == 0 and main(['run', '--help']) == 0\n"
             "assert 'jax' not in sys.modules, 'help imported jax'\n")

@@ -7,7 +7,7 @@ sweep (the AR emission's Wishart draws, its prior draws for births, eta's Dirich
 fifth of the sweep's compile time.
 
 :func:`loggamma` is the same sampler with the trials batched: every element gets ``candidates`` proposals
-at once (one normal and one uniform draw for the whole array) and keeps the first it accepts; an element that
+at once (from one uniform draw for the whole array) and keeps the first it accepts; an element that
 accepts none (probability below 0.05 ** candidates) draws another batch, in a while loop that runs once unless
 that happens. The first accepted proposal of a sequence of independent trials is an exact draw, so the
 variates have exactly the Gamma(a, 1) distribution (tests/test_variates.py checks it against the CDF, also
@@ -29,22 +29,12 @@ CANDIDATES = 4
 MAX_ROUNDS = 64
 
 
-def _uniforms(key, shape, dtype):
-    """Uniforms on [0, 1) from one call of the key's bit generator (as ``jax.random.uniform`` makes them)."""
-    info = jnp.finfo(dtype)
-    width = {16: jnp.uint16, 32: jnp.uint32, 64: jnp.uint64}[info.bits]
-    bits = jax.random.bits(key, shape, width)
-    one = jax.lax.bitcast_convert_type(jnp.asarray(1.0, dtype), width)
-    mantissa = jax.lax.shift_right_logical(bits, jnp.asarray(info.bits - info.nmant, width))
-    return jax.lax.bitcast_convert_type(mantissa | one, dtype) - 1.0
-
-
 def loggamma(key, a, shape=None, dtype=None, candidates: int = CANDIDATES):
     r"""log of Gamma(a, 1) variates (Marsaglia and Tsang 2000), exact, finite for tiny ``a``.
 
-    Each round takes all its randomness from one call of the bit generator: ``candidates`` normals (Box and
-    Muller, in pairs), ``candidates`` uniforms for the acceptance test and, in the first round, the uniform
-    of the boost.
+    Each round takes all its randomness from one uniform draw (one call of the bit generator): ``candidates``
+    normals (Box and Muller, in pairs), ``candidates`` uniforms for the acceptance test and, in the first round,
+    the uniform of the boost.
 
     Parameters
     ----------
@@ -66,7 +56,7 @@ def loggamma(key, a, shape=None, dtype=None, candidates: int = CANDIDATES):
 
     def body(carry):
         r, done, log_x, u_boost = carry
-        u = _uniforms(jax.random.fold_in(key, r), (2 * pairs + candidates + 1,) + shape, dtype)
+        u = jax.random.uniform(jax.random.fold_in(key, r), (2 * pairs + candidates + 1,) + shape, dtype)
         radius = jnp.sqrt(-2.0 * jnp.log1p(-u[:pairs]))  # 1 - u is in (0, 1]
         angle = (2.0 * jnp.pi) * u[pairs:2 * pairs]
         x = jnp.concatenate([radius * jnp.cos(angle), radius * jnp.sin(angle)])[:candidates]
@@ -81,12 +71,12 @@ def loggamma(key, a, shape=None, dtype=None, candidates: int = CANDIDATES):
         u_boost = jnp.where(r == 0, u[-1], u_boost)
         return r + 1, done | take, jnp.where(take, log_new, log_x), u_boost
 
-    # a shape that is not a positive finite number has no draw: NaN at once (0 for a = 0, as in jax) (the sampler's guards see it), and
-    # so after MAX_ROUNDS rounds, which an element of a valid shape needs with probability below 0.05 ** 256
+    # a shape that is not a positive finite number has no draw: NaN at once (the sampler's guards see it; a = 0
+    # gives log 0, as in jax), and so after MAX_ROUNDS rounds, which a valid shape needs with probability < 0.05**256
     valid = jnp.isfinite(a) & (a > 0)
     zeros = jnp.zeros(shape, dtype)
     init = (jnp.zeros((), jnp.int32), ~valid, zeros, zeros)
-    rounds, done, log_x, u_boost = jax.lax.while_loop(
+    _, done, log_x, u_boost = jax.lax.while_loop(
         lambda carry: ~jnp.all(carry[1]) & (carry[0] < MAX_ROUNDS), body, init)
     # log U = -E with E = -log(1 - U) ~ Exp(1), finite
     log_x = log_x + jnp.where(boost, jnp.log1p(-u_boost) / jnp.where(boost, a, 1.0), 0.0)
