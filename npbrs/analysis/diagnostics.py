@@ -14,10 +14,15 @@ Gelman et al. and of Stan's warm-up), :func:`diagnose` computes with ArviZ
   worth for the centre and for the 5% / 95% quantiles of the distribution;
 - the Monte Carlo standard error (MCSE) of the posterior mean;
 
-and says in words what they mean. A quantity *agrees* when R-hat <= ``rhat_max`` (default 1.01, the
-threshold of Vehtari et al.) and is *well sampled* when both ESS are >= ``ess_min`` (default 100). A
-quantity that never moves is judged directly: constant at the same value in every chain agrees (R-hat is
-undefined there), constant at different values per chain is the clearest possible disagreement.
+and says in words what they mean. A quantity is *well sampled* when both ESS are >= ``ess_min`` (default
+100) and *agrees* when its R-hat is at most the larger of ``rhat_max`` (default 1.01, Vehtari et al.'s) and
+:func:`npbrs.analysis.rhat_bound.rhat_noise`: what converged chains exceed with probability
+``rhat_noise_level`` (0.005) at the quantity's effective draws. Vehtari et al.'s 1.01 presumes four chains
+and an ESS above 400: two converged chains of 150 kept draws (106 effective) exceeded it for 56% of
+quantities, so all eight quantities of a run would pass together in 0.2% of runs
+(docs/results/rhat_calibration.md). A quantity that never moves is judged directly: constant at the same value
+in every chain agrees (R-hat is undefined there), constant at different values per chain is the clearest
+possible disagreement.
 
 The segmentation z itself is judged from the thinned draws of ``z_draws.nc`` after the burn-in
 (:func:`npbrs.inference.metrics.z_convergence`), with measures that need no label alignment between chains:
@@ -54,6 +59,7 @@ import xarray as xr
 
 from npbrs.errors import ConfigError, InputError
 from npbrs.inference.record import LABEL_INVARIANT, MOVES, THETA_DEPENDENT  # the record's names (re-exported)
+from npbrs.analysis.rhat_bound import RHAT_NOISE_LEVEL, rhat_noise
 from npbrs.inference.rundir import Run, load_run  # the run directory's reader (re-exported: users load runs here)
 
 __all__ = [
@@ -69,19 +75,22 @@ __all__ = [
     "ZConvergence",
     "THETA_DEPENDENT",
     "run_mode",
+    "rhat_noise",
+    "RHAT_NOISE_LEVEL",
 ]
 
 #: fewer kept draws per chain than this leave R-hat and ESS undefined
 MIN_DRAWS = 4
-
 
 @dataclass(frozen=True)
 class QuantityDiagnostics:
     """Convergence figures of one label-invariant quantity over the kept draws of all chains.
 
     ``rhat``, ``ess_bulk``, ``ess_tail``, ``mcse_mean`` are None where undefined (one chain for R-hat, a
-    constant quantity, too few draws). ``ok`` is True (agrees, well sampled), False (disagrees or too few
-    effective draws) or None (cannot tell). ``status`` is one word for tables: agree, constant, disagree,
+    constant quantity, too few draws). ``rhat_bound`` is the R-hat above which the chains disagree: the larger
+    of ``rhat_max`` and :func:`rhat_noise` at the sum of the chains' own bulk ESS (each chain alone). ``ok`` is
+    True (agrees, well sampled), False (disagrees or too few effective draws) or None (cannot tell).
+    ``status`` is one word for tables: agree, constant, disagree,
     low-ess, one-chain, too-few-draws or undefined; ``verdict`` says it in a sentence.
     """
 
@@ -95,6 +104,7 @@ class QuantityDiagnostics:
     ok: bool | None
     verdict: str
     status: str
+    rhat_bound: float | None = None  # the R-hat above which the chains disagree (rhat_max or rhat_noise)
 
     @property
     def disagrees(self) -> bool:
@@ -158,6 +168,7 @@ class Diagnostics:
     mode: str = "exact"
     verdict_uses: tuple = ()
     z: ZConvergence | None = None
+    rhat_noise_level: float | None = RHAT_NOISE_LEVEL
 
     @property
     def point_fit(self) -> bool:
@@ -165,8 +176,10 @@ class Diagnostics:
         return self.mode == "map"
 
     def table(self) -> list[dict]:
-        """One row per quantity: name, mean, sd, rhat, ess_bulk, ess_tail, mcse_mean, status, verdict."""
-        return [dict(quantity=q.name, mean=q.mean, sd=q.sd, rhat=q.rhat, ess_bulk=q.ess_bulk,
+        """One row per quantity: name, mean, sd, rhat, rhat_bound, ess_bulk, ess_tail, mcse_mean, status and
+        verdict."""
+        return [dict(quantity=q.name, mean=q.mean, sd=q.sd, rhat=q.rhat, rhat_bound=q.rhat_bound,
+                     ess_bulk=q.ess_bulk,
                      ess_tail=q.ess_tail, mcse_mean=q.mcse_mean, status=q.status, verdict=q.verdict)
                 for q in self.quantities]
 
@@ -185,7 +198,8 @@ def _fmt(x: float) -> str:
     return f"{x:.6g}"
 
 
-def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min: float) -> QuantityDiagnostics:
+def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min: float,
+                       noise_level: float | None = RHAT_NOISE_LEVEL) -> QuantityDiagnostics:
     """Diagnostics of one (chain, draw) quantity."""
     import numpyro  # noqa: F401  (numpyro before arviz)
     import arviz as az
@@ -219,10 +233,24 @@ def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min
         return QuantityDiagnostics(name, mean, sd, None, ess_bulk, ess_tail, mcse, None,
                                    f"R-hat of {name} is not computable (a chain barely moves): run longer",
                                    "undefined")
-    if rhat is not None and rhat > rhat_max:
+    bound = rhat_max
+    if chains > 1 and noise_level is not None:
+        # the chains' own effective draws, each chain alone: the pooled ESS shrinks when the chains' means
+        # differ, which would loosen the bound exactly where the chains disagree
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            own = [_finite_or_none(az.ess(values[c:c + 1], method="bulk")) for c in range(chains)]
+        # a chain constant on its own has no ESS of its own: then the pooled one
+        effective = sum(own) if all(e is not None for e in own) else ess_bulk
+        if effective is not None:
+            bound = max(rhat_max, rhat_noise(effective, chains, noise_level))
+    if rhat is not None and rhat > bound:
         return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, False,
-                                   f"chains disagree on {name} (R-hat {rhat:.2f}): run longer or more chains",
-                                   "disagree")
+                                   f"chains disagree on {name} (R-hat {rhat:.3f}, above {bound:.3f}): run longer "
+                                   "or more chains", "disagree", bound)
+    within = "" if rhat is None or rhat <= rhat_max else (
+        f" (R-hat {rhat:.3f}: within the {bound:.3f} that converged chains of these effective draws reach "
+        "by chance)")
     low = [f"{kind} ESS " + ("n/a" if ess is None else f"{ess:.0f}")
            for kind, ess in (("bulk", ess_bulk), ("tail", ess_tail)) if ess is None or ess < ess_min]
     if chains == 1:
@@ -232,9 +260,10 @@ def _diagnose_quantity(name: str, values: xr.DataArray, rhat_max: float, ess_min
         return QuantityDiagnostics(name, mean, sd, None, ess_bulk, ess_tail, mcse, None, verdict, "one-chain")
     if low:
         return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, False,
-                                   f"chains agree on {name}, but few effective draws ({', '.join(low)}): run longer",
-                                   "low-ess")
-    return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, True, "chains agree", "agree")
+                                   f"chains agree on {name}{within}, but few effective draws ({', '.join(low)}): "
+                                   "run longer", "low-ess", bound)
+    return QuantityDiagnostics(name, mean, sd, rhat, ess_bulk, ess_tail, mcse, True, "chains agree" + within,
+                               "agree", bound)
 
 
 def _acceptance(stats: xr.Dataset) -> tuple:
@@ -276,7 +305,7 @@ def _kept_z(run: Run, burn_in: int) -> np.ndarray:
 
 
 def _z_convergence(run: Run, burn_in: int, rhat_max: float, ess_min: float, coassign_max: float,
-                   hamming_tol: float):
+                   hamming_tol: float, noise_level: float | None = RHAT_NOISE_LEVEL):
     """(ZConvergence, QuantityDiagnostics of hamming_to_consensus) of a run with z draws."""
     from npbrs.inference.metrics import z_convergence
 
@@ -310,7 +339,7 @@ def _z_convergence(run: Run, burn_in: int, rhat_max: float, ess_min: float, coas
                            tuple(float(x) for x in zc["n_skills"].mean(1)), coassign_max, ok, status, verdict)
     values = xr.DataArray(zc["hamming"], dims=("chain", "draw"))
     # z is thinned, so its ESS is shown and not required (n_skills, every sweep, carries z's ESS)
-    q = _diagnose_quantity("hamming_to_consensus", values, rhat_max, 0.0)
+    q = _diagnose_quantity("hamming_to_consensus", values, rhat_max, 0.0, noise_level)
     if q.status == "disagree" and np.all(np.isfinite(ham)) and ham.max() <= hamming_tol:
         q = dataclasses.replace(q, ok=True, status="agree",
                                 verdict=f"every chain within {hamming_tol:.0%} of the consensus segmentation "
@@ -320,7 +349,8 @@ def _z_convergence(run: Run, burn_in: int, rhat_max: float, ess_min: float, coas
 
 
 def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: float = 100.0,
-             coassign_max: float = 0.02, hamming_tol: float = 0.02) -> Diagnostics:
+             coassign_max: float = 0.02, hamming_tol: float = 0.02,
+             rhat_noise_level: float | None = RHAT_NOISE_LEVEL) -> Diagnostics:
     """Convergence diagnostics of a run's label-invariant quantities and of z across its chains (module
     docstring).
 
@@ -331,7 +361,10 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
     burn_in : int, optional
         Sweeps discarded at the start of every chain; default :func:`default_burn_in` (the first half).
     rhat_max : float
-        Largest R-hat at which chains count as agreeing.
+        R-hat up to which chains always count as agreeing.
+    rhat_noise_level : float, optional
+        A quantity's chains also agree up to :func:`rhat_noise` at this level and its bulk ESS (None: at most
+        ``rhat_max``, the fixed threshold alone).
     ess_min : float
         Smallest bulk and tail ESS at which a quantity counts as well sampled.
     coassign_max : float
@@ -356,7 +389,7 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
     if not 0 <= burn_in < draws:
         raise ConfigError(f"burn-in must be in [0, {draws}) sweeps for a run of {draws} sweeps, got {burn_in}")
     kept = posterior.isel(draw=slice(burn_in, None))
-    quantities = tuple(_diagnose_quantity(name, kept[name], rhat_max, ess_min)
+    quantities = tuple(_diagnose_quantity(name, kept[name], rhat_max, ess_min, rhat_noise_level)
                        for name in LABEL_INVARIANT if name in kept)
     acceptance, saturated = (), 0
     if "sample_stats" in draws_tree.children:
@@ -366,7 +399,7 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
             saturated = int(np.asarray(stats["saturated"].values).sum())
     zconv = None
     if isinstance(run, Run) and "z" in run.z_draws and run.z_draws.sizes.get("zdraw", 0) > 0:
-        zconv, q = _z_convergence(run, burn_in, rhat_max, ess_min, coassign_max, hamming_tol)
+        zconv, q = _z_convergence(run, burn_in, rhat_max, ess_min, coassign_max, hamming_tol, rhat_noise_level)
         quantities = quantities + (q,)
     mode = run_mode(run)
     judged = tuple(q for q in quantities if not (mode == "map" and q.name in THETA_DEPENDENT))
@@ -377,14 +410,15 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
         notes.append(f"{saturated} births after the burn-in found every feature slot in use: the truncation "
                      "saturated; rerun with a larger --num-modes")
     return Diagnostics(chains, draws, int(burn_in), quantities, acceptance, verdict, ok, rhat_max, ess_min,
-                       saturated, tuple(notes), mode, uses, zconv)
+                       saturated, tuple(notes), mode, uses, zconv, rhat_noise_level)
 
 
 def _overall(quantities, chains: int, z: ZConvergence | None = None) -> tuple[str, bool | None]:
     """The overall verdict in words and whether the run can be trusted (None: cannot tell), from the judged
     quantities and the chains' co-assignment distance."""
     bad = [q for q in quantities if q.disagrees]
-    parts = [f"{q.name} (R-hat {q.rhat:.2f})" if q.rhat is not None else
+    parts = [f"{q.name} (R-hat {q.rhat:.3f}" + ("" if q.rhat_bound is None else f" > {q.rhat_bound:.3f}") + ")"
+             if q.rhat is not None else
              f"{q.name} (non-finite values)" if "non-finite" in q.verdict else
              f"{q.name} (stuck at a different value in each chain)" for q in bad]
     if z is not None and z.status == "disagree":

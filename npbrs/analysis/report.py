@@ -179,14 +179,18 @@ def _html(run: Run, diag: Diagnostics, images: dict) -> str:
     parts.append(f"<p>The first {diag.burn_in} of {diag.draws} sweeps of every chain are discarded as burn-in "
                  f"(default: the first half); the figures below use the remaining {diag.draws - diag.burn_in} "
                  f"per chain. A quantity's chains agree when the rank-normalised split R-hat is at most "
-                 f"{diag.rhat_max:g}; it is well sampled when its bulk and tail effective sample sizes are at "
-                 f"least {diag.ess_min:g}. Only label-invariant quantities are diagnosed, because skill labels "
+                 f"{diag.rhat_max:g}" + ("" if diag.rhat_noise_level is None else
+                 f", or at most what converged chains of its effective draws reach by chance (probability "
+                 f"{diag.rhat_noise_level:g}; column 'R-hat bound')")
+                 + f"; it is well sampled when its bulk and tail effective sample sizes are at least "
+                 f"{diag.ess_min:g}. Only label-invariant quantities are diagnosed, because skill labels "
                  f"switch between chains.</p>")
     parts.append(f"<p>{html.escape(mode_sentence(diag))}</p>")
-    parts.append(_table(("quantity", "mean", "sd", "R-hat", "bulk ESS", "tail ESS", "MCSE of mean", "verdict"),
-                        [(q.name, q.mean, q.sd, q.rhat, q.ess_bulk, q.ess_tail, q.mcse_mean,
+    parts.append(_table(("quantity", "mean", "sd", "R-hat", "R-hat bound", "bulk ESS", "tail ESS", "MCSE of mean",
+                         "verdict"),
+                        [(q.name, q.mean, q.sd, q.rhat, q.rhat_bound, q.ess_bulk, q.ess_tail, q.mcse_mean,
                           q.verdict if q.name in diag.verdict_uses else f"not in the verdict ({q.verdict})")
-                         for q in diag.quantities], numeric=(1, 2, 3, 4, 5, 6)))
+                         for q in diag.quantities], numeric=(1, 2, 3, 4, 5, 6, 7)))
     parts += _z_html(diag)
     if diag.acceptance:
         parts.append("<h3>Acceptance rates (kept sweeps)</h3>")
