@@ -347,3 +347,28 @@ def test_a_run_made_with_relative_paths_is_read_from_another_directory(demos, tm
     monkeypatch.chdir(tmp_path)  # elsewhere: the relative names would not resolve here
     assert evaluate_run(work / "r")["true_skills"] == 2
     assert evaluate_heldout(work / "r", work / "held.nc")["trajectories"] == 3
+
+
+def test_chains_one_per_device_match_chains_vectorised_on_one_device(demos, tmp_path, monkeypatch):
+    """With one chain per device the chunk traces the sweep of one chain as it is; with several chains per
+    device it vectorises them (npbrs.inference.run._build_chunk). The two programs give the same draws."""
+    import jax
+
+    from npbrs.inference import programs
+
+    assert jax.local_device_count() >= 2  # conftest: two host devices, one chain on each
+    programs.clear()
+    split = run(_cfg(demos, sweeps=4, z_thin=1), tmp_path / "split", progress=False)
+    programs.clear()  # the shared chunk's key does not hold the device count
+    monkeypatch.setattr(jax, "local_device_count", lambda *a, **k: 1)  # both chains vectorised on one device
+    together = run(_cfg(demos, sweeps=4, z_thin=1), tmp_path / "together", progress=False)
+    monkeypatch.undo()
+    programs.clear()
+    assert split["sweeps"] == together["sweeps"] == 4
+    a, b = _posterior(tmp_path / "split"), _posterior(tmp_path / "together")
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_allclose(a[name], b[name], rtol=1e-12, atol=1e-12, err_msg=name)
+    za = xr.open_dataset(tmp_path / "split" / "z_draws.nc", engine="h5netcdf")["z"].values
+    zb = xr.open_dataset(tmp_path / "together" / "z_draws.nc", engine="h5netcdf")["z"].values
+    np.testing.assert_array_equal(za, zb)

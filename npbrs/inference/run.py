@@ -14,6 +14,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -353,9 +354,17 @@ def _build_chunk(sampler: BPHMMSampler, chunk: int, anneal, chains: int):
 
         return jax.lax.fori_loop(0, n, body, (state, rec0))
 
-    batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     # chains split over the host devices (one per core, see npbrs.cli), vectorised within each device
     d = max(x for x in range(1, jax.local_device_count() + 1) if chains % x == 0)
+    if chains // d == 1:
+        # one chain per device: its sweep traced as it is, without vmap over a block of one (batching the
+        # traced sweep was about half of the chunk's tracing)
+        @functools.wraps(one_chain)  # the program's name, jit(one_chain), as the summaries and tests know it
+        def batched(states, keys, start, n, data):
+            one = lambda tree: jax.tree.map(lambda x: x[0], tree)  # noqa: E731
+            return jax.tree.map(lambda x: x[None], one_chain(one(states), keys[0], start, n, data))
+    else:
+        batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     if d == 1:
         return jax.jit(batched), None
     # shard_map under jit rather than pmap: each device runs its block of chains as pmap would, but a pmap keeps
