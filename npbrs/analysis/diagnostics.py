@@ -57,9 +57,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from npbrs.analysis.rhat_bound import RHAT_NOISE_LEVEL, rhat_noise
 from npbrs.errors import ConfigError, InputError
 from npbrs.inference.record import LABEL_INVARIANT, MOVES, THETA_DEPENDENT  # the record's names (re-exported)
-from npbrs.analysis.rhat_bound import RHAT_NOISE_LEVEL, rhat_noise
 from npbrs.inference.rundir import Run, load_run  # the run directory's reader (re-exported: users load runs here)
 
 __all__ = [
@@ -82,6 +82,7 @@ __all__ = [
 #: fewer kept draws per chain than this leave R-hat and ESS undefined
 MIN_DRAWS = 4
 
+
 @dataclass(frozen=True)
 class QuantityDiagnostics:
     """Convergence figures of one label-invariant quantity over the kept draws of all chains.
@@ -90,8 +91,8 @@ class QuantityDiagnostics:
     constant quantity, too few draws). ``rhat_bound`` is the R-hat above which the chains disagree: the larger
     of ``rhat_max`` and :func:`rhat_noise` at the sum of the chains' own bulk ESS (each chain alone). ``ok`` is
     True (agrees, well sampled), False (disagrees or too few effective draws) or None (cannot tell).
-    ``status`` is one word for tables: agree, constant, disagree,
-    low-ess, one-chain, too-few-draws or undefined; ``verdict`` says it in a sentence.
+    ``status`` is one word for tables: agree, constant, disagree, low-ess, one-chain, too-few-draws or
+    undefined; ``verdict`` says it in a sentence.
     """
 
     name: str
@@ -179,8 +180,8 @@ class Diagnostics:
         """One row per quantity: name, mean, sd, rhat, rhat_bound, ess_bulk, ess_tail, mcse_mean, status and
         verdict."""
         return [dict(quantity=q.name, mean=q.mean, sd=q.sd, rhat=q.rhat, rhat_bound=q.rhat_bound,
-                     ess_bulk=q.ess_bulk,
-                     ess_tail=q.ess_tail, mcse_mean=q.mcse_mean, status=q.status, verdict=q.verdict)
+                     ess_bulk=q.ess_bulk, ess_tail=q.ess_tail, mcse_mean=q.mcse_mean, status=q.status,
+                     verdict=q.verdict)
                 for q in self.quantities]
 
 
