@@ -349,6 +349,7 @@ def test_a_run_made_with_relative_paths_is_read_from_another_directory(demos, tm
     assert evaluate_heldout(work / "r", work / "held.nc")["trajectories"] == 3
 
 
+@pytest.mark.slow  # it compiles the vectorised chunk, which no other run of the suite uses (about 18 s)
 def test_chains_one_per_device_match_chains_vectorised_on_one_device(demos, tmp_path, monkeypatch):
     """With one chain per device the chunk traces the sweep of one chain as it is; with several chains per
     device it vectorises them (npbrs.inference.run._build_chunk). The two programs give the same draws."""

@@ -361,8 +361,8 @@ def _build_chunk(sampler: BPHMMSampler, chunk: int, anneal, chains: int):
         # traced sweep was about half of the chunk's tracing)
         @functools.wraps(one_chain)  # the program's name, jit(one_chain), as the summaries and tests know it
         def batched(states, keys, start, n, data):
-            one = lambda tree: jax.tree.map(lambda x: x[0], tree)  # noqa: E731
-            return jax.tree.map(lambda x: x[None], one_chain(one(states), keys[0], start, n, data))
+            state = jax.tree.map(lambda x: x[0], states)
+            return jax.tree.map(lambda x: x[None], one_chain(state, keys[0], start, n, data))
     else:
         batched = jax.vmap(one_chain, in_axes=(0, 0, None, None, None))
     if d == 1:
