@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -27,17 +28,9 @@ import numpy as np
 import xarray as xr
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
 
-
-def chains_ar1(rng, chains: int, n: int, rho: float, delta: float = 0.0) -> np.ndarray:
-    e = rng.normal(size=(chains, n))
-    x = np.empty((chains, n))
-    x[:, 0] = e[:, 0]
-    scale = np.sqrt(1.0 - rho**2)
-    for t in range(1, n):
-        x[:, t] = rho * x[:, t - 1] + scale * e[:, t]
-    x[0] += delta
-    return x
+from ar1_chains import ar1_chains  # noqa: E402  (tests/ar1_chains.py)
 
 
 def rates(rng, chains, n, rho, delta, reps, ess_min):
@@ -47,7 +40,7 @@ def rates(rng, chains, n, rho, delta, reps, ess_min):
 
     fixed, noise, red, ess, bound = [], [], [], [], []
     for _ in range(reps):
-        values = xr.DataArray(chains_ar1(rng, chains, n, rho, delta), dims=("chain", "draw"))
+        values = xr.DataArray(ar1_chains(rng, chains, n, rho, delta), dims=("chain", "draw"))
         a = _diagnose_quantity("q", values, 1.01, ess_min, None)
         b = _diagnose_quantity("q", values, 1.01, ess_min)
         fixed.append(a.status == "disagree")

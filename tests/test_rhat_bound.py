@@ -4,19 +4,14 @@ chains of few effective draws are no longer called unconverged, chains in differ
 import numpy as np
 import pytest
 import xarray as xr
+from ar1_chains import ar1_chains
 
 from npbrs.analysis.diagnostics import _diagnose_quantity, diagnose
 from npbrs.analysis.rhat_bound import rhat_noise
 
 
 def _ar1(rng, chains, n, rho, delta=0.0):
-    e = rng.normal(size=(chains, n))
-    x = np.empty((chains, n))
-    x[:, 0] = e[:, 0]
-    for t in range(1, n):
-        x[:, t] = rho * x[:, t - 1] + np.sqrt(1 - rho**2) * e[:, t]
-    x[0] += delta
-    return xr.DataArray(x, dims=("chain", "draw"))
+    return xr.DataArray(ar1_chains(rng, chains, n, rho, delta), dims=("chain", "draw"))
 
 
 def test_rhat_noise_shrinks_with_effective_draws_and_level():

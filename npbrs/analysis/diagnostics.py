@@ -364,8 +364,8 @@ def diagnose(run, burn_in: int | None = None, rhat_max: float = 1.01, ess_min: f
     rhat_max : float
         R-hat up to which chains always count as agreeing.
     rhat_noise_level : float, optional
-        A quantity's chains also agree up to :func:`rhat_noise` at this level and its bulk ESS (None: at most
-        ``rhat_max``, the fixed threshold alone).
+        A quantity's chains also agree up to :func:`rhat_noise` at this level and the sum of the chains' own
+        bulk ESS (None: at most ``rhat_max``, the fixed threshold alone).
     ess_min : float
         Smallest bulk and tail ESS at which a quantity counts as well sampled.
     coassign_max : float
