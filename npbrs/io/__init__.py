@@ -95,7 +95,9 @@ def read_netcdf(path: str | os.PathLike, source: str, what: str = "netCDF file",
     Any exception while decoding counts as a damaged or foreign file. The file is first read in a child
     process (:func:`probe_netcdf`), so one that makes the HDF5 library loop is reported too; and the
     half-opened file objects a failure leaves behind are collected here, with the errors their finalisers
-    raise (h5netcdf's ``File.close`` on a file it could not open) kept from the user's screen.
+    raise (h5netcdf's ``File.close`` on a file it could not open) kept from the user's screen. That collection
+    examines only the objects made since the read began (the older ones are frozen meanwhile, ``gc.freeze``):
+    a full one takes about half a second in a process that has run a few samplers.
     """
     import gc
     import sys
@@ -104,6 +106,9 @@ def read_netcdf(path: str | os.PathLike, source: str, what: str = "netCDF file",
     failure = None
     saved_hook = sys.unraisablehook
     sys.unraisablehook = lambda unraisable: None
+    freeze = gc.get_freeze_count() <= _FROZEN_AT_IMPORT  # a gc.freeze() made since is left as it is
+    if freeze:
+        gc.freeze()
     try:
         try:
             with xr.open_dataset(path, engine="h5netcdf", **kwargs) as opened:
@@ -114,61 +119,47 @@ def read_netcdf(path: str | os.PathLike, source: str, what: str = "netCDF file",
             gc.collect()
     finally:
         sys.unraisablehook = saved_hook
+        if freeze:
+            gc.unfreeze()
     if failure is not None:
         raise InputError(f"{source}: not a readable {what} ({failure})")
     return ds
 
+
+#: objects the interpreter had frozen (``gc.freeze``) when this module was imported (3.12 starts with a few hundred)
+_FROZEN_AT_IMPORT = __import__("gc").get_freeze_count()
 
 #: seconds a damaged file may take to read before it is declared unreadable (see :func:`probe_netcdf`)
 READ_TIMEOUT = float(os.environ.get("NPBRS_READ_TIMEOUT", "60"))
 
 
 def probe_netcdf(path: str | os.PathLike, source: str, timeout: float | None = None) -> None:
-    """Read a netCDF file completely in a forked child process first, so that a damaged file that sends the
-    HDF5 library into an endless loop (some corrupted attribute records do) is reported instead of hanging.
+    """Read a netCDF file completely in a child process first, so that a damaged file that sends the HDF5
+    library into an endless loop (some corrupted attribute records do) is reported instead of hanging.
 
     The child opens the file, reads every variable and attribute and exits; if it has not finished after
     ``timeout`` seconds (default :data:`READ_TIMEOUT`, ``$NPBRS_READ_TIMEOUT``) it is killed and the file
     reported as unreadable. Whether the child succeeded or failed otherwise, the caller then reads the file
-    itself (so a readable file's errors are reported with their own messages). Where ``os.fork`` is not
-    available this check is skipped.
+    itself (so a readable file's errors are reported with their own messages). A process of up to
+    :data:`npbrs.io.probe.SERVER_ABOVE` resident bytes forks the child itself; a larger one (forking it costs
+    more, and its JAX threads may hold locks) asks a small reader process to (:mod:`npbrs.io.probe`). Where
+    ``os.fork`` is not available this check is skipped.
 
     Raises
     ------
     InputError
         The file could not be read within the time limit.
     """
-    import signal
-    import time
-    import warnings
+    from npbrs.io import probe
 
     if not hasattr(os, "fork"):
         return
     limit = READ_TIMEOUT if timeout is None else timeout
-    with warnings.catch_warnings():  # fork warns in a multithreaded (JAX) process; the child only reads HDF5
-        warnings.simplefilter("ignore")
-        pid = os.fork()
-    if pid == 0:  # the child: read everything, report nothing but the exit status
-        status = 1
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, 2)
-            with xr.open_dataset(path, engine="h5netcdf") as opened:
-                opened.load()
-            status = 0
-        finally:
-            os._exit(status)
-    deadline = time.monotonic() + limit
-    while True:
-        done, _ = os.waitpid(pid, os.WNOHANG)
-        if done:
-            return
-        if time.monotonic() > deadline:
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            raise InputError(f"{source}: not a readable netCDF file (reading it did not finish within {limit:g} s; "
-                             "the file is damaged)")
-        time.sleep(0.005)
+    small = probe.resident_bytes() <= probe.SERVER_ABOVE
+    finished = (probe.fork_probe if small else probe.server_probe)(path, limit)
+    if not finished:
+        raise InputError(f"{source}: not a readable netCDF file (reading it did not finish within {limit:g} s; "
+                         "the file is damaged)")
 
 
 def validate_demonstrations(ds: xr.Dataset, source: str = "<dataset>") -> None:

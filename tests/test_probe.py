@@ -1,0 +1,70 @@
+"""The netCDF probe (npbrs.io.probe): both ways of reading a file in a child process with a time limit report a
+file that makes HDF5 loop, pass a good file, and leave no process behind; the reader process restarts after a
+file it had to be killed for."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import npbrs.io as npbrs_io
+from npbrs.errors import InputError
+from npbrs.io import load_demonstrations, make_demonstrations, probe, save_demonstrations
+
+HANGING = Path(__file__).parent / "data" / "hanging_attribute.nc"
+
+
+@pytest.fixture
+def good_file(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "ok.nc"
+    save_demonstrations(make_demonstrations(state=[rng.normal(size=(6, 2))]), path)
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return not Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+
+
+@pytest.mark.parametrize("how", [probe.fork_probe, probe.server_probe])
+def test_both_probes_pass_a_good_file_and_stop_a_hanging_one(good_file, how):
+    assert how(good_file, 30.0) is True
+    assert how(HANGING, 1.0) is False
+    assert how(good_file, 30.0) is True  # after a kill, the next file is read again
+
+
+def test_the_reader_is_killed_with_its_child_and_restarted(good_file):
+    assert probe.server_probe(good_file, 30.0)
+    first = probe._READER._proc.pid
+    assert probe.server_probe(HANGING, 1.0) is False
+    assert probe._READER._proc is None and not _alive(first)
+    assert probe.server_probe(good_file, 30.0)
+    assert probe._READER._proc.pid != first
+    probe._READER.close()
+    assert probe._READER._proc is None
+
+
+def test_the_reader_path_is_absolute_and_the_start_is_not_timed(good_file, monkeypatch):
+    """A relative path, asked after this process changed its directory, is the caller's file; a fresh reader's
+    start (importing xarray) does not count against a short limit."""
+    probe._READER.close()
+    monkeypatch.chdir(good_file.parent)
+    assert probe.server_probe(good_file.name, 1.0)
+
+
+def test_a_large_process_loads_through_the_reader(good_file, monkeypatch):
+    """Above SERVER_ABOVE resident bytes the loaders go through the reader: a good file loads, the hanging one is
+    an InputError naming it."""
+    monkeypatch.setattr(probe, "SERVER_ABOVE", 0)
+    monkeypatch.setattr(npbrs_io, "READ_TIMEOUT", 2.0)
+    calls = []
+    monkeypatch.setattr(probe, "fork_probe", lambda *a: calls.append(a) or True)
+    assert int(load_demonstrations(good_file)["length"][0]) == 6
+    with pytest.raises(InputError, match=r"hanging_attribute.nc.*did not finish within 2 s"):
+        load_demonstrations(HANGING)
+    assert calls == []  # no fork of this process
