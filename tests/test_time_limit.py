@@ -20,22 +20,26 @@ def test_the_sweep_limit_of_a_run():
 
 
 def test_a_time_limit_without_sweeps_runs_until_its_time(tiny_ar_demos, tmp_path, monkeypatch):
-    """A virtual clock that advances 0.05 s whenever the driver reads it: 60 s of it are far more than the 200
-    sweeps a run without a time limit does, and the run ends at its time, not at a count."""
+    """A virtual clock that advances 1 s whenever the driver reads it: 60 s of it are far more sweeps than a
+    run without a time limit does (its default, 200, is set to 12 here, so that the test runs a few dozen
+    sweeps instead of hundreds), and the run ends at its time, not at a count."""
+    from npbrs.inference import config as config_mod
     from npbrs.inference import run as run_mod
 
     clock = {"now": 1000.0}
 
     def now():
-        clock["now"] += 0.05
+        clock["now"] += 1.0
         return clock["now"]
 
     monkeypatch.setattr(run_mod, "time", types.SimpleNamespace(time=now))
+    monkeypatch.setattr(config_mod, "DEFAULT_SWEEPS", 12)
+    assert RunConfig().sweep_limit() == 12
     cfg = RunConfig(demos=tiny_ar_demos, **tiny.RUN, seed=1, time_limit=60.0, checkpoint_every=1e9)
     assert cfg.sweeps is None
     summary = run_mod.run(cfg, tmp_path / "timed", progress=False)
     assert summary["stopped_by_time_limit"] is True
-    assert DEFAULT_SWEEPS < summary["sweeps"] < MAX_TIMED_SWEEPS
+    assert 12 < summary["sweeps"] < MAX_TIMED_SWEEPS
     assert 0.9 * 60.0 <= clock["now"] - 1000.0 <= 60.0 + 5.0  # it used its time and stopped there
     saved = json.loads((tmp_path / "timed" / "config.json").read_text())
     assert saved["sweeps"] is None and saved["time_limit"] == 60.0  # a resume runs until its time again
