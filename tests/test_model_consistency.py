@@ -27,6 +27,7 @@ from npbrs.model.bp_hmm import (
     log_z_prior_collapsed,
     transition_counts,
 )
+from npbrs.model import variates
 from npbrs.model.emissions.ar_gaussian import ARGaussian, ARParams
 
 K = 3
@@ -372,14 +373,31 @@ def test_z_prior_matches_polya_urn_on_every_path():
 
 def test_z_prior_is_the_model_chain_averaged_over_eta():
     """exp(log_z_prior_collapsed) = E[SwitchingChain(F, eta).prob(z)] with eta drawn from the model's eta site
-    given gamma and kappa (Monte Carlo, z-score per path)."""
+    given gamma and kappa (Monte Carlo, z-score per path).
+
+    The draws come from the site's own distribution (a Gamma of rate 1 and the site's concentrations) by the
+    sweep's exact Gamma sampler (npbrs.model.variates, checked against the CDF in test_variates): JAX's, which
+    sampling the site itself uses, takes about 11 s for these 1.8 million variates on this machine."""
     em, data = _emission(), _data()
     args = _model_args(em, data)
     F = jnp.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0]])
     conditioned = handlers.condition(bp_hmm_model, {"gamma": GAMMA, "kappa": KAPPA, "F": F})
+    kinds = []
 
-    def draw_eta(key):
-        return handlers.trace(handlers.seed(conditioned, key)).get_trace(*args)["eta"]["value"]
+    def eta_site(key):
+        site = handlers.trace(handlers.seed(conditioned, key)).get_trace(*args)["eta"]
+        fn = site["fn"]
+        while isinstance(fn, (dist.Independent, dist.ExpandedDistribution)):
+            fn = fn.base_dist
+        kinds.append(type(fn))
+        shape = site["value"].shape
+        return jnp.broadcast_to(fn.concentration, shape), jnp.broadcast_to(fn.rate, shape)
+
+    conc, rate = jax.jit(eta_site)(jax.random.key(0))
+    assert kinds == [dist.Gamma] and np.all(np.asarray(rate) == 1.0), kinds
+
+    def draw_etas(key, num):
+        return variates.gamma(key, conc, (num,) + conc.shape)
 
     paths = [
         np.array([[0, 0, 0, 0], [1, 1, 1, 0]]),
@@ -388,10 +406,12 @@ def test_z_prior_is_the_model_chain_averaged_over_eta():
     ]
     mask = data.mask
     num = 100_000
-    etas = jax.jit(jax.vmap(draw_eta))(jax.random.split(jax.random.key(9), num))
+    etas = jax.jit(draw_etas, static_argnums=1)(jax.random.key(9), num)
+    path_probs = jax.jit(jax.vmap(lambda e, z: jnp.exp(SwitchingChain(F.astype(bool), e, mask).log_prob(z)),
+                                  in_axes=(0, None)))
     for z in paths:
         z = jnp.asarray(z, jnp.int32)
-        probs = np.asarray(jax.vmap(lambda e: jnp.exp(SwitchingChain(F.astype(bool), e, mask).log_prob(z)))(etas))
+        probs = np.asarray(path_probs(etas, z))
         exact = float(jnp.exp(log_z_prior_collapsed(z, F.astype(bool), mask, GAMMA, KAPPA)))
         zscore = (probs.mean() - exact) / (probs.std(ddof=1) / np.sqrt(num))
         assert abs(zscore) < Z_MAX, (z, probs.mean(), exact, zscore)
