@@ -68,3 +68,14 @@ def test_a_large_process_loads_through_the_reader(good_file, monkeypatch):
     with pytest.raises(InputError, match=r"hanging_attribute.nc.*did not finish within 2 s"):
         load_demonstrations(HANGING)
     assert calls == []  # no fork of this process
+
+
+def test_without_a_reader_the_probe_forks(good_file, monkeypatch):
+    """Where no reader process can be started (no interpreter at sys.executable), the probe forks this process,
+    and does not try to start one again."""
+    reader = probe._Reader()
+    monkeypatch.setattr(probe, "_READER", reader)
+    monkeypatch.setattr(probe.sys, "executable", str(good_file.parent / "no-python"))
+    assert probe.server_probe(good_file, 30.0) is True
+    assert probe.server_probe(HANGING, 1.0) is False  # by the fork
+    assert reader._unavailable and reader._proc is None

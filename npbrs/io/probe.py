@@ -107,16 +107,22 @@ class _Reader:
         self._proc: subprocess.Popen | None = None
         self._lock = threading.Lock()
         self._registered = False
+        self._unavailable = False  # a reader could not be started: this process forks itself from then on
 
     def _start(self) -> subprocess.Popen | None:
-        proc = subprocess.Popen([sys.executable, "-P", "-c", _READER_CODE], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            proc = subprocess.Popen([sys.executable, "-P", "-c", _READER_CODE], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+        except OSError:  # no interpreter to start (an embedded Python)
+            self._unavailable = True
+            return None
         if not self._registered:
             atexit.register(self.close)
             self._registered = True
         ready, _, _ = select.select([proc.stdout], [], [], START_TIMEOUT)
-        if not ready or proc.stdout.readline() != b"ready\n":  # no Python or no xarray there: nothing to ask
+        if not ready or proc.stdout.readline() != b"ready\n":  # no xarray there, or it did not start
             self._kill(proc)
+            self._unavailable = True
             return None
         return proc
 
@@ -128,12 +134,20 @@ class _Reader:
             proc.kill()
         proc.wait()
         for stream in (proc.stdin, proc.stdout):
-            stream.close()
+            try:
+                stream.close()
+            except OSError:  # a path still buffered for a reader that is gone
+                pass
 
     def probe(self, path: str | os.PathLike, limit: float) -> bool | None:
         """True: read within ``limit`` seconds; False: not (the reader is killed); None: no reader to ask."""
         with self._lock:
-            if self._proc is None or self._proc.poll() is not None:
+            if self._unavailable:
+                return None
+            if self._proc is not None and self._proc.poll() is not None:  # it died: its pipes closed, a new one
+                self._kill(self._proc)
+                self._proc = None
+            if self._proc is None:
                 self._proc = self._start()
             proc = self._proc
             if proc is None:
