@@ -49,12 +49,18 @@ def test_the_reader_is_killed_with_its_child_and_restarted(good_file):
     assert probe._READER._proc is None
 
 
-def test_the_reader_path_is_absolute_and_the_start_is_not_timed(good_file, monkeypatch):
-    """A relative path, asked after this process changed its directory, is the caller's file; a fresh reader's
-    start (importing xarray) does not count against a short limit."""
+def test_a_relative_path_is_the_callers_file_after_a_change_of_directory(good_file, monkeypatch):
+    """The reader started in another directory: a relative path still names the caller's file (the hanging one
+    must time out, not be missed as a file the reader cannot find, which would end at once)."""
+    assert probe.server_probe(good_file, 30.0)  # the reader runs, started from this directory
+    monkeypatch.chdir(HANGING.parent)
+    assert probe.server_probe(HANGING.name, 1.0) is False
+
+
+def test_the_readers_start_is_not_timed(good_file):
+    """A fresh reader's start (a Python importing xarray, 0.4-0.7 s here) does not count against the limit."""
     probe._READER.close()
-    monkeypatch.chdir(good_file.parent)
-    assert probe.server_probe(good_file.name, 1.0)
+    assert probe.server_probe(good_file, 0.3) is True
 
 
 def test_a_large_process_loads_through_the_reader(good_file, monkeypatch):
