@@ -377,7 +377,7 @@ def test_z_prior_is_the_model_chain_averaged_over_eta():
 
     The draws come from the site's own distribution (a Gamma of rate 1 and the site's concentrations) by the
     sweep's exact Gamma sampler (npbrs.model.variates, checked against the CDF in test_variates): JAX's, which
-    sampling the site itself uses, takes about 11 s for these 1.8 million variates on this machine."""
+    sampling the site itself uses, takes about 9 s for these 1.8 million variates on this machine."""
     em, data = _emission(), _data()
     args = _model_args(em, data)
     F = jnp.array([[1.0, 0.0, 1.0], [1.0, 1.0, 1.0]])
