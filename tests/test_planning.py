@@ -176,6 +176,46 @@ def test_transitions_layout_is_the_successor_map_and_its_transpose():
                                                                              1.3, 50)[1], rtol=1e-12)
 
 
+def factored_mdp(seed, num_positions=4, num_exogenous=5, num_actions=3, num_branches=4):
+    """An agent position moved by the action and an exogenous chain it cannot touch (the structure of
+    npbrs.domains.factored): P((p', e') | (p, e), a) = [p' = move(p, a)] P_exo(e' | e), padded branches."""
+    rng = np.random.default_rng(seed)
+    move = rng.integers(0, num_positions, (num_positions, num_actions))
+    exo_next = rng.integers(0, num_exogenous, (num_exogenous, num_branches))
+    exo_prob = rng.dirichlet(np.ones(num_branches), num_exogenous) * (rng.random((num_exogenous, num_branches)) < 0.7)
+    exo_prob[:, 0] += 0.1
+    exo_prob /= exo_prob.sum(1, keepdims=True)
+    p, e = np.divmod(np.arange(num_positions * num_exogenous), num_exogenous)
+    next_state = (move[p][:, :, None] * num_exogenous + exo_next[e][:, None, :]).astype(np.int32)
+    prob = np.broadcast_to(exo_prob[e][:, None, :], next_state.shape).copy()
+    return next_state, prob, rng
+
+
+def test_pairs_with_one_successor_distribution_share_a_row_bit_for_bit():
+    next_state, prob, rng = factored_mdp(3)
+    shared, plain = transitions(next_state, prob, width=2), transitions(next_state, prob, width=2, distinct=False)
+    num_states, num_actions, _ = next_state.shape
+    distinct = {(tuple(next_state[s, a][prob[s, a] > 0]), tuple(prob[s, a][prob[s, a] > 0]))
+                for s in range(num_states) for a in range(num_actions)}
+    assert shared.forward_index is not None and plain.forward_index is None
+    assert np.asarray(shared.forward_index).max() + 1 == len(distinct) < num_states * num_actions
+    dense = dense_transitions(next_state, prob).reshape(num_states * num_actions, num_states)
+    np.testing.assert_allclose(sparse_to_dense(shared.forward, num_states)[np.asarray(shared.forward_index)], dense,
+                               atol=1e-15)
+    rewards = jnp.asarray(rng.normal(size=(3, num_states)))
+    counts = jnp.asarray(rng.random((3, num_states, num_actions)) * (rng.random((3, num_states, num_actions)) < 0.3))
+    tau = jnp.asarray([[0.7], [1.0], [2.5]])
+    solve = jax.jit(lambda lay: soft_value_iteration(rewards, None, None, 0.9, tau, 60, layout=lay))
+    demo = jax.jit(lambda lay: demonstration_log_likelihood(rewards, counts, lay, 0.9, tau, 60))
+    for fn in (solve, demo):
+        for a, b in zip(jax.tree.leaves(fn(shared)), jax.tree.leaves(fn(plain))):
+            assert jnp.array_equal(a, b)  # the same sums in the same order: identical, not merely close
+    np.testing.assert_allclose(solve(shared)[0], soft_value_iteration(rewards, next_state, prob, 0.9, tau, 60)[0],
+                               rtol=1e-12)
+    # successor distributions that are all different keep one row per pair
+    assert transitions(*random_mdp(5, num_states=7, num_branches=9)[:2]).forward_index is None
+
+
 def step_log_likelihood(w, features, next_state, prob, discount, tau, states, actions, weights, num_iters):
     q, _ = soft_value_iteration((features @ w)[None], next_state, prob, discount, tau, num_iters)
     return jnp.sum(weights * boltzmann_log_policy(q, tau)[0, states, actions])

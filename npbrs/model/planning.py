@@ -89,21 +89,25 @@ class Transitions:
     Attributes
     ----------
     forward : SparseRows
-        V (S, K) -> E[V(s') | s, a] as (S * A, K), row s * A + a.
+        V (S, K) -> E[V(s') | s, a] as (S * A, K), row s * A + a; or, with ``forward_index``, as (U, K) for
+        the U distinct successor distributions, row u the first pair that has it.
     backward : SparseRows
         The transpose: y (S * A, K) -> x(s') = sum_{s, a} P(s' | s, a) y(s, a), as (S, K).
     num_states, num_actions : int (static)
+    forward_index : int32 (S * A,) or None
+        Pair s * A + a -> its distribution's row of ``forward`` (None: one row per pair).
     """
 
     forward: SparseRows
     backward: SparseRows
     num_states: int
     num_actions: int
+    forward_index: jnp.ndarray | None = None
 
 
 jax.tree_util.register_dataclass(SparseRows, data_fields=["source", "weight", "target"],
                                  meta_fields=["num_targets", "direct"])
-jax.tree_util.register_dataclass(Transitions, data_fields=["forward", "backward"],
+jax.tree_util.register_dataclass(Transitions, data_fields=["forward", "backward", "forward_index"],
                                  meta_fields=["num_states", "num_actions"])
 
 
@@ -141,7 +145,11 @@ def _expected_next(v_sk, next_state, prob):
 def _backup(next_state, prob, layout, dtype):
     """The map V (S, K) -> E[V(s') | s, a] (S, A, K), from the layout when given, else the raw arrays."""
     if layout is not None:
-        return lambda v_sk: _apply(layout.forward, v_sk).reshape(layout.num_states, layout.num_actions, -1)
+        if layout.forward_index is None:
+            return lambda v_sk: _apply(layout.forward, v_sk).reshape(layout.num_states, layout.num_actions, -1)
+        # each distinct successor distribution once, then gathered to its pairs: the same sums, bit for bit
+        return lambda v_sk: _apply(layout.forward, v_sk)[layout.forward_index].reshape(
+            layout.num_states, layout.num_actions, -1)
     prob = jnp.asarray(prob, dtype)
     return lambda v_sk: _expected_next(v_sk, next_state, prob)
 
@@ -194,12 +202,33 @@ def _apply(rows: SparseRows, x):
     return jax.ops.segment_sum(y, rows.target, rows.num_targets, indices_are_sorted=True)
 
 
-def transitions(next_state, prob, width: int = 8) -> Transitions:
+def _distinct_pairs(next_state, prob):
+    """(first, index): the first pair of every distinct successor distribution (the same successors with the
+    same probabilities in the same branch order) and every pair's distribution, over the S * A pairs."""
+    num_pairs = next_state.shape[0] * next_state.shape[1]
+    live = prob.reshape(num_pairs, -1) != 0
+    key = np.concatenate([np.where(live, next_state.reshape(num_pairs, -1), -1).astype(np.float64),
+                          np.where(live, prob.reshape(num_pairs, -1), 0.0).astype(np.float64)], axis=1)
+    _, first, index = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # rows in the order of their first pair
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order], rank[index.reshape(-1)].astype(np.int32)
+
+
+def transitions(next_state, prob, width: int = 8, distinct: bool | None = None) -> Transitions:
     """Build the :class:`Transitions` layout of concrete successor arrays (NumPy, outside jit).
 
     Zero-probability branches are dropped, so padded successor arrays (a few likely successors, many
     unused branches, as in the factored domains) cost only their nonzero entries, and the transpose by
     gathers is about 6x faster on CPU than the scatter-add that ``jax.vjp`` of a gather would use.
+
+    Pairs with the same successor distribution share one row of the forward map. In a factored domain
+    (an agent position moved by the action, an exogenous chain the action does not touch,
+    :mod:`npbrs.domains.factored`) the pairs (p, e, a) and (p2, e, a2) that move the agent to the same
+    position have the same distribution, so the A actions' backups of a state share its exogenous
+    expectations: the highway's 3,240 pairs have 1,080 distributions. Each distinct row computes exactly
+    the sum its pairs computed before (the same entries in the same order), so values are bit-identical.
 
     Parameters
     ----------
@@ -207,14 +236,27 @@ def transitions(next_state, prob, width: int = 8) -> Transitions:
     prob : float (S, A, B)
     width : int
         Slots per row (a pair or state with more entries gets several rows).
+    distinct : bool, optional
+        Share the rows of equal distributions (None, the default: when at most half the pairs' entries
+        remain and the pairs have more than one successor, so that the extra gather pays).
     """
     next_state, prob = np.asarray(next_state), np.asarray(prob)
     num_states, num_actions, num_branches = next_state.shape
-    pair = np.repeat(np.arange(num_states * num_actions), num_branches)
+    num_pairs = num_states * num_actions
+    pair = np.repeat(np.arange(num_pairs), num_branches)
     succ, weight = next_state.reshape(-1).astype(np.int64), prob.reshape(-1)
-    forward = _sparse_rows(pair, succ, weight, num_states * num_actions, num_states, width)
-    backward = _sparse_rows(succ, pair, weight, num_states, num_states * num_actions, width)
-    return Transitions(forward, backward, num_states, num_actions)
+    backward = _sparse_rows(succ, pair, weight, num_states, num_pairs, width)
+    first, index = _distinct_pairs(next_state, prob)
+    if distinct is None:
+        entries = (prob.reshape(num_pairs, -1) != 0).sum(1)
+        distinct = bool(entries[first].sum() * 2 <= entries.sum() and entries.max(initial=0) > 1)
+    if not distinct:
+        forward = _sparse_rows(pair, succ, weight, num_pairs, num_states, width)
+        return Transitions(forward, backward, num_states, num_actions)
+    rows = np.repeat(np.arange(first.size), num_branches)
+    forward = _sparse_rows(rows, next_state[first // num_actions, first % num_actions].reshape(-1).astype(np.int64),
+                           prob[first // num_actions, first % num_actions].reshape(-1), first.size, num_states, width)
+    return Transitions(forward, backward, num_states, num_actions, jax.device_put(index))
 
 
 def soft_value_iteration(rewards, next_state, prob, discount, tau, num_iters, v_init=None, *, layout=None):
