@@ -50,7 +50,7 @@ def worker(args) -> None:
     from npbrs.io import load_mocap6
 
     ds = load_mocap6(args.data)
-    cfg = RunConfig(demos=args.data, emission="ar", chains=1, seed=args.seed)
+    cfg = RunConfig(demos=args.data, emission="ar", chains=1, seed=args.seed, **_options(args.option))
     em, _, _, data = prepare_data(cfg, ds)
     sampler = BPHMMSampler(em, sampler_config(cfg))
     K = sampler.config.num_modes
@@ -96,6 +96,18 @@ def worker(args) -> None:
     final = {"final": start, "F": np.asarray(state.F).tolist(), "z": np.asarray(state.z).tolist(),
              "hyper": [float(state.alpha), float(state.gamma), float(state.kappa)]}
     print(json.dumps(final), flush=True)
+
+
+def _options(pairs) -> dict:
+    """``--option key=value`` pairs as RunConfig fields (values read as JSON where they parse, else strings)."""
+    out = {}
+    for pair in pairs or []:
+        key, _, value = pair.partition("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
 
 
 def cross_scores(args, finals) -> dict:
@@ -152,7 +164,7 @@ def write(args, rows, finals, cross) -> None:
                f"{time.strftime('%Y-%m-%d %H:%M')}")
     text = (f"# mocap6: the collapsed log joint of the segmentations each start leads to\n\n"
             f"`python benchmarks/mocap6_modes.py --starts {' '.join(args.starts)} --sweeps {args.sweeps} "
-            f"--every {args.every} --seed {args.seed}` ({machine}). One chain of the default kernel (K = 20, "
+            f"--every {args.every} --seed {args.seed}{''.join(' --option ' + o for o in args.option)}` ({machine}). One chain of the default kernel (K = 20, "
             f"AR(1)) per start; collapsed log joint: log p(X, z, F | alpha, gamma, kappa) with theta, eta and "
             f"omega integrated out, at the chain's own hyperparameters.\n\n{table}\n\n"
             f"Every chain's last (z, F) scored under every chain's last hyperparameters ({hyp}):\n\n"
@@ -193,6 +205,8 @@ def main(argv=None) -> int:
     p.add_argument("--sweeps", type=int, default=2500)
     p.add_argument("--every", type=int, default=25)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a RunConfig field for every chain (repeatable), e.g. num_split_merge=8")
     p.add_argument("--parallel", type=int, default=2, help="chains run at once, one process each")
     p.add_argument("--out", default=str(ROOT / "docs" / "results"))
     p.add_argument("--tag", default="")
@@ -202,6 +216,7 @@ def main(argv=None) -> int:
         worker(args)
         return 0
     common = ["--data", args.data, "--sweeps", str(args.sweeps), "--every", str(args.every), "--seed", str(args.seed)]
+    common += [f"--option={o}" for o in args.option]
     rows, finals, pending, running = [], {}, list(args.starts), []
     while pending or running:
         while pending and len(running) < args.parallel:
