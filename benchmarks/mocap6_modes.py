@@ -150,7 +150,8 @@ def write(args, rows, finals, cross) -> None:
         late = [r for r in rs if r["sweep"] > half]
         at100 = min(rs, key=lambda r: abs(r["sweep"] - 100))
         lines.append(f"| {s} | {rs[-1]['sweep']} | {rs[-1]['wall_s']:.0f} | {rs[0]['hamming']:.3f} | "
-                     f"{at100['hamming']:.3f} | {rs[-1]['hamming']:.3f} | {np.mean([r['hamming'] for r in late]):.3f} | "
+                     f"{at100['hamming']:.3f} | {rs[-1]['hamming']:.3f} | "
+                     f"{np.mean([r['hamming'] for r in late]):.3f} | "
                      f"{rs[-1]['behaviours']} | {rs[0]['collapsed']:.1f} | "
                      f"{np.mean([r['collapsed'] for r in late]):.1f} | {rs[-1]['collapsed']:.1f} |")
     table = "\n".join(lines)
@@ -164,7 +165,8 @@ def write(args, rows, finals, cross) -> None:
                f"{time.strftime('%Y-%m-%d %H:%M')}")
     text = (f"# mocap6: the collapsed log joint of the segmentations each start leads to\n\n"
             f"`python benchmarks/mocap6_modes.py --starts {' '.join(args.starts)} --sweeps {args.sweeps} "
-            f"--every {args.every} --seed {args.seed}{''.join(' --option ' + o for o in args.option)}` ({machine}). One chain of the default kernel (K = 20, "
+            f"--every {args.every} --seed {args.seed}{''.join(' --option ' + o for o in args.option)}` ({machine}). "
+            f"One chain of the default kernel (K = 20, "
             f"AR(1)) per start; collapsed log joint: log p(X, z, F | alpha, gamma, kappa) with theta, eta and "
             f"omega integrated out, at the chain's own hyperparameters.\n\n{table}\n\n"
             f"Every chain's last (z, F) scored under every chain's last hyperparameters ({hyp}):\n\n"

@@ -12,7 +12,8 @@ whose speed drifts affects them alike; compare only rows of one invocation.
         [--cases demo highway] [--repeats 2]
 
 Cases: ``demo`` (the demonstrations of ``npbrs demo``: 6 x 150 highway steps, irl), ``highway`` (16 x 500
-simulated highway steps, irl), ``mocap6`` (the six motion-capture sequences, ar).
+simulated highway steps, irl), ``quadcopter`` (16 x 500, irl: Table 3.2's size), ``mocap6`` (the six
+motion-capture sequences, ar).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MOCAP6 = ROOT.parent / "shared" / "data" / "mocap6"
-CASES = {"demo": ("highway", 6, 150, "irl"), "highway": ("highway", 16, 500, "irl"), "mocap6": (None, 0, 0, "ar")}
+CASES = {"demo": ("highway", 6, 150, "irl"), "highway": ("highway", 16, 500, "irl"),
+         "quadcopter": ("quadcopter", 16, 500, "irl"), "mocap6": (None, 0, 0, "ar")}
 
 
 def worker(args) -> None:
