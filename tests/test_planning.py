@@ -216,6 +216,18 @@ def test_pairs_with_one_successor_distribution_share_a_row_bit_for_bit():
     assert transitions(*random_mdp(5, num_states=7, num_branches=9)[:2]).forward_index is None
 
 
+def test_the_thesis_factored_domains_take_the_shared_rows():
+    """The highway's and the quadcopter's pairs share their successor distributions (the agent's move and an
+    exogenous chain), so their layouts compute each once: a guard on the default's criterion."""
+    from npbrs.domains import get_domain
+
+    for name, rows, plain_rows in (("highway", 2030, 6090), ("quadcopter", 1944, 46656)):
+        mdp = get_domain(name).mdp
+        layout = transitions(mdp.next_state, mdp.prob)
+        assert layout.forward_index is not None and layout.forward.source.shape[0] == rows, name
+        assert transitions(mdp.next_state, mdp.prob, distinct=False).forward.source.shape[0] == plain_rows, name
+
+
 def step_log_likelihood(w, features, next_state, prob, discount, tau, states, actions, weights, num_iters):
     q, _ = soft_value_iteration((features @ w)[None], next_state, prob, discount, tau, num_iters)
     return jnp.sum(weights * boltzmann_log_policy(q, tau)[0, states, actions])
