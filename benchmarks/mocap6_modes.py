@@ -21,6 +21,7 @@ Each start runs in a process of its own, ``--parallel`` at a time. Writes docs/r
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -173,11 +174,10 @@ def write(args, rows, finals, cross) -> None:
             + "\n".join(cross_lines) + "\n")
     tag = f"_{args.tag}" if args.tag else ""
     (out / f"mocap6_modes{tag}.md").write_text(text)
-    cols = list(rows[0])
-    with open(out / f"mocap6_modes{tag}.csv", "w") as fh:
-        fh.write(",".join(cols) + "\n")
-        for r in rows:
-            fh.write(",".join(str(r[c]) for c in cols) + "\n")
+    with open(out / f"mocap6_modes{tag}.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
     import matplotlib
 
     matplotlib.use("Agg")
