@@ -146,7 +146,8 @@ def transitions(next_state, prob, width: int = 8, distinct: bool | None = None) 
     pair = np.repeat(np.arange(num_pairs), num_branches)
     succ, weight = next_state.reshape(-1).astype(np.int64), prob.reshape(-1)
     backward = _sparse_rows(succ, pair, weight, num_states, num_pairs, width)
-    first, index = _distinct_pairs(next_state, prob)
+    if distinct is not False:
+        first, index = _distinct_pairs(next_state, prob)
     if distinct is None:
         entries = (prob.reshape(num_pairs, -1) != 0).sum(1)
         distinct = bool(entries[first].sum() * 2 <= entries.sum() and entries.max(initial=0) > 1)
