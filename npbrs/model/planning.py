@@ -90,11 +90,13 @@ def _expected_next(v_sk, next_state, prob):
 def _backup(next_state, prob, layout, dtype):
     """The map V (S, K) -> E[V(s') | s, a] (S, A, K), from the layout when given, else the raw arrays."""
     if layout is not None:
-        if layout.forward_index is None:
-            return lambda v_sk: _apply(layout.forward, v_sk).reshape(layout.num_states, layout.num_actions, -1)
-        # each distinct successor distribution once, then gathered to its pairs: the same sums, bit for bit
-        return lambda v_sk: _apply(layout.forward, v_sk)[layout.forward_index].reshape(
-            layout.num_states, layout.num_actions, -1)
+        def expected(v_sk):
+            y = _apply(layout.forward, v_sk)
+            if layout.forward_index is not None:  # one row per distinct distribution, gathered to its pairs
+                y = y[layout.forward_index]
+            return y.reshape(layout.num_states, layout.num_actions, -1)
+
+        return expected
     prob = jnp.asarray(prob, dtype)
     return lambda v_sk: _expected_next(v_sk, next_state, prob)
 
