@@ -9,10 +9,12 @@ dominates short runs; a warm cache cuts a fresh process's start several-fold).
 """
 
 import os
+import re
+import threading
 from pathlib import Path
 from typing import Literal
 
-__all__ = ["OPTIMIZATION_LEVEL", "configure_jax", "prepare_environment", "xla_flags"]
+__all__ = ["OPTIMIZATION_LEVEL", "configure_jax", "prepare_environment", "start_cpu_backend", "xla_flags"]
 
 _DEVICES = "xla_force_host_platform_device_count"
 _LEVEL = "xla_backend_optimization_level"
@@ -109,7 +111,54 @@ def configure_jax(enable_x64: bool = True, cache_dir: str | None = None) -> None
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError:
-        return  # an unwritable home only costs compile time
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        pass  # an unwritable home only costs compile time
+    else:
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    start_cpu_backend()
+
+
+def _host_devices(flags: str) -> int:
+    """The host device count an ``XLA_FLAGS`` value asks for (XLA's default: 1)."""
+    found = re.findall(rf"--{_DEVICES}=(\d+)", flags)
+    return int(found[-1]) if found else 1
+
+
+def start_cpu_backend() -> int | None:
+    """Start JAX's CPU backend with one intra-op thread per host device where the process has fewer devices
+    than CPUs: returns the CPUs the start was narrowed to (None: nothing narrowed).
+
+    XLA sizes the CPU client's intra-op thread pool once, at its start, by the CPUs the process may run on
+    (at least one thread per device). Its reduction kernels split their work over that pool, and on a
+    sweep's many small kernels the hand-offs cost more than they gain: a single-device highway sweep
+    (16 x 500, irl) took 311-384 ms of CPU and 157-252 ms of wall time with two threads on two cores, and
+    163-189 ms of both with one (docs/results/compile_ahead.md, "one intra-op thread per device"). So the
+    backend is started while the calling thread may run on ``devices`` CPUs only; the threads XLA starts
+    meanwhile inherit that, and every one of them (and the calling thread) gets the process's CPUs back
+    at once. The pool's size stays; where its threads run is not restricted. A process with a device per
+    CPU (the command line's default) is left as it is. Linux only; elsewhere, when the platform is not
+    the CPU, or once a backend exists, nothing is done.
+    """
+    if not hasattr(os, "sched_setaffinity") or os.environ.get("JAX_PLATFORMS", "cpu") != "cpu":
+        return None
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        return None
+    cpus = os.sched_getaffinity(0)
+    devices = _host_devices(os.environ.get("XLA_FLAGS", ""))
+    if devices >= len(cpus):
+        return None
+    tasks = "/proc/self/task"
+    before = set(os.listdir(tasks))
+    os.sched_setaffinity(0, set(sorted(cpus)[:devices]))  # pid 0: the calling thread only
+    try:
+        xla_bridge.backends()
+    finally:
+        for tid in (set(os.listdir(tasks)) - before) | {str(threading.get_native_id())}:
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except OSError:  # a thread that has ended meanwhile
+                pass
+    return devices

@@ -37,3 +37,37 @@ def test_the_command_line_sets_its_level_before_jax_starts():
             "print(os.environ['XLA_FLAGS'])")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert f"--xla_backend_optimization_level={OPTIMIZATION_LEVEL}" in out.stdout.split()
+
+
+_POOL_PROBE = """
+import os
+from npbrs._jaxsetup import configure_jax, prepare_environment
+prepare_environment(devices={devices})
+cpus = os.sched_getaffinity(0)
+configure_jax(cache_dir={cache!r})
+import jax
+jax.jit(lambda x: x.sum())(jax.numpy.ones(1000)).block_until_ready()
+tasks = os.listdir("/proc/self/task")
+names = [open(f"/proc/self/task/{{t}}/comm").read().strip() for t in tasks]
+print(names.count("tf_XLAEigen"), all(os.sched_getaffinity(int(t)) == cpus for t in tasks), len(cpus))
+"""
+
+
+def _pool(devices, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", _POOL_PROBE.format(devices=devices, cache=str(tmp_path))],
+                         env=env, capture_output=True, text=True, check=True)
+    pool, restored, cpus = out.stdout.split()
+    return int(pool), restored == "True", int(cpus)
+
+
+def test_a_process_with_fewer_devices_than_cpus_gets_one_intra_op_thread_per_device(tmp_path):
+    if not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2:
+        import pytest
+
+        pytest.skip("needs Linux and two CPUs")
+    pool, restored, cpus = _pool(1, tmp_path)
+    assert pool == 1  # XLA alone would start one per CPU
+    assert restored  # and every thread may still run on every CPU
+    pool, restored, _ = _pool(cpus, tmp_path)  # a device per CPU: XLA's own pool
+    assert pool == cpus and restored
