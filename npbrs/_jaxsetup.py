@@ -5,7 +5,8 @@ it must run before that import): the CPU platform, one XLA host device per core 
 parallel, XLA's backend optimisation level (:data:`OPTIMIZATION_LEVEL` unless told otherwise), and the
 matplotlib backend. :func:`xla_flags` builds the ``XLA_FLAGS`` value alone, for a child process's
 environment. :func:`configure_jax` then turns on float64 and the persistent compilation cache (compile time
-dominates short runs; a warm cache cuts a fresh process's start several-fold).
+dominates short runs; a warm cache cuts a fresh process's start several-fold) and starts the CPU backend with
+one intra-op thread per device (:func:`start_cpu_backend`).
 """
 
 import os
@@ -127,7 +128,7 @@ def _host_devices(flags: str) -> int:
 
 def start_cpu_backend() -> int | None:
     """Start JAX's CPU backend with one intra-op thread per host device where the process has fewer devices
-    than CPUs: returns the CPUs the start was narrowed to (None: nothing narrowed).
+    than CPUs: returns how many CPUs the start was narrowed to (None: nothing narrowed).
 
     XLA sizes the CPU client's intra-op thread pool once, at its start, by the CPUs the process may run on
     (at least one thread per device). Its reduction kernels split their work over that pool, and on a

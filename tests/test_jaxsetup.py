@@ -69,5 +69,6 @@ def test_a_process_with_fewer_devices_than_cpus_gets_one_intra_op_thread_per_dev
     pool, restored, cpus = _pool(1, tmp_path)
     assert pool == 1  # XLA alone would start one per CPU
     assert restored  # and every thread may still run on every CPU
-    pool, restored, _ = _pool(cpus, tmp_path)  # a device per CPU: XLA's own pool
-    assert pool == cpus and restored
+    devices = min(cpus, 4)  # a device per CPU (XLA's own pool), or fewer on a large machine
+    pool, restored, _ = _pool(devices, tmp_path)
+    assert pool == devices and restored
