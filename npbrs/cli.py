@@ -6,28 +6,11 @@ from __future__ import annotations
 import sys
 
 
-def _devices(args) -> int | str:
-    """XLA host devices for a command line: one per core so that chains run in parallel, or one for a new run
-    given ``--chains 1``. A process with one device gets one intra-op thread
-    (:func:`npbrs._jaxsetup.start_cpu_backend`), and a lone chain sweeps in about half the CPU time; its draws
-    are the same on one device or several. A resumed run keeps its devices (its chains may be several)."""
-    args = list(args or [])
-    if not args or args[0] != "run" or any(a == "--resume" or a.startswith("--resume=") for a in args):
-        return "cores"
-    chains = None
-    for i, a in enumerate(args):  # the last --chains wins, as for the parser
-        if a == "--chains" and i + 1 < len(args):
-            chains = args[i + 1]
-        elif a.startswith("--chains="):
-            chains = a.split("=", 1)[1]
-    return 1 if chains is not None and chains.strip() == "1" else "cores"
-
-
-def _prepare_environment(args=None) -> None:
-    """XLA host devices (:func:`_devices`), CPU, Agg (before the first jax import)."""
+def _prepare_environment() -> None:
+    """One XLA host device per core so that chains run in parallel, CPU, Agg (before the first jax import)."""
     from npbrs._jaxsetup import prepare_environment
 
-    prepare_environment(devices=_devices(args))
+    prepare_environment()
 
 
 def _only_help(args) -> bool:
@@ -37,9 +20,8 @@ def _only_help(args) -> bool:
 
 def main(argv=None) -> int:
     """Entry point of the console script."""
-    args = sys.argv[1:] if argv is None else list(argv)
-    _prepare_environment(args)
-    if not _only_help(args):
+    _prepare_environment()
+    if not _only_help(sys.argv[1:] if argv is None else list(argv)):
         # JAX (about a second to import) only for a command that runs; help prints at once
         from npbrs._jaxsetup import configure_jax
 

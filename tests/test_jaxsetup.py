@@ -72,21 +72,3 @@ def test_a_process_with_fewer_devices_than_cpus_gets_one_intra_op_thread_per_dev
     devices = min(cpus, 4)  # a device per CPU (XLA's own pool), or fewer on a large machine
     pool, restored, _ = _pool(devices, tmp_path)
     assert pool == devices and restored
-
-
-def test_a_new_run_of_one_chain_takes_one_device_and_everything_else_a_device_per_core():
-    from npbrs.cli import _devices
-
-    assert _devices(["run", "d.nc", "--chains", "1"]) == 1
-    assert _devices(["run", "d.nc", "--chains=1", "--sweeps", "5"]) == 1
-    assert _devices(["run", "d.nc", "--chains", "1", "--chains", "2"]) == "cores"  # the last one wins
-    assert _devices(["run", "d.nc", "--chains", "2"]) == "cores"
-    assert _devices(["run", "d.nc"]) == "cores"
-    assert _devices(["run", "--resume", "runs/x", "--chains", "1"]) == "cores"  # its chains may be several
-    assert _devices(["sweep", "d.nc", "--chains", "1"]) == "cores"  # its tasks set their own
-    assert _devices([]) == _devices(None) == "cores"
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    code = ("import os; from npbrs.cli import _prepare_environment; "
-            "_prepare_environment(['run', 'd.nc', '--chains', '1']); print(os.environ['XLA_FLAGS'])")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert "--xla_force_host_platform_device_count=1" in out.stdout.split()
