@@ -138,7 +138,9 @@ def start_cpu_backend() -> int | None:
     backend is started while the calling thread may run on ``devices`` CPUs only; the threads XLA starts
     meanwhile inherit that, and every one of them (and the calling thread) gets the process's CPUs back
     at once. The pool's size stays; where its threads run is not restricted. A process with a device per
-    CPU (the command line's default) is left as it is. Linux only; elsewhere, when the platform is not
+    CPU (the command line's default) is left as it is: on an idle machine large kernels (the drinks'
+    lookahead trees) gain from the whole pool, and a process that asked for fewer devices than CPUs (a
+    sweep's Ray task, given as many CPUs as chains) is one that shares the machine. Linux only; elsewhere, when the platform is not
     the CPU, or once a backend exists, nothing is done.
     """
     if not hasattr(os, "sched_setaffinity") or os.environ.get("JAX_PLATFORMS", "cpu") != "cpu":
