@@ -1,7 +1,8 @@
 """Cost of a sweep once compiled, side by side for several sources (checkouts of other commits), interleaved.
 
 Each (case, source, repeat) is a fresh Python process with the source first on ``PYTHONPATH``, one XLA host
-device and the command line's optimisation level. It builds the run's sampler for the case's data, starts one
+device and the command line's optimisation level (from 2026-12-25 on, one XLA intra-op thread too, where the
+source has ``npbrs._jaxsetup.start_cpu_backend``: earlier figures had one thread per core). It builds the run's sampler for the case's data, starts one
 chain from the run's start, jits a block of ``--block`` sweeps (``lax.scan``), runs ``--warmup`` blocks (so
 the chain leaves its start: the fitted start's many modes make the first sweeps dearer than the later ones),
 then times ``--blocks`` blocks. Reported per run: the least and the median CPU seconds a sweep (process time,
