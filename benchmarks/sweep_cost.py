@@ -2,12 +2,12 @@
 
 Each (case, source, repeat) is a fresh Python process with the source first on ``PYTHONPATH``, one XLA host
 device and the command line's optimisation level (from 2026-12-25 on, one XLA intra-op thread too, where the
-source has ``npbrs._jaxsetup.start_cpu_backend``: earlier figures had one thread per core). It builds the run's sampler for the case's data, starts one
-chain from the run's start, jits a block of ``--block`` sweeps (``lax.scan``), runs ``--warmup`` blocks (so
-the chain leaves its start: the fitted start's many modes make the first sweeps dearer than the later ones),
-then times ``--blocks`` blocks. Reported per run: the least and the median CPU seconds a sweep (process time,
-all threads) and the least wall seconds a sweep. The sources alternate within every repeat, so a machine
-whose speed drifts affects them alike; compare only rows of one invocation.
+source has ``npbrs._jaxsetup.start_cpu_backend``: earlier figures had one thread per core). It builds the run's
+sampler for the case's data, starts one chain from the run's start, jits a block of ``--block`` sweeps
+(``lax.scan``), runs ``--warmup`` blocks (so the chain leaves its start: the fitted start's many modes make the
+first sweeps dearer than the later ones), then times ``--blocks`` blocks. Reported per run: the least and the
+median CPU seconds a sweep (process time, all threads) and the least wall seconds a sweep. The sources alternate
+within every repeat, so a machine whose speed drifts affects them alike; compare only rows of one invocation.
 
     python benchmarks/sweep_cost.py --source before=/path/to/old/checkout --source after=. \
         [--cases demo highway] [--repeats 2]

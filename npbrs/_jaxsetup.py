@@ -15,7 +15,8 @@ import threading
 from pathlib import Path
 from typing import Literal
 
-__all__ = ["OPTIMIZATION_LEVEL", "configure_jax", "prepare_environment", "start_cpu_backend", "xla_flags"]
+__all__ = ["OPTIMIZATION_LEVEL", "configure_jax", "prepare_environment", "start_cpu_backend",
+           "xla_flags"]
 
 _DEVICES = "xla_force_host_platform_device_count"
 _LEVEL = "xla_backend_optimization_level"
@@ -140,8 +141,8 @@ def start_cpu_backend() -> int | None:
     at once. The pool's size stays; where its threads run is not restricted. A process with a device per
     CPU (the command line's default) is left as it is: on an idle machine large kernels (the drinks'
     lookahead trees) gain from the whole pool, and a process that asked for fewer devices than CPUs (a
-    sweep's Ray task, given as many CPUs as chains) is one that shares the machine. Linux only; elsewhere, when the platform is not
-    the CPU, or once a backend exists, nothing is done.
+    sweep's Ray task, given as many CPUs as chains) is one that shares the machine. Linux only;
+    elsewhere, when the platform is not the CPU, or once a backend exists, nothing is done.
     """
     if not hasattr(os, "sched_setaffinity") or os.environ.get("JAX_PLATFORMS", "cpu") != "cpu":
         return None

@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from npbrs._jaxsetup import OPTIMIZATION_LEVEL, prepare_environment, xla_flags
 
 
@@ -63,8 +65,6 @@ def _pool(devices, tmp_path):
 
 def test_a_process_with_fewer_devices_than_cpus_gets_one_intra_op_thread_per_device(tmp_path):
     if not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2:
-        import pytest
-
         pytest.skip("needs Linux and two CPUs")
     pool, restored, cpus = _pool(1, tmp_path)
     assert pool == 1  # XLA alone would start one per CPU
