@@ -39,6 +39,13 @@ def _partner_log_probs(stats, emission: Emission, f_j, k_a, clip):
     return logw - logsumexp(logw)
 
 
+#: the uniform share of an owner's option probabilities in the sequential allocation
+ALLOC_MIX = 0.1
+#: the probability that both anchors are one sequence (always with one sequence)
+ONE_ANCHOR = 0.5
+#: a lone anchor's two seeds: its steps in the feature within this many of two random ones (by rank)
+SEED_WINDOW = 30
+
 _OPTIONS = np.array([[True, False], [False, True], [True, True]])  # NumPy: no program compiled at import
 
 
@@ -51,11 +58,16 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
     [10], [01] or [11] with probability proportional to its marginal likelihood under the restricted model (steps
     not in k keep their modes; steps in k may take a or b as the option allows; parameters are the posterior
     means of the data allocated so far; transitions the posterior means of the merged counts, kb's copied from
-    k's), then its steps in k are drawn by restricted FFBS. A lone anchor has no data allocated before it, so its
-    parameters are seeded from its own steps in k cut in two at a uniformly drawn one of them (those before the
-    cut for a, the rest for b), and a and b do not count each other's transitions (the merged counts would make
-    them swap at every step). The cut's distribution depends on the merged state alone, the same in both
-    directions, so it is an auxiliary choice of the move. With ``sample`` False the given
+    k's), a share :data:`ALLOC_MIX` of it uniform over the three, then its steps in k are drawn by restricted
+    FFBS. Without the uniform share, point estimates from a few dozen steps make one option more probable than
+    another by thousands of nats, and a merge, scored by the allocation that would regenerate the current
+    state, was refused whatever it gained (docs/results/mocap6_modes.md). A lone anchor has no data allocated
+    before it, so its parameters are seeded from its own steps in k near two of them drawn uniformly (within
+    :data:`SEED_WINDOW` of each by rank, the first's for a, the second's other steps for b: two behaviours that
+    alternate within the feature give seeds of one behaviour each, where a cut in time gave two mixtures), and a
+    and b do not count each other's transitions (the merged counts would make them swap at every step). The
+    seeds' distribution depends on the merged state alone, the same in both directions, so they are an
+    auxiliary choice of the move. With ``sample`` False the given
     (F_target, z_target) are scored instead. Every path drawn or scored keeps segments of at least
     ``min_duration`` steps (:mod:`npbrs.model.durations`). Returns (log q, F, z).
     """
@@ -77,8 +89,9 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
     in_k0 = (z_m[anchor] == k) & mask[anchor]
     rank = jnp.cumsum(in_k0)
     n0 = in_k0.sum()
-    cut = 1 + jnp.floor(jax.random.uniform(jax.random.fold_in(key, 1), dtype=dtype) * jnp.maximum(n0 - 1, 1))
-    halves = jnp.stack([in_k0 & (rank <= cut), in_k0 & (rank > cut)], -1)
+    centre = jax.random.randint(jax.random.fold_in(key, 2), (2,), 1, jnp.maximum(n0, 1) + 1)
+    near_a = in_k0 & (jnp.abs(rank - centre[0]) <= SEED_WINDOW)
+    halves = jnp.stack([near_a, in_k0 & (jnp.abs(rank - centre[1]) <= SEED_WINDOW) & ~near_a], -1)
     seeds = emission.suff_stats(jax.tree.map(lambda x: x[anchor][None], data), halves[None].astype(dtype))
     seed_a = jax.tree.map(lambda x: x[:1], seeds)
     seed_b = jax.tree.map(lambda x: x[1:], seeds)
@@ -110,8 +123,10 @@ def _allocate(key, F_m, z_m, k, kb, order, same, sample, F_target, z_target, dat
         fs, inits, transs, lls = jax.vmap(restricted)(_OPTIONS)
         marg = jax.vmap(lambda i0, tr, ll: log_marginal(i0, tr, ll, mask[l], min_duration))(
             inits, transs, lls)
-        log_qc = marg - logsumexp(marg)
-        c_sampled = jax.random.categorical(k_c, marg)
+        # a share ALLOC_MIX of the options' probability is uniform, so that no option is astronomically
+        # improbable: a merge is scored by the probability of the allocation that regenerates the current state
+        log_qc = jnp.logaddexp(jnp.log1p(-ALLOC_MIX) + marg - logsumexp(marg), jnp.log(ALLOC_MIX / 3.0))
+        c_sampled = jax.random.categorical(k_c, log_qc)
         c_target = jnp.where(F_target[l, k], jnp.where(F_target[l, kb], 2, 0), 1)
         forced = jnp.where(p == 0, jnp.where(same, 2, 0), jnp.where((p == 1) & ~same, 1, -1))
         c = jnp.where(forced >= 0, forced, jnp.where(sample, c_sampled, c_target))
@@ -152,8 +167,9 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
                 clip=20.0, min_duration=1) -> tuple[BPHMMState, SplitMergeInfo]:
     r"""One split-merge proposal (Hughes, Fox and Sudderth 2012) on (F, z) with theta, eta, omega integrated out.
 
-    The anchor sequences (i, j) are an ordered pair drawn uniformly among all N^2: the same sequence with
-    probability 1/N (always when N = 1), else two distinct ones. k_i is drawn uniformly among i's features and
+    The anchor sequences (i, j): i uniform, and j = i with probability :data:`ONE_ANCHOR` (always when N = 1),
+    else uniform among the others. (1/N until 2026-12-25: on mocap6, whose behaviours alternate within the
+    sequences, splits of one sequence's steps are what leaves the start of one feature per sequence.) k_i is drawn uniformly among i's features and
     k_j among j's by :func:`_partner_log_probs` (a similar feature is likely, k_j = k_i has weight 1).
     If k_i = k_j the feature is split: a free slot kb (uniform among E) receives j's part, the other owners
     are allocated sequentially (:func:`_allocate`); with one anchor sequence, it keeps both halves ([11]) and
@@ -189,9 +205,8 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     i = jax.random.randint(k_i, (), 0, N)
     j = jax.random.randint(k_j, (), 0, N - 1)
     j = jnp.where(j >= i, j + 1, j)
-    # one anchor sequence with probability 1/N, from a key of its own: the distinct-anchor proposals (and so
-    # the draws of every move where they are made) are those of the sampler before one-anchor moves existed
-    same = jax.random.randint(jax.random.fold_in(key, 1), (), 0, N) == 0
+    # one anchor sequence with probability ONE_ANCHOR, from a key of its own
+    same = (jax.random.uniform(jax.random.fold_in(key, 1), dtype=dtype) < ONE_ANCHOR) | (N == 1)
     j = jnp.where(same, i, j)
     ki = jax.random.categorical(k_fi, jnp.where(F[i], 0.0, _NEG_INF))
     onehot = lambda zz: jax.nn.one_hot(zz, K, dtype=dtype)
