@@ -169,8 +169,9 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
 
     The anchor sequences (i, j): i uniform, and j = i with probability :data:`ONE_ANCHOR` (always when N = 1),
     else uniform among the others. (1/N until 2026-12-25: on mocap6, whose behaviours alternate within the
-    sequences, splits of one sequence's steps are what leaves the start of one feature per sequence.) k_i is drawn uniformly among i's features and
-    k_j among j's by :func:`_partner_log_probs` (a similar feature is likely, k_j = k_i has weight 1).
+    sequences, splits of one sequence's steps are what leaves the start of one feature per sequence.)
+    k_i is drawn uniformly among i's features and k_j among j's by :func:`_partner_log_probs` (a similar
+    feature is likely, k_j = k_i has weight 1).
     If k_i = k_j the feature is split: a free slot kb (uniform among E) receives j's part, the other owners
     are allocated sequentially (:func:`_allocate`); with one anchor sequence, it keeps both halves ([11]) and
     its steps are divided between them, so that a feature owned by a single sequence can be split. Otherwise
