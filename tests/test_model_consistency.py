@@ -17,7 +17,7 @@ from scipy import integrate
 from scipy.special import gammaln, logsumexp
 
 from npbrs.inference import moves
-from npbrs.inference.moves import births
+from npbrs.inference.moves import births, splitmerge
 from npbrs.inference.state import BPHMMState, SamplerConfig
 from npbrs.model.bp_hmm import (
     HyperPrior,
@@ -838,7 +838,7 @@ def _split_merge_pairs(num_seq, hastings, num_draws, seed):
 
     def one(key, F, z, h):
         st = base._replace(F=F, z=z)
-        same = jax.random.randint(jax.random.fold_in(key, 1), (), 0, num_seq) == 0
+        same = splitmerge.one_anchor(key, num_seq)
         new, info = moves.split_merge(key, st, data, em, h)
         return new.F, new.z, info.split_accepted, info.merge_accepted, same
 
@@ -880,7 +880,7 @@ def test_split_merge_satisfies_detailed_balance_with_one_or_two_anchor_sequences
     the same statistic sees it."""
     ((counts, splits, merges), (bad, _, _)), pi, same = _split_merge_pairs(num_seq, (1.0, 0.0), NUM_DRAWS, num_seq)
     assert splits > 100 and merges > 100, (splits, merges)  # one-anchor moves are made and accepted
-    assert same.mean() == pytest.approx(1.0 / num_seq, abs=0.02)
+    assert same.mean() == pytest.approx(1.0 if num_seq == 1 else splitmerge.ONE_ANCHOR, abs=0.02)
     z, dof = _balance_z(counts)
     print(f"detailed balance: z = {z:.2f} over {dof} pairs; one-anchor splits {splits}, merges {merges}")
     assert dof >= 20 and abs(z) < Z_MAX
@@ -892,3 +892,49 @@ def test_split_merge_satisfies_detailed_balance_with_one_or_two_anchor_sequences
     z_bad, _ = _balance_z(bad)
     print(f"without Hastings factors: z = {z_bad:.2f}")
     assert z_bad > 3 * Z_MAX
+
+
+def _two_regimes(lengths=41, seed=0):
+    """Four AR(1) sequences, D = 1: regime A (x' = 0.9 x, noise 0.1) in sequence 0, regime B (x' = -0.9 x,
+    noise 1) in sequence 2, and A then B in sequences 1 and 3."""
+    rng = np.random.default_rng(seed)
+    plans = ["A" * lengths, "A" * (lengths // 2) + "B" * (lengths - lengths // 2), "B" * lengths,
+             "A" * (lengths // 2) + "B" * (lengths - lengths // 2)]
+    state = np.zeros((4, lengths, 1))
+    for i, plan in enumerate(plans):
+        x = 1.0
+        for t, r in enumerate(plan):
+            x = 0.9 * x + 0.1 * rng.normal() if r == "A" else -0.9 * x + rng.normal()
+            state[i, t, 0] = x
+    ds = xr.Dataset({"state": (("trajectory", "time", "state_dim"), state),
+                     "length": ("trajectory", np.full(4, lengths))})
+    return _emission().prepare(ds)
+
+
+@pytest.mark.parametrize("mix", [splitmerge.ALLOC_MIX, 0.0], ids=["uniform-share", "without"])
+def test_a_merge_of_features_with_disjoint_owners_is_scored_by_a_bounded_allocation(mix, monkeypatch):
+    """Feature 0 holds sequences 0 and 1, feature 1 sequences 2 and 3 (each sequence one feature throughout).
+    Their merge is scored by the allocation regenerating that state: the anchors (0 and 2) are forced, and the
+    two other owners must each pick the option the state holds ([10], [01]), whose steps then have one path.
+    With the uniform share each pick costs at most log(ALLOC_MIX / 3), so the whole at most 2 log(ALLOC_MIX / 3)
+    (6.8 nats); without it (the sampler before 2026-12-25) the option [11], which puts each of sequence 1's and
+    3's steps with the closer of the anchors' fits, makes the state's own option improbable by far more."""
+    monkeypatch.setattr(splitmerge, "ALLOC_MIX", mix)
+    data = _two_regimes()
+    em = _emission()
+    N, T = data.mask.shape
+    F = np.zeros((N, 4), bool)
+    F[[0, 1], 0] = F[[2, 3], 1] = True
+    z = np.where(np.arange(N)[:, None] < 2, 0, 1).repeat(T, 1).astype(np.int32)
+    F_m = F.copy()
+    F_m[:, 0], F_m[:, 1] = True, False
+    log_q, F_back, z_back = splitmerge._allocate(
+        jax.random.key(0), jnp.asarray(F_m), jnp.zeros((N, T), jnp.int32), 0, 1, jnp.array([0, 2, 1, 3]),
+        jnp.asarray(False), False, jnp.asarray(F), jnp.asarray(z), data, em, GAMMA, KAPPA)
+    assert np.array_equal(np.asarray(F_back), F) and np.array_equal(np.asarray(z_back), z)
+    bound = 2 * np.log(splitmerge.ALLOC_MIX / 3.0) if mix > 0 else None
+    print(f"log q of the regenerating allocation: {float(log_q):.1f} (mix {mix})")
+    if mix > 0:
+        assert bound - 1e-9 <= float(log_q) <= 0.0
+    else:
+        assert float(log_q) < 2 * np.log(0.1 / 3.0) - 20.0  # the pathology the uniform share removes

@@ -46,6 +46,12 @@ ONE_ANCHOR = 0.5
 #: a lone anchor's two seeds: its steps in the feature within this many of two random ones (by rank)
 SEED_WINDOW = 30
 
+def one_anchor(key, N):
+    """Whether the proposal of ``key`` has both anchors in one sequence: with probability :data:`ONE_ANCHOR`,
+    from a key of its own, always with one sequence."""
+    return (jax.random.uniform(jax.random.fold_in(key, 1), dtype=jnp.result_type(float)) < ONE_ANCHOR) | (N == 1)
+
+
 _OPTIONS = np.array([[True, False], [False, True], [True, True]])  # NumPy: no program compiled at import
 
 
@@ -206,8 +212,7 @@ def split_merge(key, state: BPHMMState, data, emission: Emission, hastings,
     i = jax.random.randint(k_i, (), 0, N)
     j = jax.random.randint(k_j, (), 0, N - 1)
     j = jnp.where(j >= i, j + 1, j)
-    # one anchor sequence with probability ONE_ANCHOR, from a key of its own
-    same = (jax.random.uniform(jax.random.fold_in(key, 1), dtype=dtype) < ONE_ANCHOR) | (N == 1)
+    same = one_anchor(key, N)
     j = jnp.where(same, i, j)
     ki = jax.random.categorical(k_fi, jnp.where(F[i], 0.0, _NEG_INF))
     onehot = lambda zz: jax.nn.one_hot(zz, K, dtype=dtype)
