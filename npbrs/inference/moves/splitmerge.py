@@ -46,6 +46,7 @@ ONE_ANCHOR = 0.5
 #: a lone anchor's two seeds: its steps in the feature within this many of two random ones (by rank)
 SEED_WINDOW = 30
 
+
 def one_anchor(key, N):
     """Whether the proposal of ``key`` has both anchors in one sequence: with probability :data:`ONE_ANCHOR`,
     from a key of its own, always with one sequence."""
