@@ -224,8 +224,8 @@ def test_a_run_with_a_minimum_duration_writes_no_shorter_behaviour(tmp_path):
                        "--min-duration", "8", "--seed", str(seed), "--out", str(out), "--quiet"])
         assert status in (0, None)
         assert json.loads((out / "config.json").read_text())["min_duration"] == 8
-        zds = xr.open_dataset(out / "z_draws.nc", engine="h5netcdf")
-        z, mask = np.asarray(zds["z"].values), np.asarray(zds["mask"].values, bool)
+        with xr.open_dataset(out / "z_draws.nc", engine="h5netcdf") as zds:
+            z, mask = np.asarray(zds["z"].values), np.asarray(zds["mask"].values, bool)
         for draw in z.reshape(-1, *z.shape[-2:]):
             assert not np.asarray(durations.short_exits(jnp.asarray(draw), jnp.asarray(mask), 8)).any()
         hamming.append(json.loads((out / "summary.json").read_text())["hamming"])

@@ -911,7 +911,7 @@ def _two_regimes(lengths=41, seed=0):
     return _emission().prepare(ds)
 
 
-@pytest.mark.parametrize("mix", [splitmerge.ALLOC_MIX, 0.0], ids=["uniform-share", "without"])
+@pytest.mark.parametrize("mix", [0.1, 0.0], ids=["uniform-share", "without"])
 def test_a_merge_of_features_with_disjoint_owners_is_scored_by_a_bounded_allocation(mix, monkeypatch):
     """Feature 0 holds sequences 0 and 1, feature 1 sequences 2 and 3 (each sequence one feature throughout).
     Their merge is scored by the allocation regenerating that state: the anchors (0 and 2) are forced, and the
@@ -932,9 +932,9 @@ def test_a_merge_of_features_with_disjoint_owners_is_scored_by_a_bounded_allocat
         jax.random.key(0), jnp.asarray(F_m), jnp.zeros((N, T), jnp.int32), 0, 1, jnp.array([0, 2, 1, 3]),
         jnp.asarray(False), False, jnp.asarray(F), jnp.asarray(z), data, em, GAMMA, KAPPA)
     assert np.array_equal(np.asarray(F_back), F) and np.array_equal(np.asarray(z_back), z)
-    bound = 2 * np.log(splitmerge.ALLOC_MIX / 3.0) if mix > 0 else None
+    bound = 2 * np.log(0.1 / 3.0)  # the bound at the default share, ALLOC_MIX = 0.1
     print(f"log q of the regenerating allocation: {float(log_q):.1f} (mix {mix})")
     if mix > 0:
         assert bound - 1e-9 <= float(log_q) <= 0.0
     else:
-        assert float(log_q) < 2 * np.log(0.1 / 3.0) - 20.0  # the pathology the uniform share removes
+        assert float(log_q) < bound - 20.0  # the pathology the uniform share removes
