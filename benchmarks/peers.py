@@ -15,7 +15,9 @@ domain's MDP (1,080 states, 3 actions) and a random MDP of ``--states`` states, 
 npbrs's times are of its jitted functions vmapped over sequences (HMM) or vectorised over rewards (VI).
 Times are the median (``--statistic min``: least) CPU time (process time, all threads) of ``--repeats``
 calls, on both sides, both at XLA's backend optimisation level of the command line (2) unless ``XLA_FLAGS``
-names another.
+names another, and with the same intra-op thread pool: the dynamax peer starts its backend with npbrs's
+``start_cpu_backend`` (one thread per host device where there are fewer devices than CPUs; before, the npbrs side
+alone had it, and the peer's CPU time counted a second thread's hand-offs).
 
     python benchmarks/peers.py [--dynamax-python /tmp/venv-bench/bin/python]
                                [--imitation-python /tmp/venv-imitation/bin/python] [--no-vi] [--statistic min]
@@ -36,6 +38,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 HERE = Path(__file__).resolve().parent / "peers"
+NARROWED = None  # the CPUs npbrs's XLA backend was started on (npbrs._jaxsetup.start_cpu_backend; None: all)
 
 
 def best(fn, *args, repeats, statistic="median"):
@@ -97,6 +100,9 @@ def hmm_case(N, T, K, args, work) -> dict:
     se = np.sqrt(peer["smoothed0"] * (1 - peer["smoothed0"]) / args.draws) + 1e-12
     z_ours = float(np.max(np.abs(freq0 - peer["smoothed0"]) / np.maximum(se, 1.0 / args.draws)))
     z_peer = float(np.max(np.abs(peer["freq0"] - peer["smoothed0"]) / np.maximum(se, 1.0 / args.draws)))
+    if int(peer["narrowed"]) != (NARROWED or 0):
+        raise SystemExit(f"the peer's XLA thread pool was started narrowed to {int(peer['narrowed'])} CPU(s), npbrs's "
+                         f"to {NARROWED or 0} (0: not narrowed): their CPU times would count different pools")
     bad = [k for k, v in checks.items() if not v < 1e-8]
     limit = 5.0 + np.sqrt(2 * np.log(T * K))  # the largest of T*K z-scores
     if bad or z_ours > limit or z_peer > limit:
@@ -166,7 +172,12 @@ def main(argv=None):
     # CPU, and XLA's optimisation level of npbrs's own processes (2) unless XLA_FLAGS names one: the peers'
     # interpreters inherit the environment, so both sides compile under the same settings
     prepare_environment(devices=None)
+    from npbrs._jaxsetup import start_cpu_backend
 
+    global NARROWED
+    # one intra-op thread per host device, as npbrs's own processes start it; the dynamax peer starts its
+    # backend the same way (peers/peer_dynamax.py), and hmm_case checks that it did
+    NARROWED = start_cpu_backend()
     configure_jax()
     from npbrs.domains import get_domain
     from npbrs.domains.tabular import TabularMDP
@@ -206,7 +217,8 @@ def write(rows, args, load_before):
     lines = [f"Machine: {machine()}. Load average before: {', '.join(f'{x:.2f}' for x in load_before)}; after: "
              f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}. {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
              f"{'Median' if args.statistic == 'median' else 'Least'} CPU time of {args.repeats} calls after a "
-             "compiling one.",
+             "compiling one. XLA's intra-op thread pool, on both sides: "
+             f"{'one thread per host device' if NARROWED else 'as XLA sizes it'} (npbrs._jaxsetup.start_cpu_backend).",
              "",
              "| case | peer | npbrs ms | peer ms | peer / npbrs | max abs difference |", "|---|---|---|---|---|---|"]
     for r in rows:

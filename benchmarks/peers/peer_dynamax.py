@@ -7,11 +7,27 @@ the median (or least) CPU time of a jitted, vmapped hmm_filter and hmm_posterior
     python peer_dynamax.py IN.npz OUT.npz
 """
 
+import importlib.util
 import sys
 import time
+from pathlib import Path
 
 import jax
 
+
+def _threads_as_npbrs():
+    """Start JAX's CPU backend as npbrs starts its own (``npbrs._jaxsetup.start_cpu_backend``: one intra-op thread
+    per host device where the process has fewer devices than CPUs), so that both sides' CPU times count the same
+    thread pool. The module is loaded from its file: npbrs is not installed here, and the module needs only the
+    standard library and jax. Returns what it returned (None: the pool was left as XLA sizes it)."""
+    path = Path(__file__).resolve().parents[2] / "npbrs" / "_jaxsetup.py"
+    spec = importlib.util.spec_from_file_location("npbrs_jaxsetup", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.start_cpu_backend()
+
+
+NARROWED = _threads_as_npbrs()
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -47,7 +63,7 @@ def main(inp, out):
              ffbs_log_norm=np.asarray(log_norm), smoothed0=np.asarray(smoothed0), freq0=np.asarray(freq0),
              filter_s=best(filt, ll, repeats=repeats, median=median),
              ffbs_s=best(samp, keys, ll, repeats=repeats, median=median),
-             version=np.asarray(__import__("dynamax").__version__))
+             version=np.asarray(__import__("dynamax").__version__), narrowed=np.asarray(NARROWED or 0))
 
 
 if __name__ == "__main__":
