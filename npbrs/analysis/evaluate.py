@@ -217,11 +217,7 @@ def evaluate_segmentation(ds, emission, z, theta, mask, *, greedy: bool = True, 
         raise InputError("evaluate_segmentation needs demonstrations simulated in a discrete domain "
                          "(a 'domain' attribute and 'state_index' and 'true_skill' variables)")
     domain = domain_from_dataset(ds) if domain is None else domain
-    z = np.asarray(z)
-    mask = np.asarray(mask, dtype=bool)
-    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
-        raise InputError(f"the segmentation must be integers of the mask's shape {mask.shape}, "
-                         f"got {z.dtype} {z.shape}")
+    z, mask = _segmentation(z, mask)
     offset = int(emission.time_offset)
     num_steps = ds.sizes["time"]
     full_z = dataset_segmentation(z, offset, num_steps)
@@ -265,17 +261,22 @@ def planner_policy(emission, theta, *, greedy: bool = True, rng: np.random.Gener
     return policy
 
 
+def _segmentation(z, mask) -> tuple[np.ndarray, np.ndarray]:
+    """(z, mask) as arrays, or an InputError unless z holds integers of the mask's shape."""
+    z, mask = np.asarray(z), np.asarray(mask, dtype=bool)
+    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
+        raise InputError(f"the segmentation must be integers of the mask's shape {mask.shape}, "
+                         f"got {z.dtype} {z.shape}")
+    return z, mask
+
+
 def _evaluate_continuous(ds, emission, z, theta, mask, *, greedy, seed, domain):
     """evaluate_segmentation for a continuous domain (module docstring)."""
     if getattr(emission, "policy", None) != "planner":
         raise ConfigError(f"the {getattr(emission, 'name', type(emission).__name__)!r} emission has no policy to "
                           "replay in a continuous domain; evaluate_segmentation supports rhirl there")
     domain = domain_from_dataset(ds) if domain is None else domain
-    z = np.asarray(z)
-    mask = np.asarray(mask, dtype=bool)
-    if z.shape != mask.shape or not np.issubdtype(z.dtype, np.integer):
-        raise InputError(f"the segmentation must be integers of the mask's shape {mask.shape}, "
-                         f"got {z.dtype} {z.shape}")
+    z, mask = _segmentation(z, mask)
     policy = planner_policy(emission, theta, greedy=greedy, rng=np.random.default_rng(seed))
     inferred = replay_continuous(ds, policy, z, domain=domain)
     expert = replay_continuous_experts(ds, domain=domain)

@@ -201,15 +201,9 @@ def simulate_switching(domain: ContinuousDomain, num_trajectories: int, length: 
         ``domain``, ``domain_params`` (JSON), ``seed``, ``switch_prob``, ``num_actions`` and the
         comma-separated ``skill_names``, ``action_names``, ``feature_names``.
     """
-    from npbrs.domains.experts import _check_positive_int, _sticky_skills, check_noise, noise_attrs, noise_rng
+    from npbrs.domains.experts import _sticky_skills, check_noise, check_switching, noise_attrs, noise_rng
 
-    num_trajectories = _check_positive_int("num_trajectories", num_trajectories)
-    length = _check_positive_int("length", length)
-    if isinstance(switch_prob, bool) or not isinstance(switch_prob, (int, float)) \
-            or not 0.0 <= switch_prob <= 1.0:
-        raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    num_trajectories, length, switch_prob, seed = check_switching(num_trajectories, length, switch_prob, seed)
     epsilon, temperature = check_noise(epsilon, temperature)
     noisy = epsilon > 0.0 or temperature is not None
     rng_world, rng_initial, rng_skill = world_rngs(seed)

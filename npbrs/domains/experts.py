@@ -158,6 +158,21 @@ def _check_positive_int(name: str, value) -> int:
     return int(value)
 
 
+def check_switching(num_trajectories, length, switch_prob, seed,
+                    trajectories_name: str = "num_trajectories") -> tuple[int, int, float, int]:
+    """The arguments every recorder of switching demonstrations takes, checked: (num_trajectories, length,
+    switch_prob, seed) as int, int, float and int, or a ConfigError naming the argument (the first as
+    ``trajectories_name``)."""
+    num_trajectories = _check_positive_int(trajectories_name, num_trajectories)
+    length = _check_positive_int("length", length)
+    if isinstance(switch_prob, bool) or not isinstance(switch_prob, (int, float)) \
+            or not 0.0 <= switch_prob <= 1.0:
+        raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    return num_trajectories, length, float(switch_prob), int(seed)
+
+
 def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, length: int, switch_prob: float,
                        seed: int, *, discount: float = DEFAULT_DISCOUNT,
                        policies: np.ndarray | None = None, epsilon: float = 0.0,
@@ -201,13 +216,7 @@ def simulate_switching(domain: FactoredDomain | str, num_trajectories: int, leng
     """
     if isinstance(domain, str):
         domain = get_domain(domain)
-    num_trajectories = _check_positive_int("num_trajectories", num_trajectories)
-    length = _check_positive_int("length", length)
-    if isinstance(switch_prob, bool) or not isinstance(switch_prob, (int, float)) \
-            or not 0.0 <= switch_prob <= 1.0:
-        raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    num_trajectories, length, switch_prob, seed = check_switching(num_trajectories, length, switch_prob, seed)
     if isinstance(discount, bool) or not isinstance(discount, (int, float)) or not 0.0 <= discount < 1.0:
         raise ConfigError(f"discount must be in [0, 1), got {discount!r}")
     epsilon, temperature = check_noise(epsilon, temperature)

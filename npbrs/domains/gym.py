@@ -236,18 +236,6 @@ def make_env(env_id: str, env_kwargs: Mapping | None = None):
         raise ConfigError(f"environment {env_id!r}: bad keyword arguments ({err})") from err
 
 
-def _check_arguments(trajectories, length, switch_prob, seed) -> tuple[int, int, float, int]:
-    for name, value in (("trajectories", trajectories), ("length", length)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(switch_prob, bool) or not isinstance(switch_prob, (int, float)) \
-            or not 0.0 <= switch_prob <= 1.0:
-        raise ConfigError(f"switch_prob must be a probability in [0, 1], got {switch_prob!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
-    return int(trajectories), int(length), float(switch_prob), int(seed)
-
-
 def _action_of(value, name: str, num_actions: int, start: int, i: int, t: int) -> int:
     """The 0-based action index of a policy's output, or InputError naming the policy and the step."""
     arr = np.asarray(value)
@@ -303,7 +291,9 @@ def record(env, policies, trajectories: int, length: int, switch_prob: float, se
         A non-discrete action space, observations that do not flatten to a state vector, a policy that
         returns an action outside the action space.
     """
-    trajectories, length, switch_prob, seed = _check_arguments(trajectories, length, switch_prob, seed)
+    from npbrs.domains.experts import check_switching
+
+    trajectories, length, switch_prob, seed = check_switching(trajectories, length, switch_prob, seed, "trajectories")
     names, funcs = _policy_table(policies, "policies")
     owned = isinstance(env, str)
     env_id = env if owned else getattr(getattr(env, "spec", None), "id", None) or type(env.unwrapped).__name__
